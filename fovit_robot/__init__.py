@@ -1,0 +1,1 @@
+"""fovit_robot: foveated vision transformers wired into robot learning (AV-ALOHA tasks)."""
