@@ -1,0 +1,303 @@
+"""GazeUNet: a UNet with a ResNet18 encoder and a spatial-softmax gaze readout.
+
+The encoder's module names follow torchvision's ``resnet18`` (``conv1``, ``bn1``,
+``layer1.0.conv1``, ``layer1.0.downsample.0``, ...), so a torchvision ImageNet state dict saved to a
+local file loads into it (``fc.*`` is ignored: the classifier has no place in a UNet). torchvision
+itself is not needed.
+
+Gaze convention (the same as fovit's): (x, y) in [-1, 1], top-left origin, x right, y down; (-1, -1)
+is the top-left corner of the image, so pixel column j has its centre at x = (2 j + 1) / W - 1.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+logger = logging.getLogger(__name__)
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+DEFAULT_INPUT_SIZE = (120, 160)
+DEFAULT_DECODER_CHANNELS = (256, 128, 64, 32, 16)
+
+
+class BasicBlock(nn.Module):
+    """ResNet basic block (two 3x3 convolutions), named as in torchvision."""
+
+    def __init__(self, in_channels: int, channels: int, stride: int = 1) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(in_channels, channels, 3, stride, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(channels)
+        self.relu = nn.ReLU(inplace=True)
+        self.conv2 = nn.Conv2d(channels, channels, 3, 1, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(channels)
+        self.downsample: nn.Module | None = None
+        if stride != 1 or in_channels != channels:
+            self.downsample = nn.Sequential(
+                nn.Conv2d(in_channels, channels, 1, stride, bias=False), nn.BatchNorm2d(channels)
+            )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        identity = x if self.downsample is None else self.downsample(x)
+        out = self.relu(self.bn1(self.conv1(x)))
+        out = self.bn2(self.conv2(out))
+        return self.relu(out + identity)
+
+
+class ResNet18Encoder(nn.Module):
+    """ResNet18 trunk returning the five feature maps a UNet needs.
+
+    Strides 2, 4, 8, 16, 32 with 64, 64, 128, 256, 512 channels.
+    """
+
+    channels = (64, 64, 128, 256, 512)
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(3, 64, 7, 2, 3, bias=False)
+        self.bn1 = nn.BatchNorm2d(64)
+        self.relu = nn.ReLU(inplace=True)
+        self.maxpool = nn.MaxPool2d(3, 2, 1)
+        self.layer1 = nn.Sequential(BasicBlock(64, 64), BasicBlock(64, 64))
+        self.layer2 = nn.Sequential(BasicBlock(64, 128, 2), BasicBlock(128, 128))
+        self.layer3 = nn.Sequential(BasicBlock(128, 256, 2), BasicBlock(256, 256))
+        self.layer4 = nn.Sequential(BasicBlock(256, 512, 2), BasicBlock(512, 512))
+        for module in self.modules():
+            if isinstance(module, nn.Conv2d):
+                nn.init.kaiming_normal_(module.weight, mode="fan_out", nonlinearity="relu")
+        # Zero-init the last BN of each residual branch: every block starts close to identity.
+        for module in self.modules():
+            if isinstance(module, BasicBlock):
+                nn.init.zeros_(module.bn2.weight)
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """Args: x: (B, 3, H, W) normalised. Returns the five feature maps, finest first."""
+        f1 = self.relu(self.bn1(self.conv1(x)))
+        f2 = self.layer1(self.maxpool(f1))
+        f3 = self.layer2(f2)
+        f4 = self.layer3(f3)
+        f5 = self.layer4(f4)
+        return [f1, f2, f3, f4, f5]
+
+
+def _conv_bn_relu(in_channels: int, out_channels: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(in_channels, out_channels, 3, 1, 1, bias=False),
+        nn.BatchNorm2d(out_channels),
+        nn.ReLU(inplace=True),
+    )
+
+
+class DecoderBlock(nn.Module):
+    """Upsample to the skip's size, concatenate the skip, two conv-BN-ReLU."""
+
+    def __init__(self, in_channels: int, skip_channels: int, out_channels: int) -> None:
+        super().__init__()
+        self.conv1 = _conv_bn_relu(in_channels + skip_channels, out_channels)
+        self.conv2 = _conv_bn_relu(out_channels, out_channels)
+
+    def forward(
+        self, x: torch.Tensor, size: tuple[int, int], skip: torch.Tensor | None
+    ) -> torch.Tensor:
+        x = F.interpolate(x, size=size, mode="nearest")
+        if skip is not None:
+            x = torch.cat([x, skip], dim=1)
+        return self.conv2(self.conv1(x))
+
+
+def spatial_softmax(heatmap: torch.Tensor) -> torch.Tensor:
+    """Expected (x, y) of a softmax over all pixels (no temperature).
+
+    Args:
+        heatmap: (B, 1, H, W) or (B, H, W) logits.
+
+    Returns:
+        (B, 2) gaze (x, y) in [-1, 1], pixel centres at (2 j + 1) / W - 1.
+    """
+    if heatmap.dim() == 4:
+        if heatmap.shape[1] != 1:
+            raise ValueError(
+                f"spatial_softmax: expected 1 channel, got shape {tuple(heatmap.shape)}"
+            )
+        heatmap = heatmap[:, 0]
+    if heatmap.dim() != 3:
+        raise ValueError(f"spatial_softmax: expected (B, 1, H, W), got {tuple(heatmap.shape)}")
+    batch, height, width = heatmap.shape
+    probs = heatmap.float().reshape(batch, -1).softmax(dim=-1).reshape(batch, height, width)
+    xs = (2 * torch.arange(width, device=heatmap.device, dtype=probs.dtype) + 1) / width - 1
+    ys = (2 * torch.arange(height, device=heatmap.device, dtype=probs.dtype) + 1) / height - 1
+    x = (probs.sum(dim=1) * xs).sum(dim=-1)
+    y = (probs.sum(dim=2) * ys).sum(dim=-1)
+    return torch.stack([x, y], dim=-1)
+
+
+class GazeUNet(nn.Module):
+    """Gaze predictor: image -> heatmap -> spatial softmax -> (x, y) in [-1, 1].
+
+    Frames of any size are resized to ``input_size`` inside and normalised with ImageNet statistics,
+    so callers pass plain RGB in [0, 1] (float) or [0, 255] (uint8).
+
+    Args:
+        input_size: (H, W) the UNet runs at; 120x160 as in the paper.
+        decoder_channels: output channels of the five decoder stages (coarse to fine).
+        pretrained: optional path to a torchvision-format ResNet18 state dict (e.g. ImageNet weights
+            saved with ``torch.save(resnet18(weights=...).state_dict(), path)``).
+    """
+
+    def __init__(
+        self,
+        input_size: Sequence[int] = DEFAULT_INPUT_SIZE,
+        decoder_channels: Sequence[int] = DEFAULT_DECODER_CHANNELS,
+        pretrained: str | os.PathLike | None = None,
+    ) -> None:
+        super().__init__()
+        input_size = tuple(int(s) for s in input_size)
+        decoder_channels = tuple(int(c) for c in decoder_channels)
+        if len(input_size) != 2 or min(input_size) < 32:
+            raise ValueError(
+                f"GazeUNet: input_size must be (H, W) with both >= 32, got {input_size}"
+            )
+        if len(decoder_channels) != 5 or min(decoder_channels) < 1:
+            raise ValueError(
+                f"GazeUNet: decoder_channels must be 5 positive ints, got {decoder_channels}"
+            )
+        self.input_size = input_size
+        self.decoder_channels = decoder_channels
+        self.encoder = ResNet18Encoder()
+        skips = (256, 128, 64, 64, 0)  # layer3, layer2, layer1, conv1, none (full resolution)
+        in_channels = (512, *decoder_channels[:-1])
+        self.decoder = nn.ModuleList(
+            DecoderBlock(i, s, o)
+            for i, s, o in zip(in_channels, skips, decoder_channels, strict=True)
+        )
+        self.head = nn.Conv2d(decoder_channels[-1], 1, 3, 1, 1)
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self._frozen = False
+        if pretrained is not None:
+            self.load_resnet18_weights(pretrained)
+
+    def config(self) -> dict:
+        """Constructor arguments that rebuild this architecture (weights not included)."""
+        return {
+            "input_size": list(self.input_size),
+            "decoder_channels": list(self.decoder_channels),
+        }
+
+    def load_resnet18_weights(self, path: str | os.PathLike) -> None:
+        """Load a torchvision-format ResNet18 state dict into the encoder (``fc.*`` is ignored).
+
+        Raises:
+            FileNotFoundError: the file does not exist.
+            ValueError: the file is not a ResNet18 state dict (missing or mis-shaped tensors).
+        """
+        if not os.path.isfile(path):
+            raise FileNotFoundError(f"GazeUNet: ResNet18 weights file not found: {path}")
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        if isinstance(state, dict) and "state_dict" in state:
+            state = state["state_dict"]
+        if not isinstance(state, dict):
+            raise ValueError(f"GazeUNet: {path} does not hold a state dict (got {type(state)})")
+        encoder_state = {k: v for k, v in state.items() if not k.startswith("fc.")}
+        expected = self.encoder.state_dict()
+        missing = sorted(set(expected) - set(encoder_state))
+        unexpected = sorted(set(encoder_state) - set(expected))
+        if missing or unexpected:
+            raise ValueError(
+                f"GazeUNet: {path} is not a torchvision resnet18 state dict: "
+                f"missing {missing[:5]}{'...' if len(missing) > 5 else ''}, "
+                f"unexpected {unexpected[:5]}{'...' if len(unexpected) > 5 else ''}"
+            )
+        for key, value in encoder_state.items():
+            if value.shape != expected[key].shape:
+                raise ValueError(
+                    f"GazeUNet: {path}: {key} has shape {tuple(value.shape)}, "
+                    f"expected {tuple(expected[key].shape)}"
+                )
+        self.encoder.load_state_dict(encoder_state)
+        logger.info(
+            "GazeUNet: loaded ResNet18 encoder weights (%d tensors) from %s",
+            len(encoder_state),
+            path,
+        )
+
+    def freeze(self) -> GazeUNet:
+        """No gradients; eval mode whatever train() says (BatchNorm statistics never drift)."""
+        self._frozen = True
+        for parameter in self.parameters():
+            parameter.requires_grad_(False)
+        return self.train(False)
+
+    @property
+    def frozen(self) -> bool:
+        return self._frozen
+
+    def train(self, mode: bool = True) -> GazeUNet:
+        return super().train(False if self._frozen else mode)
+
+    def preprocess(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, 3, H, W) uint8 or float in [0, 1] -> (B, 3, *input_size), ImageNet-normalised."""
+        if images.dim() != 4 or images.shape[1] != 3:
+            raise ValueError(f"GazeUNet: expected images (B, 3, H, W), got {tuple(images.shape)}")
+        x = images.float() / 255.0 if images.dtype == torch.uint8 else images.float()
+        if tuple(x.shape[-2:]) != self.input_size:
+            x = F.interpolate(
+                x, size=self.input_size, mode="bilinear", antialias=True, align_corners=False
+            )
+        return (x - self.mean) / self.std
+
+    def heatmap(self, images: torch.Tensor) -> torch.Tensor:
+        """Args: images (B, 3, H, W). Returns (B, 1, *input_size) heatmap logits."""
+        features = self.encoder(self.preprocess(images))
+        skips = [features[3], features[2], features[1], features[0], None]
+        x = features[4]
+        for block, skip in zip(self.decoder, skips, strict=True):
+            size = self.input_size if skip is None else tuple(skip.shape[-2:])
+            x = block(x, size, skip)
+        return self.head(x)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """Args: images (B, 3, H, W) RGB, uint8 or float in [0, 1]. Returns (B, 2) gaze, [-1, 1]."""
+        return spatial_softmax(self.heatmap(images))
+
+
+def save_gaze_model(model: GazeUNet, path: str | os.PathLike, extra: dict | None = None) -> None:
+    """Write a self-describing gaze checkpoint (config + weights), atomically."""
+    from fovit.utils import atomic_save
+
+    atomic_save(
+        {
+            "kind": "gaze_unet",
+            "config": model.config(),
+            "model": model.state_dict(),
+            **(extra or {}),
+        },
+        path,
+    )
+
+
+def load_gaze_model(path: str | os.PathLike) -> GazeUNet:
+    """Load a GazeUNet from a file written by ``save_gaze_model`` or a gaze training run directory.
+
+    A run directory resolves to its ``gaze.pt`` export.
+    """
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        path = os.path.join(path, "gaze.pt")
+    if not os.path.isfile(path):
+        raise FileNotFoundError(
+            f"load_gaze_model: {path} not found (expected a gaze.pt written by "
+            "'python -m fovit_robot.gaze train', or its run directory)"
+        )
+    blob = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(blob, dict) or blob.get("kind") != "gaze_unet":
+        raise ValueError(f"load_gaze_model: {path} is not a GazeUNet checkpoint")
+    model = GazeUNet(**blob["config"])
+    model.load_state_dict(blob["model"])
+    return model.eval()
