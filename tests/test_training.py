@@ -1,0 +1,346 @@
+"""Shared training machinery: schedule, data order, checkpoints, logs, progress, EMA, AMP."""
+
+from __future__ import annotations
+
+import io
+import math
+import random
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+from torch.utils.data import Dataset
+
+from fovit import training
+from fovit.training import (
+    EMA,
+    CheckpointManager,
+    JsonlLogger,
+    ProgressBar,
+    ResumableLoader,
+    WarmupCosine,
+    cosine_schedule,
+    get_rng_state,
+    grad_scaler,
+    load_checkpoint,
+    optimizer_step,
+    read_jsonl,
+    sample_rng,
+    seed_everything,
+    set_rng_state,
+)
+
+
+class NoisyRange(Dataset):
+    """Item i in epoch e: [i, 4 values from sample_rng(seed, e, i)] (an 'augmentation')."""
+
+    def __init__(self, n: int, seed: int = 0) -> None:
+        self.n, self.seed, self.epoch = n, seed, 0
+
+    def __len__(self) -> int:
+        return self.n
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __getitem__(self, index: int) -> torch.Tensor:
+        rng = sample_rng(self.seed, self.epoch, index)
+        noise = torch.from_numpy(rng.normal(size=4).astype(np.float32))
+        return torch.cat([torch.tensor([float(index)]), noise])
+
+
+# -- schedule --------------------------------------------------------------------------------------
+
+
+def test_warmup_cosine_shape():
+    f = WarmupCosine(warmup_steps=4, total_steps=14, min_ratio=0.1)
+    assert f(0) == pytest.approx(0.25)
+    assert f(3) == pytest.approx(1.0)
+    assert f(4) == pytest.approx(1.0)
+    assert f(9) == pytest.approx(0.1 + 0.9 * 0.5)  # halfway through the cosine
+    assert f(14) == pytest.approx(0.1)
+    assert f(100) == pytest.approx(0.1)
+    after = [f(s) for s in range(4, 15)]
+    assert all(a >= b for a, b in zip(after, after[1:], strict=False))
+    assert WarmupCosine(0, 10)(0) == pytest.approx(1.0)
+
+
+def test_cosine_schedule_drives_lr_and_checks_args():
+    param = nn.Parameter(torch.zeros(1))
+    opt = torch.optim.SGD([param], lr=2.0)
+    sched = cosine_schedule(opt, warmup_steps=2, total_steps=6)
+    lrs = []
+    for _ in range(6):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    assert lrs[:2] == pytest.approx([1.0, 2.0])
+    assert lrs[-1] < lrs[2]
+    with pytest.raises(ValueError, match="warmup_steps"):
+        WarmupCosine(11, 10)
+    with pytest.raises(ValueError, match="total_steps"):
+        WarmupCosine(0, 0)
+    with pytest.raises(ValueError, match="min_ratio"):
+        WarmupCosine(1, 10, min_ratio=2.0)
+
+
+# -- RNG -------------------------------------------------------------------------------------------
+
+
+def test_rng_state_round_trip_all_generators():
+    seed_everything(3)
+    state = get_rng_state()
+    first = (random.random(), np.random.rand(), torch.rand(1).item())
+    set_rng_state(state)
+    assert (random.random(), np.random.rand(), torch.rand(1).item()) == first
+    assert sample_rng(1, 2, 3).integers(1 << 30) == sample_rng(1, 2, 3).integers(1 << 30)
+    assert sample_rng(1, 2, 3).integers(1 << 30) != sample_rng(1, 2, 4).integers(1 << 30)
+    with pytest.raises(ValueError, match="seed"):
+        seed_everything(-1)
+    with pytest.raises(TypeError, match="seed"):
+        seed_everything(1.5)
+
+
+# -- data order ------------------------------------------------------------------------------------
+
+
+def _take(iterator, n):
+    return [next(iterator) for _ in range(n)]
+
+
+@pytest.mark.parametrize("num_workers", [0, 2])
+def test_resumable_loader_continues_exactly_across_epochs(num_workers):
+    data = NoisyRange(10)
+    loader = ResumableLoader(data, 3, seed=5, num_workers=num_workers)
+    assert loader.steps_per_epoch == 3  # drop_last
+    reference = _take(iter(loader), 8)  # crosses two epoch boundaries
+
+    first = ResumableLoader(NoisyRange(10), 3, seed=5, num_workers=num_workers)
+    head = _take(iter(first), 4)
+    saved = first.state_dict()
+    assert saved["epoch"] == 1 and saved["batch_in_epoch"] == 1
+    resumed = ResumableLoader(NoisyRange(10), 3, seed=5, num_workers=num_workers)
+    resumed.load_state_dict(saved)
+    tail = _take(iter(resumed), 4)
+    for a, b in zip(reference, head + tail, strict=True):
+        assert torch.equal(a, b)
+    # different epochs: different order and different augmentation
+    assert not torch.equal(reference[0], reference[3])
+
+
+def test_resumable_loader_leaves_global_rng_alone_and_checks_size():
+    torch.manual_seed(0)
+    expected = torch.rand(3)
+    torch.manual_seed(0)
+    _take(iter(ResumableLoader(NoisyRange(10), 2)), 3)
+    assert torch.equal(torch.rand(3), expected)
+    with pytest.raises(ValueError, match="no full batch"):
+        ResumableLoader(NoisyRange(3), 4)
+    with pytest.raises(ValueError, match="batch_size"):
+        ResumableLoader(NoisyRange(3), 0)
+
+
+def test_resumable_loader_splits_ranks_disjointly():
+    shares = []
+    for rank in range(2):
+        loader = ResumableLoader(NoisyRange(8), 2, num_replicas=2, rank=rank, seed=1)
+        batches = _take(iter(loader), loader.steps_per_epoch)
+        shares.append({int(v) for b in batches for v in b[:, 0]})
+    assert len(shares[0]) == len(shares[1]) == 4 and not shares[0] & shares[1]
+
+
+# -- checkpoints and exact resume ------------------------------------------------------------------
+
+
+class TinyNet(nn.Module):
+    def __init__(self) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(5, 16), nn.GELU(), nn.Dropout(0.3), nn.Linear(16, 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x + 0.1 * torch.randn_like(x)).square().mean()  # global-RNG noise + dropout
+
+
+def _run(directory, total_steps, stop_after=None, resume=False):
+    """Train TinyNet; returns the per-step losses (of this process's steps)."""
+    seed_everything(0)
+    model = TinyNet()
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-2)
+    sched = cosine_schedule(opt, 2, total_steps)
+    scaler = grad_scaler("cpu")
+    ema = EMA(model, 0.9)
+    loader = ResumableLoader(NoisyRange(10), 3, seed=1)
+    ckpt = CheckpointManager(
+        directory,
+        every=2,
+        keep=2,
+        model=model,
+        optimizer=opt,
+        scheduler=sched,
+        scaler=scaler,
+        ema=ema,
+        loader=loader,
+    )
+    step = 0
+    if resume:
+        step = ckpt.restore()["step"]
+    losses = {}
+    batches = iter(loader)
+    while step < total_steps:
+        loss = model(next(batches))
+        optimizer_step(
+            loss, opt, scaler, parameters=model.parameters(), clip_grad_norm=1.0, scheduler=sched
+        )
+        ema.update(model)
+        step += 1
+        losses[step] = loss.item()
+        ckpt.maybe_save(step, final=step == total_steps, note="tiny")
+        if stop_after is not None and step == stop_after:
+            break
+    return losses, model, ema
+
+
+def test_checkpoint_resume_is_bit_exact(tmp_path):
+    straight, model_a, ema_a = _run(tmp_path / "a", 9)
+    partial, _, _ = _run(tmp_path / "b", 9, stop_after=5)  # last checkpoint at step 4
+    resumed, model_b, ema_b = _run(tmp_path / "b", 9, resume=True)
+    assert min(resumed) == 5  # step 5 is redone
+    combined = {**partial, **resumed}
+    assert combined == straight  # exact float equality, every step
+    for a, b in zip(model_a.state_dict().values(), model_b.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+    for key in ema_a.shadow:
+        assert torch.equal(ema_a.shadow[key], ema_b.shadow[key])
+    names = [p.name for p in CheckpointManager(tmp_path / "b").checkpoints()]
+    assert names == ["step_00000008.pt", "step_00000009.pt"]  # keep=2, final save at 9
+    assert not [p for p in (tmp_path / "b").iterdir() if p.suffix == ".tmp"]
+
+
+def test_checkpoint_errors(tmp_path):
+    assert CheckpointManager(tmp_path / "none").restore() is None
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt")
+    torch.save({"weights": torch.zeros(1)}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="not a fovit training checkpoint"):
+        load_checkpoint(tmp_path / "other.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not a readable torch checkpoint"):
+        load_checkpoint(tmp_path / "junk.pt")
+    model = nn.Linear(2, 2)
+    path = CheckpointManager(tmp_path / "c", model=model).save(1)
+    opt = torch.optim.SGD(model.parameters(), lr=0.1)
+    with pytest.raises(ValueError, match="no state for \\['optimizer'\\]"):
+        CheckpointManager(tmp_path / "c", model=model, optimizer=opt).restore(path)
+    with pytest.raises(TypeError, match="has no state_dict"):
+        CheckpointManager(tmp_path, thing=object())
+    with pytest.raises(ValueError, match="keep"):
+        CheckpointManager(tmp_path, keep=0)
+
+
+# -- logs and progress -----------------------------------------------------------------------------
+
+
+def test_jsonl_logger_appends_and_truncates(tmp_path):
+    path = tmp_path / "run" / "log.jsonl"
+    with JsonlLogger(path) as log:
+        for step in range(1, 6):
+            log.log(step=step, loss=torch.tensor(1.0 / step), lr=np.float32(0.5))
+        log.log(event="done")
+    with open(path, "a") as handle:
+        handle.write('{"step": 6, "lo')  # a writer killed mid-line
+    records = read_jsonl(path)
+    assert [r.get("step") for r in records] == [1, 2, 3, 4, 5, None]
+    assert records[1]["loss"] == pytest.approx(0.5)
+    log = JsonlLogger(path)
+    log.truncate_after(3)
+    log.log(step=4, loss=0.0)
+    assert [r.get("step") for r in read_jsonl(path)] == [1, 2, 3, None, 4]
+    silent = JsonlLogger(tmp_path / "silent.jsonl", enabled=False)
+    silent.log(step=1)
+    assert not (tmp_path / "silent.jsonl").exists()
+
+
+def test_progress_bar_lines_when_not_a_terminal():
+    stream = io.StringIO()
+    bar = ProgressBar(
+        10, desc="mae", item_unit="img", stream=stream, enabled=True, line_interval_s=0
+    )
+    for _ in range(10):
+        bar.update(1, items=32, loss=0.123456)
+    bar.close()
+    lines = stream.getvalue().strip().splitlines()
+    assert len(lines) == 11  # a line per update (interval 0) and the final one
+    assert lines[-1].startswith("mae 10/10 [") and "loss=0.1235" in lines[-1]
+    assert "img/s" in lines[-1] and "ETA" in lines[-1] and "elapsed" in lines[-1]
+    quiet = io.StringIO()
+    bar = ProgressBar(10, stream=quiet, enabled=True, line_interval_s=3600)
+    bar.update(5)
+    assert quiet.getvalue() == ""  # no terminal: only periodic lines
+    bar.close()
+    assert quiet.getvalue().startswith("5/10")
+
+
+def test_progress_bar_redraws_on_a_terminal():
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    stream = Terminal()
+    bar = ProgressBar(3, initial=1, stream=stream, enabled=True, min_interval_s=0)
+    bar.update(1, items=4, loss=1.0)
+    bar.write("a message")
+    bar.update(1, items=4, loss=0.5)
+    bar.close()
+    text = stream.getvalue()
+    assert text.count("\r") >= 3 and "a message\n" in text and text.endswith("\n")
+    assert "3/3" in text and "loss=0.5" in text
+
+
+# -- EMA and AMP -----------------------------------------------------------------------------------
+
+
+def test_ema_average_swap_and_state():
+    model = nn.Linear(1, 1, bias=False)
+    with torch.no_grad():
+        model.weight.fill_(0.0)
+    ema = EMA(model, decay=0.5)
+    with torch.no_grad():
+        model.weight.fill_(1.0)
+    ema.update(model)
+    ema.update(model)
+    assert ema.shadow["weight"].item() == pytest.approx(0.75)
+    with ema.swapped_in(model):
+        assert model.weight.item() == pytest.approx(0.75)
+    assert model.weight.item() == 1.0
+    other = EMA(nn.Linear(1, 1, bias=False), decay=0.9)
+    other.load_state_dict(ema.state_dict())
+    assert other.decay == 0.5 and other.shadow["weight"].item() == pytest.approx(0.75)
+    with pytest.raises(ValueError, match="decay"):
+        EMA(model, decay=1.0)
+    with pytest.raises(ValueError, match="does not match"):
+        EMA(nn.Linear(1, 1)).load_state_dict(ema.state_dict())
+
+
+def test_amp_helpers_are_inactive_on_cpu():
+    assert not grad_scaler("cpu").is_enabled()
+    with training.autocast("cpu"):
+        assert torch.ones(2, 2).matmul(torch.ones(2, 2)).dtype == torch.float32
+
+
+def test_init_distributed_single_process_and_bad_env(monkeypatch):
+    for name in ("RANK", "WORLD_SIZE", "LOCAL_RANK"):
+        monkeypatch.delenv(name, raising=False)
+    info = training.init_distributed("cpu")
+    assert (info.rank, info.world_size, info.is_main, info.backend) == (0, 1, True, None)
+    model = nn.Linear(1, 1)
+    assert training.wrap_ddp(model, info) is model
+    assert training.all_reduce_mean(torch.tensor([2.0])).item() == 2.0
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setenv("RANK", "2")
+    with pytest.raises(ValueError, match="RANK must be in"):
+        training.init_distributed("cpu")
+    monkeypatch.setenv("RANK", "x")
+    with pytest.raises(ValueError, match="integer"):
+        training.init_distributed("cpu")
+    assert math.isfinite(training.WarmupCosine(1, 2)(1))
