@@ -141,8 +141,8 @@ def test_streaming_with_latency_jitter_drops_matches_independent_reference(seed)
     assert stats.nan == sum(1 for a in arrivals if not np.isfinite(a.gaze).all())
     assert stats.samples == len(arrivals) == stats.accepted + stats.late + stats.nan
 
-    batch = sync_gaze(np.arange(count), [k for k, _ in accepted], [g for _, g in accepted],
-                      timestamps=times)  # fmt: skip
+    accepted_ids = [k for k, _ in accepted]
+    batch = sync_gaze(np.arange(count), accepted_ids, [g for _, g in accepted], timestamps=times)
     np.testing.assert_allclose(batch.gaze, want, atol=1e-12)
 
 
@@ -190,7 +190,8 @@ def test_streaming_max_delay_forces_frames_through_a_dropout():
     for k in range(1, 12):
         sync.push_frame(k)
         out += sync.pop_ready()
-    # Frames 0..(11 - 4) were popped; frame 0 is measured and final, the rest of the dropout is held.
+    # Frames 0..(11 - 4) were popped; frame 0 is measured and final, the rest of the dropout is
+    # held.
     assert [f.frame_id for f in out] == list(range(8))
     assert not out[0].forced and all(f.forced for f in out[1:])
     assert all(f.source == GazeSource.HELD and f.gaze.tolist() == [0.2, -0.2] for f in out[1:])

@@ -1,7 +1,8 @@
-"""Demonstration data: gaze/frame synchronisation, the episode format, its writer and a torch Dataset.
+"""Demonstration data: gaze/frame synchronisation, the episode format, its writer and a torch
+Dataset.
 
-Needs no simulator. Submodules load on first use, so ``import fovit_robot.data`` stays cheap (torch is
-only imported by :mod:`fovit_robot.data.dataset`).
+Needs no simulator. Submodules load on first use, so ``import fovit_robot.data`` stays cheap (torch
+is only imported by :mod:`fovit_robot.data.dataset`).
 
 - :mod:`~fovit_robot.data.sync`: :func:`sync_gaze`, :class:`GazeSynchronizer`.
 - :mod:`~fovit_robot.data.format`: on-disk layout, key names, validation, statistics.

@@ -1,0 +1,312 @@
+"""EpisodeDataset: chunked training samples from a recorded dataset, served from memory.
+
+Every selected episode is verified (SHA-256 and structure) and decoded once, at construction, into
+one contiguous uint8 image tensor (N, 3, H, W) and float32 vector tensors; the (frame -> action
+chunk) index table is precomputed. A sample is then a handful of tensor gathers, so loading stays
+far below a training step's time (``benchmarks/data_loading.py`` measures it).
+
+Sample ``i`` (frame ``t`` of episode ``e``), with K = ``chunk_size``:
+
+================================  =================  ==============================================
+key                               shape, dtype       meaning
+================================  =================  ==============================================
+``observation.images.left_eye``   (3, H, W) float32  RGB in [0, 1] (``image_dtype="uint8"``: 0..255)
+``observation.state``             (S,) float32       joint state at t (raw, not normalised)
+``observation.gaze``              (2,) float32       left-eye gaze at t, (x, y) in [-1, 1]
+``observation.gaze_right``        (2,) float32       right-eye gaze at t
+``action``                        (K, A) float32     actions t .. t+K-1 of the same episode
+``action.gaze``                   (K, 2) float32     left-eye gaze t .. t+K-1 (Fov-Act's extra dims)
+``action_is_pad``                 (K,) bool          True where t+k is past the episode's end; the
+                                                     padded rows repeat the episode's last row
+``stage``                         () int64           task stage at t
+``episode_index``                 () int64           dataset episode index e
+``frame_index``                   () int64           t
+``index``                         () int64           i (position in this dataset)
+``timestamp``                     () float32         seconds since the episode start
+================================  =================  ==============================================
+
+Indexing with a list / tensor / slice of positions returns the same keys batched (leading B), built
+by one gather per key: ``DataLoader(ds, batch_size=None, sampler=BatchSampler(...))`` uses that
+path.
+
+Images are float in [0, 1] by default (the convention of LeRobot and of :class:`fovit.Foveator`);
+the ImageNet mean/std normalisation and the min-max normalisation of state and action (with
+:attr:`EpisodeDataset.stats`) belong to the policy, which must undo them at inference.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from fovit_robot.data import format as fmt
+from fovit_robot.data.format import (
+    ACTION_KEY,
+    GAZE_KEY,
+    GAZE_RIGHT_KEY,
+    IMAGE_KEY,
+    STAGE_KEY,
+    STATE_KEY,
+    STATS_KEYS,
+    TIMESTAMP_KEY,
+    RunningStats,
+)
+
+__all__ = ["EpisodeDataset", "split_episodes", "ACTION_GAZE_KEY", "ACTION_IS_PAD_KEY"]
+
+ACTION_GAZE_KEY = "action.gaze"
+ACTION_IS_PAD_KEY = "action_is_pad"
+
+
+def split_episodes(
+    root_or_count: str | os.PathLike | int, held_out: float = 0.1, seed: int = 0
+) -> tuple[list[int], list[int]]:
+    """Split episode indices into (train, held-out), at random but reproducibly.
+
+    Args:
+        root_or_count: a dataset directory, or the number of episodes.
+        held_out: fraction of episodes held out, in [0, 1); at least one when > 0 and there are >=
+            2.
+        seed: permutation seed.
+
+    Returns:
+        (train, held_out) sorted lists of episode indices.
+    """
+    if isinstance(root_or_count, int) and not isinstance(root_or_count, bool):
+        count = root_or_count
+    else:
+        count = fmt.read_meta(root_or_count).num_episodes
+    if not 0.0 <= held_out < 1.0:
+        raise ValueError(f"held_out must be a fraction in [0, 1), got {held_out!r}")
+    if count < 1:
+        raise ValueError(f"need at least one episode to split, got {count}")
+    num_held = int(round(held_out * count))
+    if held_out > 0 and count >= 2:
+        num_held = min(max(num_held, 1), count - 1)
+    order = np.random.default_rng(seed).permutation(count)
+    return sorted(order[num_held:].tolist()), sorted(order[:num_held].tolist())
+
+
+def _resize(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    import cv2
+
+    height, width = size
+    if image.shape[:2] == (height, width):
+        return image
+    shrink = height <= image.shape[0] and width <= image.shape[1]
+    return cv2.resize(
+        image, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
+    )
+
+
+class EpisodeDataset(Dataset):
+    """Training samples (image, state, gaze, action chunk) from a dataset written by DatasetWriter.
+
+    Args:
+        root: dataset directory.
+        chunk_size: K, the number of actions per sample (16 upstream).
+        image_size: (H, W) to resize images to once at load (area filter when shrinking); None keeps
+            the stored size (240x320).
+        episodes: dataset episode indices to use (e.g. the train part of :func:`split_episodes`);
+            None uses all.
+        image_dtype: "float32" for [0, 1] floats (default) or "uint8" for 0..255 (4x less memory
+            traffic per batch; convert on the device).
+        verify: check each episode's SHA-256 against the index (corrupt episodes always raise).
+        progress: show a progress bar while decoding.
+
+    Raises:
+        CorruptEpisodeError: a selected episode is missing, truncated, modified or malformed.
+        ValueError: bad arguments, or a dataset without episodes.
+    """
+
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        chunk_size: int = 16,
+        *,
+        image_size: tuple[int, int] | None = None,
+        episodes: Sequence[int] | None = None,
+        image_dtype: Literal["float32", "uint8"] = "float32",
+        verify: bool = True,
+        progress: bool = True,
+    ) -> None:
+        if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+            raise ValueError(f"chunk_size must be a positive int, got {chunk_size!r}")
+        if image_dtype not in ("float32", "uint8"):
+            raise ValueError(f"image_dtype must be 'float32' or 'uint8', got {image_dtype!r}")
+        if image_size is not None:
+            if len(image_size) != 2 or not all(isinstance(s, int) and s > 0 for s in image_size):
+                raise ValueError(f"image_size must be (H, W) positive ints, got {image_size!r}")
+            image_size = (int(image_size[0]), int(image_size[1]))
+        self.root = Path(root)
+        self.meta = fmt.read_meta(self.root)
+        if self.meta.num_episodes == 0:
+            raise ValueError(f"{self.root} holds no episodes")
+        if episodes is None:
+            episodes = range(self.meta.num_episodes)
+        self.episodes = [int(e) for e in episodes]
+        bad = [e for e in self.episodes if not 0 <= e < self.meta.num_episodes]
+        if bad or not self.episodes or len(set(self.episodes)) != len(self.episodes):
+            raise ValueError(
+                f"episodes must be distinct indices in [0, {self.meta.num_episodes}); got "
+                f"{list(episodes)!r}" + (f" ({bad} out of range)" if bad else "")
+            )
+        self.chunk_size = chunk_size
+        self.image_dtype = image_dtype
+        stored = tuple(self.meta.features[IMAGE_KEY]["shape"])
+        self.image_size = image_size or (stored[0], stored[1])
+        self._load(verify, progress)
+
+    def _load(self, verify: bool, progress: bool) -> None:
+        from fovit.training import ProgressBar
+
+        lengths = [int(self.meta.episodes[e]["num_frames"]) for e in self.episodes]
+        total = sum(lengths)
+        height, width = self.image_size
+        self._images = torch.empty((total, 3, height, width), dtype=torch.uint8)
+        columns: dict[str, list[np.ndarray]] = {
+            k: [] for k in (*STATS_KEYS, STAGE_KEY, TIMESTAMP_KEY)
+        }
+        start = 0
+        bar = ProgressBar(
+            len(self.episodes),
+            desc="decoding episodes",
+            unit="ep",
+            item_unit="frames",
+            enabled=None if progress else False,
+        )
+        with bar:
+            for episode, length in zip(self.episodes, lengths, strict=True):
+                frames = fmt.load_episode(self.root, episode, meta=self.meta, verify=verify)
+                images = frames[IMAGE_KEY]
+                for t in range(length):
+                    resized = _resize(images[t], self.image_size)
+                    self._images[start + t] = torch.from_numpy(resized).permute(2, 0, 1)
+                for key in columns:
+                    columns[key].append(frames[key])
+                start += length
+                bar.update(items=length)
+        as_tensor = {k: torch.from_numpy(np.concatenate(v)) for k, v in columns.items()}
+        self._vectors = {k: as_tensor[k].float() for k in STATS_KEYS}
+        self._stage = as_tensor[STAGE_KEY].long()
+        self._timestamp = as_tensor[TIMESTAMP_KEY].float()
+        lengths_t = torch.tensor(lengths)
+        starts = torch.cumsum(lengths_t, 0) - lengths_t
+        self._episode_index = torch.repeat_interleave(torch.tensor(self.episodes), lengths_t)
+        self._frame_index = torch.arange(total) - torch.repeat_interleave(starts, lengths_t)
+        last = torch.repeat_interleave(starts + lengths_t - 1, lengths_t)
+        steps = torch.arange(self.chunk_size)
+        chunk = torch.arange(total)[:, None] + steps[None, :]
+        self._chunk_is_pad = chunk > last[:, None]
+        self._chunk_index = torch.minimum(chunk, last[:, None])
+        self._episode_starts = starts
+        self._episode_lengths = lengths_t
+        self._stats = {k: RunningStats.of(self._vectors[k].double().numpy()) for k in STATS_KEYS}
+
+    # -- accessors -------------------------------------------------------------------------------
+
+    def __len__(self) -> int:
+        return len(self._images)
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self.episodes)
+
+    @property
+    def state_dim(self) -> int:
+        return self._vectors[STATE_KEY].shape[1]
+
+    @property
+    def action_dim(self) -> int:
+        return self._vectors[ACTION_KEY].shape[1]
+
+    @property
+    def fps(self) -> float:
+        return self.meta.fps
+
+    @property
+    def task(self) -> str:
+        return self.meta.task
+
+    @property
+    def stats(self) -> dict[str, dict[str, torch.Tensor]]:
+        """Statistics of the frames in this dataset (the selected episodes only).
+
+        Returns:
+            key ("observation.state", "action", "observation.gaze", "observation.gaze_right") ->
+            {"min", "max", "mean", "std"} -> (D,) float32 tensors. With every episode selected they
+            equal ``meta.json``'s statistics.
+        """
+        return {
+            key: {
+                name: torch.as_tensor(getattr(stats, name), dtype=torch.float32)
+                for name in ("min", "max", "mean", "std")
+            }
+            for key, stats in self._stats.items()
+        }
+
+    def episode_range(self, position: int) -> tuple[int, int]:
+        """(start, stop) sample positions of the ``position``-th selected episode."""
+        start = int(self._episode_starts[position])
+        return start, start + int(self._episode_lengths[position])
+
+    # -- samples ---------------------------------------------------------------------------------
+
+    def _positions(self, index: Any) -> torch.Tensor:
+        count = len(self)
+        if isinstance(index, slice):
+            return torch.arange(count)[index]
+        positions = torch.as_tensor(index)
+        if positions.dtype == torch.bool or positions.is_floating_point():
+            raise TypeError(f"index must be integers, got dtype {positions.dtype}")
+        positions = positions.long()
+        if positions.numel() and (positions.min() < -count or positions.max() >= count):
+            raise IndexError(f"index out of range for a dataset of {count} samples: {index!r}")
+        return torch.where(positions < 0, positions + count, positions)
+
+    def __getitem__(
+        self, index: int | Sequence[int] | torch.Tensor | slice
+    ) -> dict[str, torch.Tensor]:
+        """One sample (int index) or a batch (list, tensor or slice of indices); see the module
+        docstring."""
+        scalar = isinstance(index, int | np.integer) or (
+            isinstance(index, torch.Tensor | np.ndarray) and index.ndim == 0
+        )
+        if scalar:  # gather a batch of one: every tensor is a fresh copy, never a view of the cache
+            return {
+                key: value[0] for key, value in self._batch(self._positions([int(index)])).items()
+            }
+        return self._batch(self._positions(index))
+
+    def _batch(self, positions: torch.Tensor) -> dict[str, torch.Tensor]:
+        chunk = self._chunk_index[positions]
+        images = self._images[positions]
+        if self.image_dtype == "float32":
+            images = images.float().div_(255.0)
+        return {
+            IMAGE_KEY: images,
+            STATE_KEY: self._vectors[STATE_KEY][positions],
+            GAZE_KEY: self._vectors[GAZE_KEY][positions],
+            GAZE_RIGHT_KEY: self._vectors[GAZE_RIGHT_KEY][positions],
+            ACTION_KEY: self._vectors[ACTION_KEY][chunk],
+            ACTION_GAZE_KEY: self._vectors[GAZE_KEY][chunk],
+            ACTION_IS_PAD_KEY: self._chunk_is_pad[positions],
+            STAGE_KEY: self._stage[positions],
+            "episode_index": self._episode_index[positions],
+            "frame_index": self._frame_index[positions],
+            "index": positions,
+            TIMESTAMP_KEY: self._timestamp[positions],
+        }
+
+    def __repr__(self) -> str:
+        return (
+            f"EpisodeDataset({str(self.root)!r}, task={self.task!r}, episodes={self.num_episodes}, "
+            f"samples={len(self)}, chunk_size={self.chunk_size}, image_size={self.image_size}, "
+            f"image_dtype={self.image_dtype!r})"
+        )

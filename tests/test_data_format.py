@@ -1,0 +1,300 @@
+"""Episode format and DatasetWriter: round trip, statistics, crash safety, resume, corruption."""
+
+import json
+
+import numpy as np
+import pytest
+
+from fovit_robot.data import format as fmt
+from fovit_robot.data.format import CorruptEpisodeError, load_episode, read_meta, verify_dataset
+from fovit_robot.data.recorder import DatasetWriter
+
+SIZE = (24, 32)
+FPS = 25 / 3
+
+
+def make_episode(rng, frames, state_dim=21):
+    return {
+        fmt.IMAGE_KEY: rng.integers(0, 256, (frames, *SIZE, 3), dtype=np.uint8),
+        fmt.STATE_KEY: rng.normal(size=(frames, state_dim)).astype(np.float32),
+        fmt.ACTION_KEY: rng.normal(size=(frames, state_dim)).astype(np.float32),
+        fmt.GAZE_KEY: rng.uniform(-1, 1, (frames, 2)).astype(np.float32),
+        fmt.GAZE_RIGHT_KEY: rng.uniform(-1, 1, (frames, 2)).astype(np.float32),
+        fmt.STAGE_KEY: rng.integers(0, 5, frames).astype(np.int32),
+    }
+
+
+def record(writer, episode, seed, success=True, stop_after=None):
+    writer.start_episode(seed)
+    for t in range(len(episode[fmt.STATE_KEY])):
+        if stop_after is not None and t == stop_after:
+            raise RuntimeError("simulated crash")
+        writer.add_frame(
+            image=episode[fmt.IMAGE_KEY][t],
+            state=episode[fmt.STATE_KEY][t],
+            action=episode[fmt.ACTION_KEY][t],
+            gaze=episode[fmt.GAZE_KEY][t],
+            gaze_right=episode[fmt.GAZE_RIGHT_KEY][t],
+            stage=int(episode[fmt.STAGE_KEY][t]),
+        )
+    return writer.end_episode(success=success)
+
+
+def assert_stats_match(meta, episodes):
+    for key in fmt.STATS_KEYS:
+        values = np.concatenate([e[key] for e in episodes]).astype(np.float64)
+        stats = meta.stats[key]
+        assert stats.count == len(values)
+        np.testing.assert_allclose(stats.mean, values.mean(0), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(stats.std, values.std(0), rtol=1e-10, atol=1e-12)
+        np.testing.assert_array_equal(stats.min, values.min(0))
+        np.testing.assert_array_equal(stats.max, values.max(0))
+
+
+def files_in(root):
+    return sorted(p.name for p in (root / "episodes").iterdir())
+
+
+@pytest.mark.parametrize("codec", ["png", "raw"])
+def test_round_trip_is_exact(tmp_path, codec):
+    rng = np.random.default_rng(0)
+    episodes = [make_episode(rng, n) for n in (5, 9, 3)]
+    with DatasetWriter(tmp_path, task="cube_transfer", fps=FPS, image_codec=codec) as writer:
+        for i, episode in enumerate(episodes):
+            entry = record(writer, episode, seed=10 + i)
+            assert entry["episode_index"] == i and entry["num_frames"] == len(
+                episode[fmt.STATE_KEY]
+            )
+        assert writer.num_episodes == 3 and writer.seeds == [10, 11, 12]
+    meta = read_meta(tmp_path)
+    assert (meta.task, meta.fps, meta.num_episodes, meta.num_frames) == (
+        "cube_transfer",
+        FPS,
+        3,
+        17,
+    )
+    assert meta.features[fmt.IMAGE_KEY] == {"dtype": "uint8", "shape": [*SIZE, 3]}
+    assert meta.features[fmt.STATE_KEY] == {"dtype": "float32", "shape": [21]}
+    assert [e["success"] for e in meta.episodes] == [True] * 3
+    for i, episode in enumerate(episodes):
+        loaded = load_episode(tmp_path, i)
+        for key, value in episode.items():
+            np.testing.assert_array_equal(loaded[key], value)
+            assert loaded[key].dtype == value.dtype
+        frames = len(episode[fmt.STATE_KEY])
+        np.testing.assert_array_equal(loaded[fmt.FRAME_INDEX_KEY], np.arange(frames))
+        np.testing.assert_allclose(loaded[fmt.TIMESTAMP_KEY], np.arange(frames) / FPS, rtol=1e-6)
+    assert verify_dataset(tmp_path) == []
+    assert_stats_match(meta, episodes)
+
+
+def test_jpeg_is_close_and_smaller(tmp_path):
+    rng = np.random.default_rng(1)
+    smooth = np.linspace(0, 255, SIZE[0] * SIZE[1] * 3).reshape(*SIZE, 3).astype(np.uint8)
+    episode = make_episode(rng, 4)
+    episode[fmt.IMAGE_KEY][:] = smooth
+    with DatasetWriter(tmp_path, task="t", fps=FPS, image_codec="jpeg") as writer:
+        record(writer, episode, seed=0)
+    loaded = load_episode(tmp_path, 0)[fmt.IMAGE_KEY]
+    assert loaded.shape == (4, *SIZE, 3)
+    assert np.abs(loaded.astype(int) - smooth).mean() < 4
+
+
+def test_failed_episodes_are_discarded_unless_kept(tmp_path):
+    rng = np.random.default_rng(2)
+    with DatasetWriter(tmp_path / "a", task="t", fps=FPS) as writer:
+        assert record(writer, make_episode(rng, 3), seed=0, success=False) is None
+        record(writer, make_episode(rng, 3), seed=1)
+        assert writer.seeds == [1] and writer.attempted_seeds == [0, 1]
+    meta = read_meta(tmp_path / "a")
+    assert meta.num_episodes == 1 and meta.discarded[0]["seed"] == 0
+    assert files_in(tmp_path / "a") == ["episode_000000.npz"]
+    with DatasetWriter(tmp_path / "b", task="t", fps=FPS, keep_failed=True) as writer:
+        record(writer, make_episode(rng, 3), seed=0, success=False)
+    assert read_meta(tmp_path / "b").episodes[0]["success"] is False
+
+
+def test_crash_mid_episode_keeps_earlier_episodes_and_resume_continues(tmp_path):
+    rng = np.random.default_rng(3)
+    episodes = [make_episode(rng, n) for n in (4, 6, 5, 7)]
+    with pytest.raises(RuntimeError, match="simulated crash"):  # noqa: SIM117
+        with DatasetWriter(tmp_path, task="peg", fps=FPS) as writer:
+            record(writer, episodes[0], seed=100)
+            record(writer, episodes[1], seed=101, success=False)
+            record(writer, episodes[2], seed=102)
+            record(writer, episodes[3], seed=103, stop_after=4)
+    assert files_in(tmp_path) == ["episode_000000.npz", "episode_000001.npz"]  # nothing partial
+    assert not list(tmp_path.glob(".*"))
+    with pytest.raises(FileExistsError, match="pass resume=True"):
+        DatasetWriter(tmp_path, task="peg", fps=FPS)
+    with pytest.raises(ValueError, match="recorded with task='peg', not 'cube'"):
+        DatasetWriter(tmp_path, task="cube", fps=FPS, resume=True)
+    with DatasetWriter(tmp_path, task="peg", fps=FPS, resume=True) as writer:
+        assert writer.num_episodes == 2 and writer.seeds == [100, 102]
+        assert writer.attempted_seeds == [100, 101, 102]
+        with pytest.raises(ValueError, match="seed 102 is already recorded"):
+            writer.start_episode(102)
+        record(writer, episodes[3], seed=103)
+    meta = read_meta(tmp_path)
+    assert meta.seeds == [100, 102, 103]
+    kept = [episodes[0], episodes[2], episodes[3]]
+    for i, episode in enumerate(kept):
+        np.testing.assert_array_equal(
+            load_episode(tmp_path, i)[fmt.ACTION_KEY], episode[fmt.ACTION_KEY]
+        )
+    assert_stats_match(meta, kept)  # merged across the resume
+
+
+def test_crash_while_writing_the_episode_file_leaves_no_partial_file(tmp_path, monkeypatch):
+    rng = np.random.default_rng(4)
+    writer = DatasetWriter(tmp_path, task="t", fps=FPS)
+    record(writer, make_episode(rng, 3), seed=0)
+
+    def broken_replace(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr("os.replace", broken_replace)
+    with pytest.raises(OSError, match="disk full"):
+        record(writer, make_episode(rng, 3), seed=1)
+    monkeypatch.undo()
+    assert files_in(tmp_path) == ["episode_000000.npz"]
+    # A hard kill can leave a temporary file behind; resume removes it.
+    (tmp_path / "episodes" / ".episode_000001.npz.x1y2.tmp").write_bytes(b"partial")
+    resumed = DatasetWriter(tmp_path, task="t", fps=FPS, resume=True)
+    assert resumed.num_episodes == 1 and files_in(tmp_path) == ["episode_000000.npz"]
+
+
+def test_crash_between_episode_file_and_index_adopts_the_episode(tmp_path, monkeypatch):
+    rng = np.random.default_rng(5)
+    episodes = [make_episode(rng, n) for n in (3, 4)]
+    writer = DatasetWriter(tmp_path, task="t", fps=FPS)
+    record(writer, episodes[0], seed=0)
+
+    def crash(root, meta):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(fmt, "write_meta", crash)
+    with pytest.raises(KeyboardInterrupt):
+        record(writer, episodes[1], seed=1)
+    monkeypatch.undo()
+    assert read_meta(tmp_path).num_episodes == 1
+    assert files_in(tmp_path) == ["episode_000000.npz", "episode_000001.npz"]
+    with pytest.warns(UserWarning, match="adopting episodes/episode_000001.npz"):
+        resumed = DatasetWriter(tmp_path, task="t", fps=FPS, resume=True)
+    assert resumed.num_episodes == 2 and resumed.seeds == [0, 1]
+    assert verify_dataset(tmp_path) == []
+    assert_stats_match(read_meta(tmp_path), episodes)
+
+
+def rewrite_episode(root, index, change):
+    """Rewrite an episode file with ``change(arrays)`` applied and fix its checksum in the index."""
+    path = root / fmt.episode_file_name(index)
+    with np.load(path) as archive:
+        arrays = {k: archive[k] for k in archive.files}
+    change(arrays)
+    np.savez(path, **arrays)
+    meta = json.loads((root / "meta.json").read_text())
+    data = path.read_bytes()
+    meta["episodes"][index].update(sha256=fmt.sha256_bytes(data), bytes=len(data))
+    (root / "meta.json").write_text(json.dumps(meta))
+    return path
+
+
+@pytest.fixture
+def small_dataset(tmp_path):
+    rng = np.random.default_rng(6)
+    with DatasetWriter(tmp_path, task="t", fps=FPS) as writer:
+        for i in range(3):
+            record(writer, make_episode(rng, 4), seed=i)
+    return tmp_path
+
+
+def test_modified_and_truncated_episodes_are_detected(small_dataset):
+    path = small_dataset / fmt.episode_file_name(1)
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(CorruptEpisodeError, match=r"episode_000001\.npz: SHA-256 differs"):
+        load_episode(small_dataset, 1)
+    path.write_bytes(bytes(data[: len(data) // 3]))
+    with pytest.raises(CorruptEpisodeError, match=r"episode_000001\.npz: .* bytes, the index says"):
+        load_episode(small_dataset, 1)
+    (small_dataset / fmt.episode_file_name(2)).unlink()
+    problems = verify_dataset(small_dataset)
+    assert [p.path.name for p in problems] == ["episode_000001.npz", "episode_000002.npz"]
+    assert "missing" in problems[1].reason
+    load_episode(small_dataset, 0)  # the intact episode still loads
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda a: a.pop(fmt.ACTION_KEY), r"missing keys \['action'\]"),
+        (lambda a: a.update({fmt.ACTION_KEY: a[fmt.ACTION_KEY][:-1]}), "'action' has 3 frames"),
+        (
+            lambda a: a.update({fmt.STATE_KEY: a[fmt.STATE_KEY][:-1]}),
+            "3 frames of state, expected 4",
+        ),
+        (
+            lambda a: a.update({fmt.GAZE_KEY: a[fmt.GAZE_KEY][:, :1]}),
+            r"'observation.gaze' frames are \(1,\), expected \(2,\)",
+        ),
+        (lambda a: a[fmt.ACTION_KEY].__setitem__((0, 0), np.nan), "'action' holds NaN"),
+        (
+            lambda a: a[fmt.IMAGE_KEY + ".encoded"].__setitem__(slice(0, 64), 0),
+            "frame 0: image bytes do not decode",
+        ),
+    ],
+)
+def test_malformed_episodes_are_reported_with_the_file_name(small_dataset, change, message):
+    rewrite_episode(small_dataset, 1, change)
+    with pytest.raises(CorruptEpisodeError, match=r"episode_000001\.npz: " + message):
+        load_episode(small_dataset, 1)
+
+
+def test_garbage_with_matching_checksum_is_unreadable(small_dataset):
+    path = small_dataset / fmt.episode_file_name(0)
+    path.write_bytes(b"not a zip file at all")
+    meta = json.loads((small_dataset / "meta.json").read_text())
+    meta["episodes"][0].update(sha256=fmt.sha256_bytes(path.read_bytes()), bytes=21)
+    (small_dataset / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(CorruptEpisodeError, match="unreadable npz"):
+        load_episode(small_dataset, 0)
+
+
+def test_bad_frames_are_rejected_with_clear_errors(tmp_path):
+    rng = np.random.default_rng(7)
+    episode = make_episode(rng, 2)
+    frame = {
+        "image": episode[fmt.IMAGE_KEY][0],
+        "state": episode[fmt.STATE_KEY][0],
+        "action": episode[fmt.ACTION_KEY][0],
+        "gaze": episode[fmt.GAZE_KEY][0],
+        "gaze_right": episode[fmt.GAZE_RIGHT_KEY][0],
+    }
+    writer = DatasetWriter(tmp_path, task="t", fps=FPS)
+    with pytest.raises(RuntimeError, match="before start_episode"):
+        writer.add_frame(**frame)
+    writer.start_episode(0)
+    writer.add_frame(**frame)
+    with pytest.raises(ValueError, match=r"image must be \(H, W, 3\) uint8"):
+        writer.add_frame(**{**frame, "image": frame["image"].astype(np.float32)})
+    with pytest.raises(ValueError, match=r"image must be \(24, 32, 3\) like the dataset"):
+        writer.add_frame(**{**frame, "image": np.zeros((10, 10, 3), np.uint8)})
+    with pytest.raises(ValueError, match=r"state must have shape \(21,\)"):
+        writer.add_frame(**{**frame, "state": np.zeros(20)})
+    with pytest.raises(ValueError, match="action must be finite"):
+        writer.add_frame(**{**frame, "action": np.full(21, np.nan)})
+    with pytest.raises(ValueError, match=r"gaze must have shape \(2,\)"):
+        writer.add_frame(**{**frame, "gaze": np.zeros(3)})
+    with pytest.raises(TypeError, match="stage must be an int"):
+        writer.add_frame(**frame, stage=1.5)
+    with pytest.raises(RuntimeError, match="already open"):
+        writer.start_episode(1)
+    writer.end_episode(success=True)
+    with pytest.raises(ValueError, match="fps must be > 0"):
+        DatasetWriter(tmp_path / "x", task="t", fps=0)
+    with pytest.raises(ValueError, match="image_codec must be one of"):
+        DatasetWriter(tmp_path / "x", task="t", fps=1, image_codec="gif")
+    with pytest.raises(FileNotFoundError, match="no dataset at"):
+        read_meta(tmp_path / "nowhere")
