@@ -111,18 +111,22 @@ def test_batches_equal_stacked_samples_and_work_with_dataloaders(synthetic_root)
     torch.testing.assert_close(dataset[-1]["index"], torch.tensor(len(dataset) - 1))
     torch.testing.assert_close(dataset[2:5]["index"], torch.arange(2, 5))
 
-    per_item = next(iter(DataLoader(dataset, batch_size=8)))
-    batched = next(
-        iter(
-            DataLoader(
-                dataset, batch_size=None, sampler=BatchSampler(SequentialSampler(dataset), 8, False)
-            )
-        )
+    first_eight = dataset[list(range(8))]
+    sequential = BatchSampler(SequentialSampler(dataset), 8, False)
+    loaders = {
+        "default collate": DataLoader(dataset, batch_size=8),
+        "EpisodeDataset.collate": DataLoader(dataset, batch_size=8, collate_fn=dataset.collate),
+        "batch sampler": DataLoader(dataset, batch_size=None, sampler=sequential),
+    }
+    for name, loader in loaders.items():
+        batch = next(iter(loader))
+        assert batch.keys() == first_eight.keys(), name
+        for key in batch:
+            torch.testing.assert_close(batch[key], first_eight[key], msg=f"{name}: {key}")
+    assert (
+        first_eight["action"].shape == (8, K, 21)
+        and first_eight["action_is_pad"].dtype == torch.bool
     )
-    assert per_item.keys() == batched.keys()
-    for key in per_item:
-        torch.testing.assert_close(per_item[key], batched[key])
-    assert per_item["action"].shape == (8, K, 21) and per_item["action_is_pad"].dtype == torch.bool
     with pytest.raises(IndexError, match="out of range"):
         dataset[len(dataset)]
     # A sample is a copy: writing into it leaves the cache alone.

@@ -26,8 +26,9 @@ key                               shape, dtype       meaning
 ================================  =================  ==============================================
 
 Indexing with a list / tensor / slice of positions returns the same keys batched (leading B), built
-by one gather per key: ``DataLoader(ds, batch_size=None, sampler=BatchSampler(...))`` uses that
-path.
+by one gather per key. ``DataLoader(ds, batch_size=B)`` (and ``fovit.training.ResumableLoader``) get
+that path through ``__getitems__``; pass ``collate_fn=EpisodeDataset.collate`` so that the batch is
+not stacked a second time.
 
 Images are float in [0, 1] by default (the convention of LeRobot and of :class:`fovit.Foveator`);
 the ImageNet mean/std normalisation and the min-max normalisation of state and action (with
@@ -43,7 +44,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset
+from torch.utils.data import Dataset, default_collate
 
 from fovit_robot.data import format as fmt
 from fovit_robot.data.format import (
@@ -58,10 +59,36 @@ from fovit_robot.data.format import (
     RunningStats,
 )
 
-__all__ = ["EpisodeDataset", "split_episodes", "ACTION_GAZE_KEY", "ACTION_IS_PAD_KEY"]
+__all__ = [
+    "EpisodeDataset",
+    "SampleBatch",
+    "split_episodes",
+    "ACTION_GAZE_KEY",
+    "ACTION_IS_PAD_KEY",
+]
 
 ACTION_GAZE_KEY = "action.gaze"
 ACTION_IS_PAD_KEY = "action_is_pad"
+
+
+class SampleBatch(Sequence):
+    """A gathered batch that also reads as a sequence of B per-sample dicts (views, made lazily).
+
+    Attributes:
+        batch: key -> (B, ...) tensor, as returned by ``dataset[indices]``.
+    """
+
+    def __init__(self, batch: dict[str, torch.Tensor]) -> None:
+        self.batch = batch
+        self._size = len(batch["index"])
+
+    def __len__(self) -> int:
+        return self._size
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:  # type: ignore[override]
+        if not -self._size <= i < self._size:
+            raise IndexError(f"sample {i} of a batch of {self._size}")
+        return {key: value[i] for key, value in self.batch.items()}
 
 
 def split_episodes(
@@ -227,6 +254,12 @@ class EpisodeDataset(Dataset):
         return self._vectors[ACTION_KEY].shape[1]
 
     @property
+    def nbytes(self) -> int:
+        """Memory held by the decoded cache (images, vectors and index tables), in bytes."""
+        tensors = [self._images, self._chunk_index, self._chunk_is_pad, *self._vectors.values()]
+        return sum(t.numel() * t.element_size() for t in tensors)
+
+    @property
     def fps(self) -> float:
         return self.meta.fps
 
@@ -265,6 +298,10 @@ class EpisodeDataset(Dataset):
         positions = torch.as_tensor(index)
         if positions.dtype == torch.bool or positions.is_floating_point():
             raise TypeError(f"index must be integers, got dtype {positions.dtype}")
+        if positions.ndim != 1:
+            raise IndexError(
+                f"index must be an int or a 1-D sequence, got shape {tuple(positions.shape)}"
+            )
         positions = positions.long()
         if positions.numel() and (positions.min() < -count or positions.max() >= count):
             raise IndexError(f"index out of range for a dataset of {count} samples: {index!r}")
@@ -284,24 +321,50 @@ class EpisodeDataset(Dataset):
             }
         return self._batch(self._positions(index))
 
+    def __getitems__(self, indices: Sequence[int]) -> SampleBatch:
+        """What ``DataLoader(batch_size=B)`` calls: one vectorised gather for the whole batch.
+
+        Returns a :class:`SampleBatch`: the default collate stacks its per-sample views as usual;
+        :meth:`collate` returns the gathered batch directly (no second copy).
+        """
+        return SampleBatch(self._batch(self._positions(list(indices))))
+
+    @staticmethod
+    def collate(samples: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+        """collate_fn for DataLoader / ResumableLoader: the batch from :meth:`__getitems__` as is.
+
+        Anything else (a list of sample dicts) goes through torch's default collate.
+        """
+        if isinstance(samples, SampleBatch):
+            return samples.batch
+        return default_collate(list(samples))
+
     def _batch(self, positions: torch.Tensor) -> dict[str, torch.Tensor]:
-        chunk = self._chunk_index[positions]
-        images = self._images[positions]
+        # index_select, not x[positions]: for the 4-D image cache it is ~10x faster on CPU.
+        flat_chunk = self._chunk_index.index_select(0, positions).reshape(-1)
+        chunk_shape = (len(positions), self.chunk_size, -1)
+        images = self._images.index_select(0, positions)
         if self.image_dtype == "float32":
             images = images.float().div_(255.0)
+
+        def rows(values: torch.Tensor) -> torch.Tensor:
+            return values.index_select(0, positions)
+
         return {
             IMAGE_KEY: images,
-            STATE_KEY: self._vectors[STATE_KEY][positions],
-            GAZE_KEY: self._vectors[GAZE_KEY][positions],
-            GAZE_RIGHT_KEY: self._vectors[GAZE_RIGHT_KEY][positions],
-            ACTION_KEY: self._vectors[ACTION_KEY][chunk],
-            ACTION_GAZE_KEY: self._vectors[GAZE_KEY][chunk],
-            ACTION_IS_PAD_KEY: self._chunk_is_pad[positions],
-            STAGE_KEY: self._stage[positions],
-            "episode_index": self._episode_index[positions],
-            "frame_index": self._frame_index[positions],
-            "index": positions,
-            TIMESTAMP_KEY: self._timestamp[positions],
+            STATE_KEY: rows(self._vectors[STATE_KEY]),
+            GAZE_KEY: rows(self._vectors[GAZE_KEY]),
+            GAZE_RIGHT_KEY: rows(self._vectors[GAZE_RIGHT_KEY]),
+            ACTION_KEY: self._vectors[ACTION_KEY].index_select(0, flat_chunk).reshape(chunk_shape),
+            ACTION_GAZE_KEY: self._vectors[GAZE_KEY]
+            .index_select(0, flat_chunk)
+            .reshape(chunk_shape),
+            ACTION_IS_PAD_KEY: rows(self._chunk_is_pad),
+            STAGE_KEY: rows(self._stage),
+            "episode_index": rows(self._episode_index),
+            "frame_index": rows(self._frame_index),
+            "index": positions.clone(),
+            TIMESTAMP_KEY: rows(self._timestamp),
         }
 
     def __repr__(self) -> str:
