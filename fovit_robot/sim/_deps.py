@@ -1,0 +1,60 @@
+"""Lazy imports of the optional simulation dependencies, with install hints.
+
+Importing :mod:`fovit_robot` or :mod:`fovit_robot.sim` never imports MuJoCo; the first environment
+that is built calls :func:`import_mujoco`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from types import ModuleType
+
+INSTALL_HINT = "pip install 'fovit[robot]'"
+GL_BACKENDS = ("egl", "osmesa", "glfw")
+
+
+def import_mujoco() -> ModuleType:
+    """Import ``mujoco`` with ``MUJOCO_GL`` defaulting to ``egl``.
+
+    Returns:
+        The ``mujoco`` module.
+
+    Raises:
+        ImportError: mujoco is not installed (the message says how to install it).
+        RuntimeError: mujoco is installed but its OpenGL backend could not be loaded.
+    """
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        return importlib.import_module("mujoco")
+    except ModuleNotFoundError as err:
+        if err.name == "mujoco":
+            raise ImportError(
+                f"fovit_robot.sim needs MuJoCo, which is not installed: {INSTALL_HINT}"
+            ) from err
+        raise RuntimeError(gl_help(f"importing mujoco failed ({err})")) from err
+    except Exception as err:  # mujoco sets up GL at import time; failures surface as anything
+        raise RuntimeError(
+            gl_help(f"importing mujoco failed ({type(err).__name__}: {err})")
+        ) from err
+
+
+def gl_help(what: str) -> str:
+    """Explain which offscreen GL backends exist and how to pick one."""
+    backend = os.environ.get("MUJOCO_GL", "egl")
+    return (
+        f"{what} with MUJOCO_GL={backend!r}. MuJoCo renders offscreen through one of "
+        f"{GL_BACKENDS}: 'egl' needs libEGL (Mesa on CPU: apt install libegl1 libgl1-mesa-dri), "
+        "'osmesa' needs libOSMesa and PyOpenGL, 'glfw' needs a display. Set MUJOCO_GL before "
+        "importing fovit_robot, or build the environment with cameras=() to run without rendering."
+    )
+
+
+def import_gymnasium() -> ModuleType:
+    """Import ``gymnasium`` or explain how to install it."""
+    try:
+        return importlib.import_module("gymnasium")
+    except ModuleNotFoundError as err:
+        raise ImportError(
+            f"fovit_robot.sim needs gymnasium, which is not installed: {INSTALL_HINT}"
+        ) from err

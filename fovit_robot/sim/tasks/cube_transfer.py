@@ -1,0 +1,71 @@
+"""CubeTransfer: the right arm picks up a red cube and hands it over to the left arm."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from fovit_robot.sim.tasks.base import (
+    IDENTITY_QUAT,
+    ContactQuery,
+    ObjectSpec,
+    Pose,
+    Task,
+    uniform_position,
+)
+from fovit_robot.sim.workcell import sub
+
+CUBE_HALF = 0.015  # 3 cm cube
+
+
+class CubeTransfer(Task):
+    """Stages: 1 right gripper touches the cube; 2 only the right gripper holds it off the table;
+    3 both grippers hold it in the air (after 2); 4 only the left gripper holds it (after 2).
+
+    The cube body's origin is its centre; at reset x ~ U[-0.05, 0.05], y ~ U[0.05, 0.15].
+    """
+
+    name = "CubeTransfer"
+    max_reward = 4
+    episode_steps = 50
+    objects = (ObjectSpec("cube", footprint=(CUBE_HALF, CUBE_HALF)),)
+    distractor_region = ((-0.1, 0.1), (0.0, 0.2))
+    description = "pick up the red cube with the right arm and hand it over to the left arm"
+
+    def add_objects(self, worldbody: Any) -> None:
+        body = sub(worldbody, "body", name="cube", pos=(0, 0, CUBE_HALF))
+        sub(body, "freejoint", name="cube_joint")
+        sub(
+            body,
+            "geom",
+            name="cube",
+            class_="object",
+            type="box",
+            size=(CUBE_HALF,) * 3,
+            rgba=(0.85, 0.1, 0.1, 1),
+            mass=0.03,
+        )
+
+    def sample_layout(self, rng: np.random.Generator) -> dict[str, Pose]:
+        position = uniform_position(rng, (-0.05, 0.05), (0.05, 0.15), CUBE_HALF)
+        return {"cube": (position, IDENTITY_QUAT.copy())}
+
+    def reset_flags(self) -> None:
+        self.flags = {"right_grasped": False}
+
+    def stage(self, contacts: ContactQuery) -> int:
+        right = contacts.touching("cube", "right_gripper")
+        left = contacts.touching("cube", "left_gripper")
+        lifted = not contacts.on_table("cube")
+        stage = 0
+        if right:
+            stage = 1
+        if right and not left and lifted:
+            stage = 2
+            self.flags["right_grasped"] = True
+        if right and left and lifted and self.flags["right_grasped"]:
+            stage = 3
+        if left and not right and lifted and self.flags["right_grasped"]:
+            stage = 4
+        return stage

@@ -1,0 +1,168 @@
+"""HookPackage: both arms lift a package and hang it by its loop on a hook on a wall."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from fovit_robot.sim.tasks.base import (
+    IDENTITY_QUAT,
+    ContactQuery,
+    ObjectSpec,
+    Pose,
+    Task,
+    uniform_position,
+)
+from fovit_robot.sim.workcell import sub
+
+HOOK_RADIUS = 0.006
+HOOK_LENGTH = 0.2
+HOOK_TILT = 1.3  # rad about +x: the rod points towards -y (the robots) and 15 deg upwards
+HOOK_Y = 0.3
+WALL_Y = 0.31  # front face of the wall the hook is mounted on
+PACKAGE_HALF = (0.05, 0.015, 0.05)  # 10 x 3 x 10 cm
+LOOP_OPENING = 0.02  # 2 x 2 cm loop on top, opening facing +-y
+LOOP_BAR = 0.003  # half thickness of the loop's bars
+LOOP_HALF_DEPTH = 0.004
+HOOK_PIN_HALF_LENGTH = 0.03  # sensor along the first 6 cm of the rod
+
+
+def _rod_axis() -> np.ndarray:
+    return np.array([0.0, -math.sin(HOOK_TILT), math.cos(HOOK_TILT)])
+
+
+class HookPackage(Task):
+    """Stages: 1 both grippers touch the package; 2 both hold it off the table; 3 the hook touches
+    the package in the air; 4 the package's loop pin overlaps the hook's base pin (it hangs).
+
+    The hook is a fixed mocap body (it never moves during an episode); its origin is the rod's base
+    at the wall, placed at x ~ U[-0.1, 0.1], y = 0.3, z ~ U[0.2, 0.3]. The package body's origin is
+    the centre of its 10x3x10 cm box; at reset x ~ U[-0.1, 0.1], y ~ U[0, 0.15].
+    """
+
+    name = "HookPackage"
+    max_reward = 4
+    episode_steps = 100
+    objects = (
+        ObjectSpec("package", footprint=PACKAGE_HALF[:2]),
+        ObjectSpec("hook", mocap=True),
+    )
+    distractor_region = ((-0.15, 0.15), (-0.05, 0.2))
+    description = "lift the package with both arms and hang its loop on the hook"
+
+    def add_objects(self, worldbody: Any) -> None:
+        sub(
+            worldbody,
+            "geom",
+            name="hook_wall",
+            class_="object",
+            type="box",
+            pos=(0, WALL_Y + 0.01, 0.3),
+            size=(0.4, 0.01, 0.3),
+            rgba=(0.78, 0.74, 0.66, 1),
+        )
+        hook = sub(worldbody, "body", name="hook", mocap=True, pos=(0, HOOK_Y, 0.25))
+        sub(
+            hook,
+            "geom",
+            name="hook_mount",
+            class_="object",
+            type="box",
+            pos=(0, (WALL_Y - HOOK_Y) / 2, 0),
+            size=(0.02, (WALL_Y - HOOK_Y) / 2, 0.02),
+            rgba=(0.3, 0.3, 0.32, 1),
+        )
+        axis = _rod_axis()
+        quat = (math.cos(HOOK_TILT / 2), math.sin(HOOK_TILT / 2), 0, 0)
+        sub(
+            hook,
+            "geom",
+            name="hook_rod",
+            class_="object",
+            type="cylinder",
+            pos=tuple(axis * HOOK_LENGTH / 2),
+            quat=quat,
+            size=(HOOK_RADIUS, HOOK_LENGTH / 2),
+            rgba=(0.75, 0.75, 0.8, 1),
+        )
+        sub(
+            hook,
+            "geom",
+            name="hook_pin",
+            class_="sensor",
+            type="cylinder",
+            pos=tuple(axis * HOOK_PIN_HALF_LENGTH),
+            quat=quat,
+            size=(2 * HOOK_RADIUS, HOOK_PIN_HALF_LENGTH),
+        )
+
+        package = sub(worldbody, "body", name="package", pos=(0, 0.07, PACKAGE_HALF[2]))
+        sub(package, "freejoint", name="package_joint")
+        sub(
+            package,
+            "geom",
+            name="package",
+            class_="object",
+            type="box",
+            size=PACKAGE_HALF,
+            rgba=(0.72, 0.55, 0.35, 1),
+            mass=0.2,
+        )
+        top = PACKAGE_HALF[2]
+        post_half_height = (LOOP_OPENING + 2 * LOOP_BAR) / 2
+        post_x = LOOP_OPENING / 2 + LOOP_BAR
+        loop_rgba = (0.25, 0.2, 0.15, 1)
+        for name, x in (("package_loop_left", -post_x), ("package_loop_right", post_x)):
+            sub(
+                package,
+                "geom",
+                name=name,
+                class_="object",
+                type="box",
+                pos=(x, 0, top + post_half_height),
+                size=(LOOP_BAR, LOOP_HALF_DEPTH, post_half_height),
+                rgba=loop_rgba,
+                mass=0.005,
+            )
+        sub(
+            package,
+            "geom",
+            name="package_loop_top",
+            class_="object",
+            type="box",
+            pos=(0, 0, top + LOOP_OPENING + LOOP_BAR),
+            size=(post_x + LOOP_BAR, LOOP_HALF_DEPTH, LOOP_BAR),
+            rgba=loop_rgba,
+            mass=0.005,
+        )
+        sub(
+            package,
+            "geom",
+            name="package_pin",
+            class_="sensor",
+            type="box",
+            pos=(0, 0, top + LOOP_OPENING / 2),
+            size=(LOOP_OPENING / 2 - 0.002, LOOP_HALF_DEPTH, LOOP_OPENING / 2 - 0.002),
+        )
+
+    def sample_layout(self, rng: np.random.Generator) -> dict[str, Pose]:
+        hook = np.array([rng.uniform(-0.1, 0.1), HOOK_Y, rng.uniform(0.2, 0.3)])
+        package = uniform_position(rng, (-0.1, 0.1), (0.0, 0.15), PACKAGE_HALF[2])
+        return {"package": (package, IDENTITY_QUAT.copy()), "hook": (hook, IDENTITY_QUAT.copy())}
+
+    def stage(self, contacts: ContactQuery) -> int:
+        left = contacts.touching("package", "left_gripper")
+        right = contacts.touching("package", "right_gripper")
+        lifted = not contacts.on_table("package")
+        stage = 0
+        if left and right:
+            stage = 1
+        if left and right and lifted:
+            stage = 2
+        if contacts.touching("package", "hook") and lifted:
+            stage = 3
+        if contacts.overlap("package_pin", "hook_pin"):
+            stage = 4
+        return stage

@@ -1,0 +1,103 @@
+"""PegInsertion: the right arm lifts a peg, the left arm a socket; the peg goes into the socket."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from fovit_robot.sim.tasks.base import (
+    IDENTITY_QUAT,
+    ContactQuery,
+    ObjectSpec,
+    Pose,
+    Task,
+    uniform_position,
+)
+from fovit_robot.sim.workcell import sub
+
+PEG_HALF = (0.06, 0.01, 0.01)  # 12 x 2 x 2 cm, long axis x
+BORE_HALF = 0.018  # 3.6 cm square bore along x
+PLATE_HALF_THICKNESS = 0.002
+SOCKET_HALF_LENGTH = 0.05
+SOCKET_OUTER_HALF = BORE_HALF + 2 * PLATE_HALF_THICKNESS
+PIN_HALF = (0.02, 0.008, 0.008)  # 4 cm sensor pin centred in the bore
+
+
+class PegInsertion(Task):
+    """Stages: 1 left gripper on the socket and right gripper on the peg; 2 both lifted off the
+    table; 3 peg touches the socket in the air; 4 peg overlaps the pin at the bore centre (the peg
+    is at least 3 cm inside the 10 cm socket).
+
+    Body origins: the peg's centre, and the centre of the socket's bore. At reset the peg is at
+    x ~ U[0.1, 0.2], y ~ U[-0.1, 0.1]; the socket at x ~ U[-0.2, -0.1], y ~ U[-0.1, 0.1].
+    """
+
+    name = "PegInsertion"
+    max_reward = 4
+    episode_steps = 100
+    objects = (
+        ObjectSpec("peg", footprint=PEG_HALF[:2]),
+        ObjectSpec("socket", footprint=(SOCKET_HALF_LENGTH, SOCKET_OUTER_HALF)),
+    )
+    distractor_region = ((-0.2, 0.2), (-0.1, 0.1))
+    description = "lift the peg (right) and the socket (left) and insert the peg into the socket"
+
+    def add_objects(self, worldbody: Any) -> None:
+        peg = sub(worldbody, "body", name="peg", pos=(0.15, 0, PEG_HALF[2]))
+        sub(peg, "freejoint", name="peg_joint")
+        sub(
+            peg,
+            "geom",
+            name="peg",
+            class_="object",
+            type="box",
+            size=PEG_HALF,
+            rgba=(0.9, 0.25, 0.15, 1),
+            mass=0.05,
+        )
+
+        socket = sub(worldbody, "body", name="socket", pos=(-0.15, 0, SOCKET_OUTER_HALF))
+        sub(socket, "freejoint", name="socket_joint")
+        offset = BORE_HALF + PLATE_HALF_THICKNESS
+        horizontal = (SOCKET_HALF_LENGTH, SOCKET_OUTER_HALF, PLATE_HALF_THICKNESS)
+        vertical = (SOCKET_HALF_LENGTH, PLATE_HALF_THICKNESS, BORE_HALF)
+        plates = (
+            ("socket_top", (0, 0, offset), horizontal),
+            ("socket_bottom", (0, 0, -offset), horizontal),
+            ("socket_left", (0, offset, 0), vertical),
+            ("socket_right", (0, -offset, 0), vertical),
+        )
+        for name, pos, size in plates:
+            sub(
+                socket,
+                "geom",
+                name=name,
+                class_="object",
+                type="box",
+                pos=pos,
+                size=size,
+                rgba=(0.2, 0.45, 0.85, 1),
+                mass=0.025,
+            )
+        sub(socket, "geom", name="socket_pin", class_="sensor", type="box", size=PIN_HALF)
+
+    def sample_layout(self, rng: np.random.Generator) -> dict[str, Pose]:
+        peg = uniform_position(rng, (0.1, 0.2), (-0.1, 0.1), PEG_HALF[2])
+        socket = uniform_position(rng, (-0.2, -0.1), (-0.1, 0.1), SOCKET_OUTER_HALF)
+        return {"peg": (peg, IDENTITY_QUAT.copy()), "socket": (socket, IDENTITY_QUAT.copy())}
+
+    def stage(self, contacts: ContactQuery) -> int:
+        left = contacts.touching("socket", "left_gripper")
+        right = contacts.touching("peg", "right_gripper")
+        lifted = not contacts.on_table("peg") and not contacts.on_table("socket")
+        stage = 0
+        if left and right:
+            stage = 1
+        if left and right and lifted:
+            stage = 2
+        if contacts.touching("peg", "socket") and lifted:
+            stage = 3
+        if contacts.overlap("peg", "socket_pin"):
+            stage = 4
+        return stage

@@ -1,0 +1,134 @@
+"""PourTestTube: lift two test tubes, pour the ball from tube 1 (right arm) into tube 2 (left)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from fovit_robot.sim.tasks.base import (
+    IDENTITY_QUAT,
+    ContactQuery,
+    ObjectSpec,
+    Pose,
+    Task,
+    uniform_position,
+)
+from fovit_robot.sim.workcell import sub
+
+TUBE_HALF_HEIGHT = 0.05  # 10 cm tall
+TUBE_INNER_HALF = 0.0115  # 2.3 cm square bore
+TUBE_WALL_HALF = 0.0015  # 3 mm walls
+TUBE_OUTER_HALF = TUBE_INNER_HALF + 2 * TUBE_WALL_HALF
+TUBE_FLOOR_HALF = 0.002
+BALL_RADIUS = 0.005  # 1 cm ball
+FLOOR_TOP = -TUBE_HALF_HEIGHT + 2 * TUBE_FLOOR_HALF  # in the tube frame
+
+
+def _add_tube(worldbody: Any, name: str, rgba: tuple[float, ...], x: float) -> Any:
+    tube = sub(worldbody, "body", name=name, pos=(x, 0, TUBE_HALF_HEIGHT))
+    sub(tube, "freejoint", name=f"{name}_joint")
+    offset = TUBE_INNER_HALF + TUBE_WALL_HALF
+    walls = (
+        (f"{name}_wall_py", (0, offset, 0), (TUBE_OUTER_HALF, TUBE_WALL_HALF, TUBE_HALF_HEIGHT)),
+        (f"{name}_wall_ny", (0, -offset, 0), (TUBE_OUTER_HALF, TUBE_WALL_HALF, TUBE_HALF_HEIGHT)),
+        (f"{name}_wall_px", (offset, 0, 0), (TUBE_WALL_HALF, TUBE_INNER_HALF, TUBE_HALF_HEIGHT)),
+        (f"{name}_wall_nx", (-offset, 0, 0), (TUBE_WALL_HALF, TUBE_INNER_HALF, TUBE_HALF_HEIGHT)),
+    )
+    for geom, pos, size in walls:
+        sub(
+            tube,
+            "geom",
+            name=geom,
+            class_="object",
+            type="box",
+            pos=pos,
+            size=size,
+            rgba=rgba,
+            mass=0.01,
+        )
+    sub(
+        tube,
+        "geom",
+        name=f"{name}_floor",
+        class_="object",
+        type="box",
+        pos=(0, 0, -TUBE_HALF_HEIGHT + TUBE_FLOOR_HALF),
+        size=(TUBE_INNER_HALF, TUBE_INNER_HALF, TUBE_FLOOR_HALF),
+        rgba=rgba,
+        mass=0.01,
+    )
+    return tube
+
+
+class PourTestTube(Task):
+    """Stages: 1 right gripper on tube 1 and left gripper on tube 2; 2 both tubes off the table;
+    3 the ball overlaps the pin that fills tube 2's bore (the ball is inside tube 2).
+
+    Body origins: each tube's centre (5 cm above its bottom); the ball's centre. At reset tube 1
+    (with the ball on its floor) is at x ~ U[0.05, 0.1], tube 2 at x ~ U[-0.1, -0.05], both
+    y ~ U[-0.05, 0.05].
+    """
+
+    name = "PourTestTube"
+    max_reward = 3
+    episode_steps = 125
+    objects = (
+        ObjectSpec("ball"),
+        ObjectSpec("tube1", footprint=(TUBE_OUTER_HALF, TUBE_OUTER_HALF)),
+        ObjectSpec("tube2", footprint=(TUBE_OUTER_HALF, TUBE_OUTER_HALF)),
+    )
+    distractor_region = ((-0.15, 0.15), (-0.1, 0.1))
+    description = "lift both test tubes and pour the ball from tube 1 into tube 2"
+
+    def add_objects(self, worldbody: Any) -> None:
+        _add_tube(worldbody, "tube1", (0.55, 0.75, 0.95, 0.55), 0.075)
+        tube2 = _add_tube(worldbody, "tube2", (0.6, 0.95, 0.6, 0.55), -0.075)
+        pin_half_height = (2 * TUBE_HALF_HEIGHT - 2 * TUBE_FLOOR_HALF) / 2 - 0.001
+        sub(
+            tube2,
+            "geom",
+            name="tube2_pin",
+            class_="sensor",
+            type="box",
+            pos=(0, 0, FLOOR_TOP + pin_half_height),
+            size=(TUBE_INNER_HALF - 0.0005, TUBE_INNER_HALF - 0.0005, pin_half_height),
+        )
+        ball = sub(
+            worldbody, "body", name="ball", pos=(0.075, 0, 2 * TUBE_FLOOR_HALF + BALL_RADIUS)
+        )
+        sub(ball, "freejoint", name="ball_joint")
+        sub(
+            ball,
+            "geom",
+            name="ball",
+            class_="object",
+            type="sphere",
+            size=(BALL_RADIUS,),
+            rgba=(0.9, 0.15, 0.1, 1),
+            mass=0.005,
+        )
+
+    def sample_layout(self, rng: np.random.Generator) -> dict[str, Pose]:
+        tube1 = uniform_position(rng, (0.05, 0.1), (-0.05, 0.05), TUBE_HALF_HEIGHT)
+        tube2 = uniform_position(rng, (-0.1, -0.05), (-0.05, 0.05), TUBE_HALF_HEIGHT)
+        ball = tube1.copy()
+        ball[2] = 2 * TUBE_FLOOR_HALF + BALL_RADIUS
+        return {
+            "ball": (ball, IDENTITY_QUAT.copy()),
+            "tube1": (tube1, IDENTITY_QUAT.copy()),
+            "tube2": (tube2, IDENTITY_QUAT.copy()),
+        }
+
+    def stage(self, contacts: ContactQuery) -> int:
+        right = contacts.touching("tube1", "right_gripper")
+        left = contacts.touching("tube2", "left_gripper")
+        lifted = not contacts.on_table("tube1") and not contacts.on_table("tube2")
+        stage = 0
+        if left and right:
+            stage = 1
+        if left and right and lifted:
+            stage = 2
+        if contacts.overlap("ball", "tube2_pin"):
+            stage = 3
+        return stage

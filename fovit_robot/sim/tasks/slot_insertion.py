@@ -1,0 +1,115 @@
+"""SlotInsertion: both arms lift a long stick and lower it into a slot between two blocks."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from fovit_robot.sim.tasks.base import (
+    IDENTITY_QUAT,
+    ContactQuery,
+    ObjectSpec,
+    Pose,
+    Task,
+    uniform_position,
+)
+from fovit_robot.sim.workcell import sub
+
+BLOCK_HALF = (0.1, 0.015, 0.02)  # two 20 x 3 x 4 cm blocks
+SLOT_HALF_WIDTH = 0.017  # 3.4 cm slot between them
+STICK_HALF = (0.17, 0.013, 0.02)  # 34 x 2.6 x 4 cm, long axis x
+# Sensor pins: the slot's fills the slot from 1 mm to 1 cm above its floor (the table); the stick's
+# is a 6 mm slab on its underside. They overlap once the stick's bottom is < 1 cm above the floor.
+SLOT_PIN_HALF = (0.09, 0.012, 0.0045)
+SLOT_PIN_Z = 0.0055
+STICK_PIN_HALF = (0.1, 0.01, 0.003)
+
+
+class SlotInsertion(Task):
+    """Stages: 1 both grippers touch the stick; 2 both hold it off the table; 3 the stick touches
+    the slot blocks in the air; 4 the stick's pin overlaps the slot's pin (inserted to < 1 cm above
+    the slot floor).
+
+    Body origins: the stick's centre, and the centre of the slot (between the blocks, at block
+    mid-height). At reset the slot is at x ~ U[-0.05, 0.05], y ~ U[0.1, 0.15]; the stick at
+    x ~ U[-0.08, 0.08], y ~ U[-0.1, 0].
+    """
+
+    name = "SlotInsertion"
+    max_reward = 4
+    episode_steps = 100
+    objects = (
+        ObjectSpec("stick", footprint=STICK_HALF[:2]),
+        ObjectSpec("slot", footprint=(BLOCK_HALF[0], SLOT_HALF_WIDTH + 2 * BLOCK_HALF[1])),
+    )
+    distractor_region = ((-0.2, 0.2), (-0.2, 0.05))
+    description = "lift the stick with both arms and insert it into the slot"
+
+    def add_objects(self, worldbody: Any) -> None:
+        stick = sub(worldbody, "body", name="stick", pos=(0, -0.05, STICK_HALF[2]))
+        sub(stick, "freejoint", name="stick_joint")
+        sub(
+            stick,
+            "geom",
+            name="stick",
+            class_="object",
+            type="box",
+            size=STICK_HALF,
+            rgba=(0.95, 0.55, 0.1, 1),
+            mass=0.1,
+        )
+        sub(
+            stick,
+            "geom",
+            name="stick_pin",
+            class_="sensor",
+            type="box",
+            size=STICK_PIN_HALF,
+            pos=(0, 0, -STICK_HALF[2] + STICK_PIN_HALF[2]),
+        )
+
+        slot = sub(worldbody, "body", name="slot", pos=(0, 0.12, BLOCK_HALF[2]))
+        sub(slot, "freejoint", name="slot_joint")
+        offset = SLOT_HALF_WIDTH + BLOCK_HALF[1]
+        for name, y in (("slot_block_near", -offset), ("slot_block_far", offset)):
+            sub(
+                slot,
+                "geom",
+                name=name,
+                class_="object",
+                type="box",
+                pos=(0, y, 0),
+                size=BLOCK_HALF,
+                rgba=(0.3, 0.6, 0.35, 1),
+                mass=0.3,
+            )
+        sub(
+            slot,
+            "geom",
+            name="slot_pin",
+            class_="sensor",
+            type="box",
+            size=SLOT_PIN_HALF,
+            pos=(0, 0, SLOT_PIN_Z - BLOCK_HALF[2]),
+        )
+
+    def sample_layout(self, rng: np.random.Generator) -> dict[str, Pose]:
+        slot = uniform_position(rng, (-0.05, 0.05), (0.1, 0.15), BLOCK_HALF[2])
+        stick = uniform_position(rng, (-0.08, 0.08), (-0.1, 0.0), STICK_HALF[2])
+        return {"stick": (stick, IDENTITY_QUAT.copy()), "slot": (slot, IDENTITY_QUAT.copy())}
+
+    def stage(self, contacts: ContactQuery) -> int:
+        left = contacts.touching("stick", "left_gripper")
+        right = contacts.touching("stick", "right_gripper")
+        lifted = not contacts.on_table("stick")
+        stage = 0
+        if left and right:
+            stage = 1
+        if left and right and lifted:
+            stage = 2
+        if contacts.touching("stick", "slot") and lifted:
+            stage = 3
+        if contacts.overlap("stick_pin", "slot_pin"):
+            stage = 4
+        return stage
