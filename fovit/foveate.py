@@ -1,0 +1,435 @@
+"""Gaze-centred foveation: cut a pattern's tokens out of a batch of images around per-sample gaze.
+
+Coordinates (continuous, in pixels; pixel ``j`` spans ``[j, j + 1)``):
+
+* Gaze ``(x, y)`` in ``[-1, 1]``: x right, y down; ``x = -1`` is the left edge of pixel column 0 and
+  ``x = +1`` the right edge of column ``W - 1``, so the gaze point is ``u = (x + 1) / 2 * W``,
+  ``v = (y + 1) / 2 * H``. Gaze outside ``[-1, 1]`` is allowed (the canvas then shows mostly
+  padding).
+* The canvas centre is ``(H_c / 2, W_c / 2)`` in the same convention: for an even canvas it is the
+  corner shared by the four middle pixels.
+* Shift and pad: canvas position ``X`` shows image position ``X - shift`` with
+  ``shift = W_c / 2 - u`` (likewise in y); pixels from outside the image are 0.
+
+By default (``subpixel=False``) the shift is rounded to the nearest whole pixel
+(``floor(shift + 0.5)``) and the canvas is an exact integer translation of the image. "Whole-pixel
+gaze" means the shift is already an integer: with an even canvas the gaze point ``u`` is a pixel
+corner (e.g. gaze 0 on a 240x320 frame), and the pixel whose top-left corner is the gaze point lands
+on canvas pixel ``(H_c / 2, W_c / 2)``. Each token is then exactly the area-average of its box
+resampled to ``p x p``.
+
+With ``subpixel=True`` the canvas is the bilinear interpolation of the zero-padded image at the real
+shift, so tokens are differentiable with respect to the gaze as well as the pixels (equal to the
+default mode when the shift is whole).
+
+``scale`` maps image pixels to canvas pixels: the image is first resized to
+``(round(H * scale), round(W * scale))`` (area averaging when shrinking, bilinear when enlarging)
+and then foveated as above. ``scale=1`` (default) foveates the frame at its own resolution, without
+squashing.
+
+Implementation: shift, zero padding and box pooling are linear and separable, so for each group of
+boxes sharing a pool factor ``f = size / p`` and phase, the group's pooled canvas is
+``rows_b @ image_b @ cols_b^T`` with small per-sample 0/1 (bilinear in sub-pixel mode) weight
+matrices built from the shift: two batched matmuls per group, no padded copy of the image and no
+prefix sums (which lose precision in float32). Where a group spans fewer canvas rows than the image
+has, only that band of image rows is gathered first. Tokens are then picked from the pooled maps
+with precomputed index buffers, whole ``C x p x p`` cells at a time when the boxes sit on the
+group's token grid (rings and grids do), pixel by pixel otherwise. No Python loop over tokens or
+samples runs in ``forward`` and nothing branches on tensor values, so it runs on meta tensors and
+under ``torch.compile``. Pixels are combined with weight 0 as well as 1, so images must be finite (a
+NaN/inf pixel spreads to its whole row band).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from fovit.patterns import Pattern, get_pattern
+
+__all__ = ["Foveator", "Tokens", "gaze_to_shift"]
+
+
+class Tokens(NamedTuple):
+    """Foveated tokens.
+
+    Attributes:
+        patches: (B, N, C, p, p) token pixels, in the images' dtype.
+        valid: (B, N) float fraction of each token's source box that lies inside the image (float32,
+            or float64 for float64 images).
+    """
+
+    patches: Tensor
+    valid: Tensor
+
+
+def gaze_to_shift(gaze: Tensor, image_hw: tuple[int, int], canvas_hw: tuple[int, int]) -> Tensor:
+    """Real shift (canvas minus image position) that puts the gaze point on the canvas centre.
+
+    Args:
+        gaze: (B, 2) float, ``(x, y)`` in ``[-1, 1]``.
+        image_hw: ``(H, W)`` of the image (after any scaling).
+        canvas_hw: ``(H_c, W_c)`` of the canvas.
+
+    Returns:
+        (B, 2) shifts ``(shift_y, shift_x)`` in pixels, same dtype as ``gaze``.
+    """
+    height, width = image_hw
+    canvas_h, canvas_w = canvas_hw
+    shift_x = canvas_w / 2 - (gaze[:, 0] + 1) * (width / 2)
+    shift_y = canvas_h / 2 - (gaze[:, 1] + 1) * (height / 2)
+    return torch.stack([shift_y, shift_x], 1)
+
+
+def _has_data(tensor: Tensor) -> bool:
+    """False for meta and fake tensors and while torch.compile traces: value checks are skipped."""
+    if tensor.device.type == "meta" or torch.compiler.is_compiling():
+        return False
+    from torch._subclasses.fake_tensor import is_fake
+
+    return not is_fake(tensor)
+
+
+class _Group(NamedTuple):
+    """Boxes sharing one pool factor and phase, pooled together over their bounding region.
+
+    ``y0, x0, y1, x1`` bound the region in canvas pixels; the pooled map is ``h x w`` with
+    ``h = (y1 - y0) / factor``. ``cells`` tells whether every box sits on the region's grid of
+    ``p x p`` pooled cells (then tokens are gathered as whole cells).
+    """
+
+    factor: int
+    y0: int
+    x0: int
+    y1: int
+    x1: int
+    cells: bool
+
+    @property
+    def pooled_hw(self) -> tuple[int, int]:
+        return ((self.y1 - self.y0) // self.factor, (self.x1 - self.x0) // self.factor)
+
+
+def _bin_index(
+    canvas_pos: Tensor, start: int, factor: int, num_bins: int, inside: Tensor
+) -> Tensor:
+    """Bin of each canvas position (-1 outside the bins or the image); shaped as ``canvas_pos``."""
+    bins = torch.div(canvas_pos - start, factor, rounding_mode="floor")
+    keep = inside & (canvas_pos >= start) & (bins < num_bins)
+    return torch.where(keep, bins, torch.full_like(bins, -1))
+
+
+def _axis_weights(
+    positions: Tensor,
+    whole: Tensor,
+    frac: Tensor | None,
+    start: int,
+    factor: int,
+    num_bins: int,
+    length: int,
+    dtype: torch.dtype,
+) -> Tensor:
+    """Summing weights from image positions to canvas bins along one axis.
+
+    Image position ``r`` lands on canvas position ``r + whole`` (weight ``1 - frac``) and, in
+    sub-pixel mode, also on ``r + whole + 1`` (weight ``frac``); bin ``k`` sums canvas positions
+    ``[start + k * factor, start + (k + 1) * factor)``. Positions outside ``[0, length)`` weigh 0.
+
+    Args:
+        positions: (B, L) or (1, L) int64 image positions.
+        whole: (B,) int64 integer part of the shift.
+        frac: (B,) fractional part of the shift in ``[0, 1)``, or None (whole-pixel mode).
+        start, factor, num_bins: the bins, in canvas pixels.
+        length: image size along this axis.
+        dtype: weight dtype.
+
+    Returns:
+        (B, num_bins, L) weights.
+    """
+    canvas_pos = positions + whole[:, None]  # (B, L)
+    inside = (positions >= 0) & (positions < length)
+    bin_ids = torch.arange(num_bins, device=positions.device)[None, :, None]
+    first = _bin_index(canvas_pos, start, factor, num_bins, inside)[:, None, :]
+    weights = (first == bin_ids).to(dtype)
+    if frac is None:
+        return weights
+    second = _bin_index(canvas_pos + 1, start, factor, num_bins, inside)[:, None, :]
+    frac = frac.to(dtype)[:, None, None]
+    return weights * (1 - frac) + (second == bin_ids).to(dtype) * frac
+
+
+class Foveator(nn.Module):
+    """Cut a pattern's tokens out of images around per-sample gaze (see the module docstring).
+
+    Args:
+        pattern: a :class:`~fovit.patterns.Pattern` or a registered pattern name.
+        scale: canvas pixels per image pixel (> 0); the image is resized by it before foveation.
+        subpixel: use the real (not rounded) shift, bilinear in the pixels; differentiable in the
+            gaze.
+
+    Forward:
+        images: (B, C, H, W) float, any H, W; finite.
+        gaze: (B, 2) float ``(x, y)`` in ``[-1, 1]`` (x right, y down), or None for the image
+            centre.
+
+    Returns:
+        :class:`Tokens` with ``patches`` (B, N, C, p, p) and ``valid`` (B, N).
+    """
+
+    def __init__(self, pattern: Pattern | str, scale: float = 1.0, subpixel: bool = False) -> None:
+        super().__init__()
+        self.pattern = get_pattern(pattern)
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)):
+            raise TypeError(f"scale must be a positive float, got {scale!r}")
+        if not math.isfinite(scale) or scale <= 0:
+            raise ValueError(f"scale must be a positive finite float, got {scale!r}")
+        self.scale = float(scale)
+        self.subpixel = bool(subpixel)
+        boxes = self.pattern.numpy_boxes()
+        p = self.pattern.token_size
+        self.token_size = p
+        self.num_tokens = len(boxes)
+        # int64 so that module.half() / .to(dtype) cannot round them
+        self.register_buffer("boxes", torch.tensor(boxes), persistent=False)
+        y0, x0, size = boxes[:, 0], boxes[:, 1], boxes[:, 2]
+        factor = size // p
+        keys = sorted(
+            {(int(f), int(a % f), int(b % f)) for f, a, b in zip(factor, y0, x0, strict=True)}
+        )
+        groups: list[_Group] = []
+        concatenated: list[np.ndarray] = []
+        for key_index, (f, phase_y, phase_x) in enumerate(keys):
+            members = np.flatnonzero((factor == f) & (y0 % f == phase_y) & (x0 % f == phase_x))
+            gy0, gx0 = int(y0[members].min()), int(x0[members].min())
+            gy1 = int((y0[members] + size[members]).max())
+            gx1 = int((x0[members] + size[members]).max())
+            row = (y0[members] - gy0) // f  # first pooled row / column of each box
+            col = (x0[members] - gx0) // f
+            cells = bool(
+                np.all(row % p == 0)
+                and np.all(col % p == 0)
+                and ((gy1 - gy0) // f) % p == 0
+                and ((gx1 - gx0) // f) % p == 0
+            )
+            group = _Group(f, gy0, gx0, gy1, gx1, cells)
+            pooled_w = group.pooled_hw[1]
+            if cells:
+                index = (row // p) * (pooled_w // p) + col // p  # (n,) cell ids
+            else:
+                ii = np.arange(p)
+                base = row * pooled_w + col
+                index = (base[:, None, None] + ii[None, :, None] * pooled_w + ii).reshape(-1)
+            self.register_buffer(f"group{key_index}_index", torch.tensor(index), persistent=False)
+            groups.append(group)
+            concatenated.append(members)
+        self.groups = tuple(groups)
+        order = np.concatenate(concatenated)
+        self.needs_reorder = not np.array_equal(order, np.arange(len(boxes)))
+        # position of token n inside the group-ordered concatenation
+        self.register_buffer(
+            "token_order", torch.tensor(np.argsort(order, kind="stable")), persistent=False
+        )
+
+    def extra_repr(self) -> str:
+        return (
+            f"pattern={self.pattern!r}, scale={self.scale}, subpixel={self.subpixel}, "
+            f"pool_factors={[g.factor for g in self.groups]}"
+        )
+
+    # -- input checks ------------------------------------------------------------------------------
+    @staticmethod
+    def check_inputs(images: Tensor, gaze: Tensor | None) -> None:
+        """Raise TypeError/ValueError naming the expected shape or dtype."""
+        if not isinstance(images, Tensor):
+            raise TypeError(
+                f"images must be a torch.Tensor (B, C, H, W), got {type(images).__name__}"
+            )
+        if images.ndim != 4:
+            raise ValueError(
+                f"images must have shape (B, C, H, W), got shape {tuple(images.shape)}"
+            )
+        if not images.is_floating_point():
+            raise TypeError(
+                f"images must be a float tensor (B, C, H, W), got dtype {images.dtype}; "
+                "convert first, e.g. images.float() / 255"
+            )
+        if min(images.shape) < 1:
+            raise ValueError(
+                f"images must be non-empty (B, C, H, W), got shape {tuple(images.shape)}"
+            )
+        if gaze is None:
+            return
+        if not isinstance(gaze, Tensor):
+            raise TypeError(
+                f"gaze must be a torch.Tensor (B, 2) or None, got {type(gaze).__name__}"
+            )
+        if gaze.ndim != 2 or gaze.shape[1] != 2:
+            raise ValueError(
+                f"gaze must have shape (B, 2) as (x, y), got shape {tuple(gaze.shape)}"
+            )
+        if not gaze.is_floating_point():
+            raise TypeError(f"gaze must be a float tensor (B, 2), got dtype {gaze.dtype}")
+        if gaze.shape[0] != images.shape[0]:
+            raise ValueError(
+                f"batch size mismatch: images have B={images.shape[0]} but gaze has shape "
+                f"{tuple(gaze.shape)}; expected gaze (B, 2) = ({images.shape[0]}, 2)"
+            )
+        if _has_data(gaze) and not bool(torch.isfinite(gaze).all()):
+            raise ValueError(f"gaze must be finite (no NaN/inf), got {gaze.tolist()}")
+
+    # -- the pieces ------------------------------------------------------------------------------
+    def _prepare(self, images: Tensor, gaze: Tensor | None) -> tuple[Tensor, Tensor]:
+        """Check, rescale, and turn gaze into a (B, 2) canvas-pixel shift ``(shift_y, shift_x)``."""
+        self.check_inputs(images, gaze)
+        if self.scale != 1.0:
+            height, width = images.shape[2:]
+            size = (max(1, round(height * self.scale)), max(1, round(width * self.scale)))
+            if self.scale < 1.0:
+                images = F.interpolate(images, size=size, mode="area")
+            else:
+                images = F.interpolate(images, size=size, mode="bilinear", align_corners=False)
+        batch, _, height, width = images.shape
+        canvas_h, canvas_w = self.pattern.canvas
+        if gaze is None:
+            gaze = torch.zeros(batch, 2, device=images.device, dtype=torch.float32)
+        gaze = gaze.to(device=images.device, dtype=torch.promote_types(gaze.dtype, torch.float32))
+        shift = gaze_to_shift(gaze, (height, width), (canvas_h, canvas_w))
+        # Beyond these limits the canvas is all padding either way; clamping keeps the ints small.
+        low = shift.new_tensor([-height - 2.0, -width - 2.0])
+        high = shift.new_tensor([canvas_h + 2.0, canvas_w + 2.0])
+        shift = torch.maximum(torch.minimum(shift, high), low)
+        if not self.subpixel:
+            shift = torch.floor(shift + 0.5)
+        return images, shift
+
+    def _pool(self, images: Tensor, shift: Tensor, group: _Group) -> Tensor:
+        """Pooled canvas of one group: bin sums ``rows_b @ image_b @ cols_b^T`` divided by factor^2.
+
+        Args:
+            images: (B, C, H, W).
+            shift: (B, 2) ``(shift_y, shift_x)``.
+            group: the group's region and factor.
+
+        Returns:
+            (B, h, C, w) bin means in the images' dtype.
+        """
+        batch, channels, height, width = images.shape
+        device, dtype = images.device, images.dtype
+        whole = torch.floor(shift)
+        frac = (shift - whole) if self.subpixel else None
+        whole = whole.long()
+        pooled_h, pooled_w = group.pooled_hw
+        extra = 1 if self.subpixel else 0
+        band = group.y1 - group.y0 + extra
+        if band < height:
+            # only image rows that can reach the group's region: gather that band first
+            first_row = group.y0 - extra - whole[:, 0]  # (B,)
+            positions = first_row[:, None] + torch.arange(band, device=device)  # (B, band)
+            per_plane = torch.arange(batch * channels, device=device).view(batch, channels, 1)
+            flat_rows = per_plane * height + positions.clamp(0, height - 1)[:, None, :]
+            table = images.reshape(batch * channels * height, width)
+            source = F.embedding(flat_rows, table)  # (B, C, band, W); fast row copies
+        else:
+            band = height
+            positions = torch.arange(height, device=device)[None]
+            source = images
+        cols = _axis_weights(
+            torch.arange(width, device=device)[None],
+            whole[:, 1],
+            None if frac is None else frac[:, 1],
+            group.x0,
+            group.factor,
+            pooled_w,
+            width,
+            dtype,
+        )  # (B, w, W)
+        rows = _axis_weights(
+            positions,
+            whole[:, 0],
+            None if frac is None else frac[:, 0],
+            group.y0,
+            group.factor,
+            pooled_h,
+            height,
+            dtype,
+        )  # (B, h, band)
+        summed = torch.bmm(source.reshape(batch, channels * band, width), cols.transpose(1, 2))
+        summed = summed.view(batch, channels, band, pooled_w).transpose(1, 2)
+        summed = torch.bmm(rows, summed.reshape(batch, band, channels * pooled_w))
+        summed = summed.view(batch, pooled_h, channels, pooled_w)
+        if group.factor > 1:
+            summed = summed / (group.factor * group.factor)
+        return summed
+
+    def _valid(self, shift: Tensor, image_hw: tuple[int, int]) -> Tensor:
+        """(B, N) fraction of each box inside the image, analytic from the shift."""
+        height, width = image_hw
+        boxes = self.boxes.to(shift.dtype)
+        top = boxes[None, :, 0] - shift[:, :1]  # box edges in image pixels, (B, N)
+        left = boxes[None, :, 1] - shift[:, 1:]
+        size = boxes[None, :, 2]
+        overlap_y = ((top + size).clamp(max=height) - top.clamp(min=0)).clamp(min=0)
+        overlap_x = ((left + size).clamp(max=width) - left.clamp(min=0)).clamp(min=0)
+        return overlap_y * overlap_x / (size * size)
+
+    def canvas(self, images: Tensor, gaze: Tensor | None = None) -> Tensor:
+        """The whole shifted, zero-padded canvas (what the pattern is laid over).
+
+        Args:
+            images: (B, C, H, W) float.
+            gaze: (B, 2) float or None.
+
+        Returns:
+            (B, C, H_c, W_c) in the images' dtype.
+        """
+        images, shift = self._prepare(images, gaze)
+        canvas_h, canvas_w = self.pattern.canvas
+        whole_canvas = _Group(1, 0, 0, canvas_h, canvas_w, False)
+        return self._pool(images, shift, whole_canvas).permute(0, 2, 1, 3).contiguous()
+
+    def _group_tokens(self, pooled: Tensor, group: _Group, index: Tensor) -> Tensor:
+        """Tokens of one group from its pooled map.
+
+        Args:
+            pooled: (B, h, C, w).
+            group: the group.
+            index: cell ids (n,) or pixel ids (n * p * p,) into the pooled map.
+
+        Returns:
+            (B, n, C * p * p).
+        """
+        batch, pooled_h, channels, pooled_w = pooled.shape
+        p = self.token_size
+        offsets = torch.arange(batch, device=pooled.device)[:, None]
+        if group.cells:
+            grid_h, grid_w = pooled_h // p, pooled_w // p
+            cells = pooled.view(batch, grid_h, p, channels, grid_w, p).permute(0, 1, 4, 3, 2, 5)
+            table = cells.reshape(batch * grid_h * grid_w, channels * p * p)
+            return F.embedding(offsets * (grid_h * grid_w) + index, table)
+        table = pooled.permute(0, 1, 3, 2).reshape(batch * pooled_h * pooled_w, channels)
+        picked = F.embedding(offsets * (pooled_h * pooled_w) + index, table)  # (B, n*p*p, C)
+        picked = picked.view(batch, -1, p * p, channels).transpose(2, 3)
+        return picked.reshape(batch, -1, channels * p * p)
+
+    def forward(self, images: Tensor, gaze: Tensor | None = None) -> Tokens:
+        """Foveate ``images`` (B, C, H, W) around ``gaze`` (B, 2); returns :class:`Tokens`."""
+        images, shift = self._prepare(images, gaze)
+        batch, channels = images.shape[:2]
+        p = self.token_size
+        pieces = []
+        for group_index, group in enumerate(self.groups):
+            pooled = self._pool(images, shift, group)
+            index = getattr(self, f"group{group_index}_index")
+            pieces.append(self._group_tokens(pooled, group, index))
+        tokens = pieces[0] if len(pieces) == 1 else torch.cat(pieces, 1)  # (B, N, C*p*p)
+        if self.needs_reorder:
+            tokens = tokens.index_select(1, self.token_order)
+        patches = tokens.view(batch, self.num_tokens, channels, p, p)
+        valid = self._valid(shift, tuple(images.shape[2:]))
+        valid_dtype = torch.float64 if images.dtype == torch.float64 else torch.float32
+        return Tokens(patches, valid.to(valid_dtype))

@@ -1,0 +1,57 @@
+"""Small shared helpers: files are written to a temporary name in the target folder, then
+renamed."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+__all__ = ["atomic_save", "atomic_write_bytes", "atomic_write_text"]
+
+
+def _atomic_write(path: str | os.PathLike, write: Any) -> Path:
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(
+        prefix=f".{target.name}.", suffix=".tmp", dir=target.parent
+    )
+    try:
+        with os.fdopen(handle, "wb") as stream:
+            write(stream)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, target)
+    except BaseException:
+        if os.path.exists(temporary):
+            os.unlink(temporary)
+        raise
+    return target
+
+
+def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
+    """``torch.save(obj)`` to a temporary file beside ``path``, then rename it over ``path``.
+
+    A crash mid-write never leaves a truncated checkpoint behind. Parent folders are created.
+
+    Returns:
+        The written path.
+    """
+    import torch
+
+    return _atomic_write(path, lambda stream: torch.save(obj, stream))
+
+
+def atomic_write_bytes(data: bytes, path: str | os.PathLike) -> Path:
+    """Write ``data`` to a temporary file beside ``path``, then rename it over ``path``."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise TypeError(f"atomic_write_bytes expects bytes, got {type(data).__name__}")
+    return _atomic_write(path, lambda stream: stream.write(data))
+
+
+def atomic_write_text(text: str, path: str | os.PathLike, encoding: str = "utf-8") -> Path:
+    """Write ``text`` atomically (see :func:`atomic_write_bytes`)."""
+    if not isinstance(text, str):
+        raise TypeError(f"atomic_write_text expects str, got {type(text).__name__}")
+    return atomic_write_bytes(text.encode(encoding), path)

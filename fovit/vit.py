@@ -1,0 +1,436 @@
+"""A ViT over foveated tokens.
+
+``FoveatedViT`` = :class:`~fovit.foveate.Foveator` + a linear patch embedding on ``C * p * p`` + a
+positional embedding per token slot + register tokens + pre-norm blocks (SDPA with a key mask from
+token validity) + an optional final LayerNorm. Uniform patterns (``fine``, ``coarse``) are patterns
+too, so the same class serves every tokenization.
+
+Positional embedding:
+
+* ``"slot"`` (default, as GIAVA): one learned vector per token slot (trunc-normal 0.02). Weights
+  only fit the pattern they were trained with.
+* ``"geometry"``: a learned linear map of fixed sinusoidal features of each token's box centre
+  (relative to the canvas centre, in canvas pixels) and log2 box size, so weights transfer between
+  patterns.
+
+Masking: ``forward``/``forward_tokens`` pass ``valid > 0`` as the key mask (register tokens are
+    always
+attendable, so no query sees an empty key set). When the caller knows every token is inside the
+image (e.g. profiling, or a pattern smaller than the frame with central gaze) ``mask_invalid=False``
+skips the mask, which is faster in SDPA. That is a static argument, never a branch on tensor values,
+so the forward pass runs on meta tensors and under ``torch.compile``.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, dataclass, fields
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from fovit.foveate import Foveator, Tokens
+from fovit.layers import Block, trunc_normal_
+from fovit.patterns import Pattern, get_pattern
+from fovit.utils import atomic_save
+
+__all__ = [
+    "VIT_SIZES",
+    "ViTConfig",
+    "ViTOutput",
+    "FoveatedViT",
+    "create_vit",
+    "load_vit",
+    "list_vit_sizes",
+    "geometry_features",
+]
+
+CHECKPOINT_FORMAT = "fovit.vit/1"
+
+VIT_SIZES: dict[str, dict[str, int]] = {
+    "vit_tiny": {"embed_dim": 192, "depth": 12, "num_heads": 3},
+    "vit_small": {"embed_dim": 384, "depth": 12, "num_heads": 6},
+    "vit_base": {"embed_dim": 768, "depth": 12, "num_heads": 12},
+}
+
+
+def list_vit_sizes() -> list[str]:
+    """Names accepted by :func:`create_vit`."""
+    return list(VIT_SIZES)
+
+
+@dataclass(frozen=True)
+class ViTConfig:
+    """Architecture of a :class:`FoveatedViT` (everything but the pattern).
+
+    Attributes:
+        embed_dim: token width D.
+        depth: number of blocks.
+        num_heads: attention heads.
+        mlp_ratio: MLP hidden width / D.
+        in_chans: image channels C.
+        num_registers: register tokens R prepended to the sequence (output discarded from features).
+        pos_embed: ``"slot"`` or ``"geometry"`` (see module docstring).
+        drop_path: stochastic depth of the last block; earlier blocks rise linearly from 0.
+        final_norm: LayerNorm after the last block.
+        qkv_bias: bias on the qkv projections.
+        scale: foveator canvas pixels per image pixel.
+        subpixel: foveator sub-pixel mode (differentiable in the gaze).
+    """
+
+    embed_dim: int = 768
+    depth: int = 12
+    num_heads: int = 12
+    mlp_ratio: float = 4.0
+    in_chans: int = 3
+    num_registers: int = 1
+    pos_embed: str = "slot"
+    drop_path: float = 0.0
+    final_norm: bool = True
+    qkv_bias: bool = True
+    scale: float = 1.0
+    subpixel: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("embed_dim", "depth", "num_heads", "in_chans"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+                raise ValueError(f"ViTConfig.{name} must be a positive int, got {value!r}")
+        if self.embed_dim % self.num_heads:
+            raise ValueError(
+                f"ViTConfig.embed_dim {self.embed_dim} must be a multiple of num_heads "
+                f"{self.num_heads}"
+            )
+        if not isinstance(self.num_registers, int) or self.num_registers < 0:
+            raise ValueError(
+                f"ViTConfig.num_registers must be an int >= 0, got {self.num_registers!r}"
+            )
+        if self.pos_embed not in ("slot", "geometry"):
+            raise ValueError(
+                f"ViTConfig.pos_embed must be 'slot' or 'geometry', got {self.pos_embed!r}"
+            )
+        if not 0.0 <= self.drop_path < 1.0:
+            raise ValueError(f"ViTConfig.drop_path must be in [0, 1), got {self.drop_path!r}")
+        if self.mlp_ratio <= 0:
+            raise ValueError(f"ViTConfig.mlp_ratio must be positive, got {self.mlp_ratio!r}")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ViTConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown ViT config keys {sorted(unknown)}; known: {sorted(known)}")
+        return cls(**data)
+
+
+class ViTOutput(NamedTuple):
+    """Encoder output.
+
+    Attributes:
+        features: (B, N, D) token features (registers dropped).
+        valid: (B, N) bool, the key mask used (True = token inside the image).
+        registers: (B, R, D) register token outputs.
+    """
+
+    features: Tensor
+    valid: Tensor
+    registers: Tensor
+
+
+def geometry_features(pattern: Pattern, num_frequencies: int = 16) -> Tensor:
+    """Fixed sinusoidal features of each token's box centre and size.
+
+    Centres are measured from the canvas centre in canvas pixels (wavelengths 4 to 4096 px), the
+    size as log2(size / 16) (wavelengths 1 to 64), so the same box means the same feature in every
+    pattern.
+
+    Returns:
+        (N, 6 * num_frequencies) float32.
+    """
+    canvas_h, canvas_w = pattern.canvas
+    boxes = pattern.numpy_boxes().astype(np.float64)
+    size = boxes[:, 2:3]
+    centre_y = boxes[:, 0:1] + size / 2 - canvas_h / 2
+    centre_x = boxes[:, 1:2] + size / 2 - canvas_w / 2
+    position_waves = np.geomspace(4.0, 4096.0, num_frequencies)
+    size_waves = np.geomspace(1.0, 64.0, num_frequencies)
+    angles = (
+        2
+        * np.pi
+        * np.concatenate(
+            [centre_y / position_waves, centre_x / position_waves, np.log2(size / 16) / size_waves],
+            1,
+        )
+    )
+    # torch.tensor (not from_numpy) follows a torch.device(...) context, e.g. meta
+    return torch.tensor(np.concatenate([np.sin(angles), np.cos(angles)], 1), dtype=torch.float32)
+
+
+class FoveatedViT(nn.Module):
+    """Vision transformer over a pattern's tokens.
+
+    Args:
+        pattern: a :class:`~fovit.patterns.Pattern` or registered name.
+        config: the architecture.
+
+    Attributes:
+        pattern, foveator, config, embed_dim, num_registers, num_tokens.
+    """
+
+    def __init__(self, pattern: Pattern | str, config: ViTConfig | None = None) -> None:
+        super().__init__()
+        config = ViTConfig() if config is None else config
+        self.config = config
+        self.pattern = get_pattern(pattern)
+        self.foveator = Foveator(self.pattern, scale=config.scale, subpixel=config.subpixel)
+        self.embed_dim = config.embed_dim
+        self.num_registers = config.num_registers
+        self.num_tokens = self.pattern.num_tokens
+        p = self.pattern.token_size
+        self.patch_embed = nn.Linear(config.in_chans * p * p, config.embed_dim)
+        if config.pos_embed == "slot":
+            self.pos_embed = nn.Parameter(torch.zeros(1, self.num_tokens, config.embed_dim))
+        else:
+            features = geometry_features(self.pattern)
+            self.register_buffer("geometry", features, persistent=False)
+            self.pos_proj = nn.Linear(features.shape[1], config.embed_dim)
+        self.registers = nn.Parameter(torch.zeros(1, config.num_registers, config.embed_dim))
+        rates = [config.drop_path * i / max(config.depth - 1, 1) for i in range(config.depth)]
+        self.blocks = nn.ModuleList(
+            Block(
+                config.embed_dim,
+                config.num_heads,
+                mlp_ratio=config.mlp_ratio,
+                drop_path=rate,
+                qkv_bias=config.qkv_bias,
+            )
+            for rate in rates
+        )
+        self.norm = nn.LayerNorm(config.embed_dim, eps=1e-6) if config.final_norm else nn.Identity()
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Trunc-normal(0.02) linears, positional embedding and registers; LayerNorm at 1/0."""
+        for module in self.modules():
+            if isinstance(module, nn.Linear):
+                trunc_normal_(module.weight, std=0.02)
+                if module.bias is not None:
+                    nn.init.zeros_(module.bias)
+            elif isinstance(module, nn.LayerNorm):
+                nn.init.ones_(module.weight)
+                nn.init.zeros_(module.bias)
+        if self.config.pos_embed == "slot":
+            trunc_normal_(self.pos_embed, std=0.02)
+        trunc_normal_(self.registers, std=0.02)
+
+    # -- pieces ------------------------------------------------------------------------------------
+    def position_embedding(self) -> Tensor:
+        """(1, N, D) positional embedding of every slot."""
+        if self.config.pos_embed == "slot":
+            return self.pos_embed
+        return self.pos_proj(self.geometry.to(self.pos_proj.weight.dtype))[None]
+
+    def embed_tokens(self, patches: Tensor) -> Tensor:
+        """Patch embedding plus positional embedding.
+
+        Args:
+            patches: (B, N, C, p, p) float, N and p as the pattern's, C = ``config.in_chans``.
+
+        Returns:
+            (B, N, D).
+        """
+        p = self.pattern.token_size
+        expected = (self.num_tokens, self.config.in_chans, p, p)
+        if patches.ndim != 5 or tuple(patches.shape[1:]) != expected:
+            raise ValueError(
+                f"patches must have shape (B, N, C, p, p) = (B, {', '.join(map(str, expected))}) "
+                f"for pattern {self.pattern.name or self.pattern!r}, got {tuple(patches.shape)}"
+            )
+        x = self.patch_embed(patches.flatten(2))
+        return x + self.position_embedding()
+
+    def encode(self, x: Tensor, key_valid: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Run the blocks on any subset of embedded tokens.
+
+        Args:
+            x: (B, M, D) embedded tokens (e.g. MAE's visible subset).
+            key_valid: (B, M) bool, True where a token may be attended to; None = all.
+
+        Returns:
+            ``(features, registers)``: (B, M, D) and (B, R, D).
+        """
+        if x.ndim != 3 or x.shape[2] != self.embed_dim:
+            raise ValueError(f"x must have shape (B, M, {self.embed_dim}), got {tuple(x.shape)}")
+        batch, tokens = x.shape[:2]
+        registers = self.registers.expand(batch, -1, -1).to(x.dtype)
+        x = torch.cat([registers, x], 1)
+        key_mask = None
+        if key_valid is not None:
+            if key_valid.dtype != torch.bool or tuple(key_valid.shape) != (batch, tokens):
+                raise ValueError(
+                    f"key_valid must be a bool tensor of shape (B, M) = ({batch}, {tokens}), got "
+                    f"{key_valid.dtype} {tuple(key_valid.shape)}"
+                )
+            always = key_valid.new_ones(batch, self.num_registers)
+            key_mask = torch.cat([always, key_valid], 1)
+        for block in self.blocks:
+            x = block(x, key_mask)
+        x = self.norm(x)
+        return x[:, self.num_registers :], x[:, : self.num_registers]
+
+    def forward_tokens(self, tokens: Tokens, mask_invalid: bool = True) -> ViTOutput:
+        """Encode given tokens.
+
+        Args:
+            tokens: :class:`~fovit.foveate.Tokens` with patches (B, N, C, p, p) and valid (B, N).
+            mask_invalid: pass ``valid > 0`` as the key mask; False attends to every token.
+
+        Returns:
+            :class:`ViTOutput`.
+        """
+        valid = tokens.valid > 0
+        x = self.embed_tokens(tokens.patches)
+        features, registers = self.encode(x, valid if mask_invalid else None)
+        return ViTOutput(features, valid, registers)
+
+    def forward(
+        self, images: Tensor, gaze: Tensor | None = None, mask_invalid: bool = True
+    ) -> ViTOutput:
+        """Foveate and encode.
+
+        Args:
+            images: (B, C, H, W) float.
+            gaze: (B, 2) float in ``[-1, 1]`` or None (image centre).
+            mask_invalid: see :meth:`forward_tokens`.
+
+        Returns:
+            :class:`ViTOutput` with features (B, N, D), valid (B, N) bool, registers (B, R, D).
+        """
+        return self.forward_tokens(self.foveator(images, gaze), mask_invalid=mask_invalid)
+
+    # -- persistence -----------------------------------------------------------------------------
+    def checkpoint(self) -> dict[str, Any]:
+        """The dict :meth:`save` writes: format tag, config, pattern and state dict."""
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "config": asdict(self.config),
+            "pattern": self.pattern.to_dict(),
+            "state_dict": self.state_dict(),
+        }
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write weights with config and pattern (atomically)."""
+        atomic_save(self.checkpoint(), path)
+
+    def load_checkpoint(self, checkpoint: dict[str, Any], source: str = "checkpoint") -> None:
+        """Load a :meth:`checkpoint` dict into this model, checking architecture and pattern.
+
+        Raises:
+            ValueError: if the architecture differs, or the pattern differs and the positional
+                embedding is per slot.
+        """
+        _check_checkpoint(checkpoint, source)
+        saved_config = ViTConfig.from_dict(checkpoint["config"])
+        saved_pattern = Pattern.from_dict(checkpoint["pattern"])
+        structural = (
+            "embed_dim",
+            "depth",
+            "num_heads",
+            "mlp_ratio",
+            "in_chans",
+            "num_registers",
+            "pos_embed",
+            "qkv_bias",
+            "final_norm",
+        )
+        mismatched = [
+            f"{name}: {getattr(saved_config, name)!r} saved vs {getattr(self.config, name)!r} here"
+            for name in structural
+            if getattr(saved_config, name) != getattr(self.config, name)
+        ]
+        if mismatched:
+            raise ValueError(f"{source} has a different architecture: {'; '.join(mismatched)}")
+        if saved_pattern.token_size != self.pattern.token_size:
+            raise ValueError(
+                f"{source} was trained with token size {saved_pattern.token_size}, this model uses "
+                f"{self.pattern.token_size}; the patch embedding cannot be reused"
+            )
+        if saved_pattern != self.pattern and self.config.pos_embed == "slot":
+            raise ValueError(
+                f"{source} was trained with pattern {saved_pattern!r} but this model uses "
+                f"{self.pattern!r}; per-slot positional embeddings do not transfer between "
+                "patterns (load it with its own pattern, or train with pos_embed='geometry')"
+            )
+        self.load_state_dict(checkpoint["state_dict"])
+
+
+def _check_checkpoint(checkpoint: Any, source: str) -> None:
+    if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
+        found = checkpoint.get("format") if isinstance(checkpoint, dict) else type(checkpoint)
+        raise ValueError(
+            f"{source} is not a fovit ViT checkpoint (format {CHECKPOINT_FORMAT!r}), "
+            f"found {found!r}"
+        )
+
+
+def _read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"no ViT checkpoint at {os.fspath(path)!r}")
+    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    _check_checkpoint(checkpoint, os.fspath(path))
+    return checkpoint
+
+
+def create_vit(
+    size: str = "vit_base",
+    pattern: Pattern | str = "foveated",
+    weights: str | os.PathLike | None = None,
+    **overrides: Any,
+) -> FoveatedViT:
+    """Build a :class:`FoveatedViT`.
+
+    Args:
+        size: ``"vit_tiny"`` (192/12/3), ``"vit_small"`` (384/12/6) or ``"vit_base"`` (768/12/12).
+        pattern: pattern or registered name.
+        weights: optional checkpoint path written by :meth:`FoveatedViT.save`.
+        **overrides: :class:`ViTConfig` fields, e.g. ``num_registers=1, pos_embed="geometry",
+            drop_path=0.1, final_norm=False``.
+
+    Returns:
+        The model (in train mode, on CPU).
+    """
+    if size not in VIT_SIZES:
+        raise ValueError(f"unknown ViT size {size!r}; known sizes: {', '.join(VIT_SIZES)}")
+    known = {f.name for f in fields(ViTConfig)}
+    unknown = set(overrides) - known
+    if unknown:
+        raise TypeError(f"create_vit got unknown options {sorted(unknown)}; known: {sorted(known)}")
+    config = ViTConfig(**{**VIT_SIZES[size], **overrides})
+    model = FoveatedViT(pattern, config)
+    if weights is not None:
+        model.load_checkpoint(_read_checkpoint(weights), os.fspath(weights))
+    return model
+
+
+def load_vit(
+    path: str | os.PathLike, pattern: Pattern | str | None = None, **overrides: Any
+) -> FoveatedViT:
+    """Rebuild a saved ViT from its checkpoint.
+
+    Args:
+        path: file written by :meth:`FoveatedViT.save`.
+        pattern: use another pattern than the saved one (only with ``pos_embed="geometry"``).
+        **overrides: non-structural config changes, e.g. ``drop_path``, ``scale``, ``subpixel``.
+
+    Raises:
+        ValueError: if ``pattern`` differs from the saved one and the embedding is per slot.
+    """
+    checkpoint = _read_checkpoint(path)
+    config = ViTConfig.from_dict({**checkpoint["config"], **overrides})
+    model = FoveatedViT(
+        Pattern.from_dict(checkpoint["pattern"]) if pattern is None else pattern, config
+    )
+    model.load_checkpoint(checkpoint, os.fspath(path))
+    return model
