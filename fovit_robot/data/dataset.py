@@ -212,9 +212,9 @@ class EpisodeDataset(Dataset):
             for episode, length in zip(self.episodes, lengths, strict=True):
                 frames = fmt.load_episode(self.root, episode, meta=self.meta, verify=verify)
                 images = frames[IMAGE_KEY]
-                for t in range(length):
-                    resized = _resize(images[t], self.image_size)
-                    self._images[start + t] = torch.from_numpy(resized).permute(2, 0, 1)
+                if images.shape[1:3] != self.image_size:
+                    images = np.stack([_resize(image, self.image_size) for image in images])
+                self._images[start : start + length] = torch.from_numpy(images).permute(0, 3, 1, 2)
                 for key in columns:
                     columns[key].append(frames[key])
                 start += length
