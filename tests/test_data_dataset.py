@@ -7,6 +7,7 @@ from torch.utils.data import BatchSampler, DataLoader, SequentialSampler
 
 from fovit_robot.data import format as fmt
 from fovit_robot.data.dataset import EpisodeDataset, split_episodes
+from fovit_robot.data.export import export_frames
 from fovit_robot.data.format import CorruptEpisodeError, load_episode, read_meta
 from fovit_robot.data.synthetic import SQUARE_COLOR, gaze_to_pixel, make_synthetic_dataset
 
@@ -183,3 +184,17 @@ def test_corrupt_episode_stops_the_dataset(tmp_path):
     with pytest.raises(CorruptEpisodeError, match="episode_000001.npz"):
         EpisodeDataset(root, progress=False)
     EpisodeDataset(root, episodes=[0], progress=False)  # the intact one is usable alone
+
+
+def test_export_frames_writes_the_stored_pixels(synthetic_root, stored, tmp_path):
+    from fovit.images import read_image
+
+    paths = export_frames(
+        synthetic_root, tmp_path / "frames", stride=3, episodes=[1], progress=False
+    )
+    length = len(stored[1][fmt.STATE_KEY])
+    assert [p.name for p in paths] == [
+        f"synthetic_ep000001_f{t:06d}.png" for t in range(0, length, 3)
+    ]
+    for path, t in zip(paths, range(0, length, 3), strict=True):
+        np.testing.assert_array_equal(read_image(path), stored[1][fmt.IMAGE_KEY][t])

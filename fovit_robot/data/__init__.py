@@ -9,6 +9,7 @@ is only imported by :mod:`fovit_robot.data.dataset`).
 - :mod:`~fovit_robot.data.recorder`: :class:`DatasetWriter` (crash-safe, resumable).
 - :mod:`~fovit_robot.data.dataset`: :class:`EpisodeDataset` (chunked training samples).
 - :mod:`~fovit_robot.data.synthetic`: :func:`make_synthetic_dataset` for tests.
+- :mod:`~fovit_robot.data.export`: :func:`export_frames` (left-eye frames as PNG files).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ _EXPORTS = {
     "EpisodeDataset": "dataset",
     "split_episodes": "dataset",
     "make_synthetic_dataset": "synthetic",
+    "export_frames": "export",
 }
 
 __all__ = sorted(_EXPORTS)

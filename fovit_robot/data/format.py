@@ -339,15 +339,20 @@ def encode_episode(
     return buffer.getvalue()
 
 
+def _check_offsets(path: Path, encoded: np.ndarray, offsets: np.ndarray, count: int) -> None:
+    if encoded.dtype != np.uint8 or encoded.ndim != 1:
+        raise CorruptEpisodeError(path, f"encoded images are {encoded.dtype} {encoded.shape}")
+    if offsets.shape != (count + 1,) or offsets[0] != 0 or offsets[-1] != encoded.size:
+        raise CorruptEpisodeError(path, f"image offsets do not span the {encoded.size} image bytes")
+    if np.any(np.diff(offsets) <= 0):
+        raise CorruptEpisodeError(path, "image offsets are not increasing")
+
+
 def _decode_images(
     path: Path, encoded: np.ndarray, offsets: np.ndarray, count: int, shape: tuple[int, ...] | None
 ) -> np.ndarray:
     import cv2
 
-    if offsets.shape != (count + 1,) or offsets[0] != 0 or offsets[-1] != encoded.size:
-        raise CorruptEpisodeError(path, f"image offsets do not span the {encoded.size} image bytes")
-    if np.any(np.diff(offsets) <= 0):
-        raise CorruptEpisodeError(path, "image offsets are not increasing")
     images = None
     for i in range(count):
         bgr = cv2.imdecode(encoded[offsets[i] : offsets[i + 1]], cv2.IMREAD_COLOR)
@@ -440,7 +445,11 @@ def decode_episode(
             raise CorruptEpisodeError(
                 path, f"images are {images.shape[1:]}, expected {image_shape}"
             )
-    elif decode_images:
+    else:
+        _check_offsets(
+            path, arrays[IMAGE_KEY + ENCODED_SUFFIX], arrays[IMAGE_KEY + OFFSETS_SUFFIX], count
+        )
+    if encoded and decode_images:
         arrays[IMAGE_KEY] = _decode_images(
             path,
             arrays.pop(IMAGE_KEY + ENCODED_SUFFIX),
