@@ -69,7 +69,7 @@ class SimState:
     """A complete, restorable snapshot of an episode.
 
     Attributes:
-        physics: MuJoCo's full physics state (``mjSTATE_FULLPHYSICS``: time, qpos, qvel, act,
+        physics: MuJoCo's integration state (``mjSTATE_INTEGRATION``: time, qpos, qvel, act,
             warm-start, ctrl, applied forces, mocap poses, ...), a flat float64 array.
         task_flags: the task's sticky flags (e.g. ``{"right_grasped": True}``).
         step_count: environment steps taken in the episode.
@@ -339,7 +339,7 @@ class AlohaEnv(gym.Env):
 
     def get_state(self) -> SimState:
         """Snapshot everything needed to continue the episode identically."""
-        spec = self._mj.mjtState.mjSTATE_FULLPHYSICS
+        spec = self._mj.mjtState.mjSTATE_INTEGRATION
         physics = np.empty(self._mj.mj_stateSize(self.model, spec))
         self._mj.mj_getState(self.model, self.data, physics, spec)
         light = {key: getattr(self.model, key)[self._light].copy() for key in self._light_defaults}
@@ -349,7 +349,7 @@ class AlohaEnv(gym.Env):
 
     def set_state(self, state: SimState) -> None:
         """Restore a ``get_state`` snapshot (of an env built for the same task)."""
-        spec = self._mj.mjtState.mjSTATE_FULLPHYSICS
+        spec = self._mj.mjtState.mjSTATE_INTEGRATION
         expected = self._mj.mj_stateSize(self.model, spec)
         if state.physics.shape != (expected,):
             raise ValueError(

@@ -1,0 +1,273 @@
+"""fovit_robot.sim: every task builds, resets by seed, steps and renders; the API and its errors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import fovit_robot
+from fovit_robot.sim import workcell
+from fovit_robot.sim.env import AlohaEnv
+
+pytestmark = pytest.mark.sim
+
+TASKS = fovit_robot.list_tasks()
+SMALL = (48, 64)  # resolution does not matter for these checks
+
+
+def _obs_equal(a: dict, b: dict) -> bool:
+    same = all(np.array_equal(a[k], b[k]) for k in ("agent_pos", "environment_state"))
+    if "pixels" in a:
+        same &= all(np.array_equal(a["pixels"][c], b["pixels"][c]) for c in a["pixels"])
+    return same
+
+
+def test_import_does_not_import_mujoco() -> None:
+    code = "import sys, fovit_robot; fovit_robot.list_tasks(); assert 'mujoco' not in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_list_tasks() -> None:
+    assert TASKS == [
+        "CubeTransfer",
+        "PegInsertion",
+        "SlotInsertion",
+        "HookPackage",
+        "PourTestTube",
+        "ThreadNeedle",
+    ]
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_task_builds_resets_by_seed_steps_and_renders(task: str) -> None:
+    env = fovit_robot.make(task, image_size=SMALL)
+    options = {"distractors": True, "lighting": "random"}
+    first, info = env.reset(seed=3, options=options)
+    state = env.get_state().physics
+    assert env.observation_space.contains(first)
+    assert first["pixels"]["left_eye"].shape == (*SMALL, 3)
+    assert first["pixels"]["left_eye"].dtype == np.uint8
+    assert first["pixels"]["left_eye"].std() > 5  # a real picture, not a blank frame
+    assert info["stage"] == 0 and not info["is_success"]
+    assert set(info["cameras"]) == {"left_eye"}
+
+    env.action_space.seed(0)
+    for _ in range(20):
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        assert env.observation_space.contains(obs)
+        assert 0 <= reward <= env.task.max_reward
+    assert env.data.warning[env._mj.mjtWarning.mjWARN_BADQACC].number == 0
+    assert not _obs_equal(obs, first)
+
+    again, _ = env.reset(seed=3, options=options)  # after stepping: bit-identical start
+    assert _obs_equal(first, again)
+    assert np.array_equal(env.get_state().physics, state)
+    other, _ = env.reset(seed=4, options=options)
+    assert not np.array_equal(other["environment_state"], first["environment_state"])
+    assert not np.array_equal(other["pixels"]["left_eye"], first["pixels"]["left_eye"])
+    env.close()
+
+
+def test_layout_for_a_seed_does_not_depend_on_options() -> None:
+    env = fovit_robot.make("PegInsertion", cameras=())
+    plain, _ = env.reset(seed=11)
+    cluttered, _ = env.reset(seed=11, options={"distractors": True, "lighting": "random"})
+    assert np.array_equal(plain["environment_state"], cluttered["environment_state"])
+    assert env.object_pose("distractor_box")[0][2] > 0  # on the table, not parked
+    plain_again, _ = env.reset(seed=11)
+    assert env.object_pose("distractor_box")[0][2] < 0  # parked again
+    assert _obs_equal(plain, plain_again)
+
+
+def test_observation_layout_and_home_pose() -> None:
+    env = fovit_robot.make("PourTestTube", cameras=("left_eye", "overhead"), image_size=SMALL)
+    obs, info = env.reset(seed=0)
+    assert obs["agent_pos"].shape == (21,)
+    np.testing.assert_allclose(obs["agent_pos"], env.home_action(), atol=1e-9)
+    assert obs["environment_state"].shape == (21,)  # ball, tube1, tube2 poses
+    np.testing.assert_allclose(obs["environment_state"][7:10], env.object_pose("tube1")[0])
+    assert set(obs["pixels"]) == {"left_eye", "overhead"}
+    assert workcell.ACTUATOR_NAMES[6] == "left_gripper" and len(workcell.ACTUATOR_NAMES) == 21
+    # Holding the home action keeps the robot at home.
+    for _ in range(5):
+        obs, *_ = env.step(env.home_action())
+    np.testing.assert_allclose(obs["agent_pos"], env.home_action(), atol=2e-3)
+
+
+def test_left_eye_pose_and_projection_match_the_render() -> None:
+    """The left eye is where REFERENCE puts it, and info's intrinsics project into the image."""
+    env = fovit_robot.make("CubeTransfer", image_size=(120, 160))
+    obs, info = env.reset(seed=5)
+    cam = info["cameras"]["left_eye"]
+    np.testing.assert_allclose(cam["position"], (-0.03, -0.205, 0.477), atol=2e-3)
+    assert cam["fovy"] == pytest.approx(95.0)
+    assert cam["f"] == pytest.approx(60 / np.tan(np.radians(47.5)))
+
+    def project(point: np.ndarray) -> tuple[float, float]:
+        x, y, z = cam["rotation"].T @ (point - cam["position"])
+        return cam["cx"] + cam["f"] * x / -z, cam["cy"] - cam["f"] * y / -z
+
+    # Both grippers and every object range corner of every task are in view.
+    for side in ("left", "right"):
+        u, v = project(env.site_pose(workcell.GRIP_SITES[side])[0])
+        assert 0 < u < 160 and 0 < v < 120
+    for x in (-0.25, 0.25):
+        for y in (-0.12, 0.3):
+            u, v = project(np.array([x, y, 0.0]))
+            assert 0 < u < 160 and 0 < v < 120, (x, y)
+    # The cube's projected centre is rendered red.
+    u, v = project(env.object_pose("cube")[0])
+    r, g, b = obs["pixels"]["left_eye"][int(v), int(u)].astype(int)
+    assert r > 120 and g < 80 and b < 80
+
+
+def test_fps_sets_ticks_and_episode_limit() -> None:
+    slow = fovit_robot.make("CubeTransfer", cameras=())
+    fast = fovit_robot.make("CubeTransfer", cameras=(), fps=25)
+    assert (slow.ticks_per_step, fast.ticks_per_step) == (3, 1)
+    assert (slow.max_episode_steps, fast.max_episode_steps) == (50, 150)
+    slow.reset(seed=0)
+    for _ in range(49):
+        *_, terminated, truncated, _ = slow.step(slow.home_action())
+        assert not truncated
+    *_, truncated, _ = slow.step(slow.home_action())
+    assert truncated
+    assert slow.data.time == pytest.approx(50 * 0.12)
+
+
+def test_steps_interpolate_targets_linearly() -> None:
+    """At 8.33 Hz a step is 3 ticks whose targets go linearly from the old to the new target."""
+    env = fovit_robot.make("CubeTransfer", cameras=())
+    env.reset(seed=0)
+    target = env.home_action()
+    target[0] += 0.3  # left waist
+    ticks: list[float] = []
+
+    class RecordingMujoco:
+        def __init__(self, mujoco) -> None:
+            self._mujoco = mujoco
+
+        def __getattr__(self, name: str):
+            return getattr(self._mujoco, name)
+
+        def mj_step(self, model, data, nstep: int = 1) -> None:
+            ticks.append(float(data.ctrl[0]))
+            self._mujoco.mj_step(model, data, nstep=nstep)
+
+    env._mj = RecordingMujoco(env._mj)
+    env.step(target)
+    np.testing.assert_allclose(ticks, [0.1, 0.2, 0.3], atol=1e-12)
+    assert env.data.time == pytest.approx(0.12)
+
+
+def test_get_and_set_state_round_trip() -> None:
+    env = fovit_robot.make("ThreadNeedle", cameras=())
+    env.reset(seed=2, options={"distractors": True, "lighting": "random"})
+    action = env.home_action()
+    action[7] -= 0.2
+    env.step(action)
+    saved = env.get_state()
+    after = [env.step(action)[0] for _ in range(3)]
+    env.reset(seed=9)
+    env.set_state(saved)
+    replay = [env.step(action)[0] for _ in range(3)]
+    assert all(_obs_equal(a, b) for a, b in zip(after, replay, strict=True))
+
+
+def test_gymnasium_ids() -> None:
+    import gymnasium
+
+    env = gymnasium.make(fovit_robot.sim.gym_id("HookPackage"), cameras=(), distractors=True)
+    assert isinstance(env.unwrapped, AlohaEnv) and env.unwrapped.task.name == "HookPackage"
+    obs, _ = env.reset(seed=0)
+    obs, *_ = env.step(env.unwrapped.home_action())
+    assert obs["agent_pos"].shape == (21,)
+    env.close()
+
+
+def test_render_mode_rgb_array() -> None:
+    env = fovit_robot.make("SlotInsertion", image_size=SMALL, render_mode="rgb_array")
+    obs, _ = env.reset(seed=0)
+    assert np.array_equal(env.render(), obs["pixels"]["left_eye"])
+
+
+# ----------------------------------------------------------------------------------- bad input
+@pytest.fixture(scope="module")
+def cube_env() -> AlohaEnv:
+    return fovit_robot.make("CubeTransfer", cameras=())
+
+
+@pytest.mark.parametrize(
+    "action",
+    [np.zeros(20), np.zeros((21, 1)), np.zeros(22), [0.0] * 14, "home"],
+    ids=["short", "column", "long", "list14", "string"],
+)
+def test_wrong_action_shape_is_rejected(cube_env: AlohaEnv, action) -> None:
+    cube_env.reset(seed=0)
+    before = cube_env.get_state().physics
+    with pytest.raises(ValueError, match=r"shape \(21,\)"):
+        cube_env.step(action)
+    assert np.array_equal(cube_env.get_state().physics, before)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_action_is_rejected_and_state_untouched(cube_env: AlohaEnv, bad: float) -> None:
+    cube_env.reset(seed=0)
+    cube_env.step(cube_env.home_action())
+    before = cube_env.get_state()
+    action = cube_env.home_action()
+    action[13] = bad
+    with pytest.raises(ValueError, match="right_gripper"):
+        cube_env.step(action)
+    after = cube_env.get_state()
+    assert np.array_equal(after.physics, before.physics) and after.step_count == before.step_count
+
+
+def test_out_of_range_targets_are_clipped(cube_env: AlohaEnv) -> None:
+    cube_env.reset(seed=0)
+    action = cube_env.home_action()
+    action[6] = 7.0  # gripper beyond fully open
+    cube_env.step(action)
+    assert cube_env.data.ctrl[6] == 1.0
+
+
+def test_unknown_task_lists_known_ones() -> None:
+    with pytest.raises(ValueError, match="CubeTransfer.*ThreadNeedle"):
+        fovit_robot.make("CubeTransfr")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"cameras": ("left_eye", "nose")}, "unknown camera 'nose'.*left_eye"),
+        ({"fps": 10}, "fps"),
+        ({"image_size": (240,)}, "image_size"),
+        ({"image_size": (0, 320)}, "image_size"),
+        ({"lighting": "dark"}, "lighting"),
+        ({"render_mode": "human"}, "render_mode"),
+        ({"max_episode_steps": 0}, "max_episode_steps"),
+    ],
+)
+def test_bad_options_are_rejected(kwargs: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        fovit_robot.make("CubeTransfer", **kwargs)
+
+
+def test_bad_reset_option_and_camera_name(cube_env: AlohaEnv) -> None:
+    with pytest.raises(ValueError, match="distractors"):
+        cube_env.reset(seed=0, options={"distracters": True})
+    with pytest.raises(ValueError, match="unknown camera"):
+        cube_env.render_camera("top")
+    with pytest.raises(ValueError, match="no body named"):
+        cube_env.object_pose("sphere")
+
+
+def test_missing_mujoco_says_how_to_install(monkeypatch: pytest.MonkeyPatch) -> None:
+    from fovit_robot.sim import _deps
+
+    monkeypatch.setitem(sys.modules, "mujoco", None)
+    with pytest.raises(ImportError, match=r"pip install 'fovit\[robot\]'"):
+        _deps.import_mujoco()
