@@ -1,4 +1,4 @@
-"""Foveator: exact against an independent naive crop + area-resize, gradients, dtypes, compile, errors."""
+"""Foveator: exact vs a naive crop + area-resize; gradients, dtypes, compile, bad inputs."""
 
 import numpy as np
 import pytest
@@ -96,3 +96,220 @@ def test_basic_batch_and_default_gaze():
     assert torch.equal(tokens.patches, fov(images, torch.zeros(3, 2)).patches)
     # 288 canvas centred on a 240-row frame: the central levels are fully inside
     assert (tokens.valid[:, :12] == 1).all()
+
+
+# -- property tests ----------------------------------------------------------------------------
+# Built-ins plus two custom patterns: boxes off the token grid (pixel-wise gather path) and an odd
+# canvas (centre on a pixel centre).
+EXTRA_PATTERNS = {
+    "unaligned": from_boxes(
+        (30, 34), 3, [(1, 2, 6), (7, 2, 3), (10, 20, 12), (25, 0, 3), (0, 28, 6)]
+    ),
+    "odd_canvas": grid((15, 21), 3, token_size=1),
+}
+PROPERTY_PATTERNS = BUILT_INS + sorted(EXTRA_PATTERNS)
+
+
+def get_test_pattern(name):
+    return EXTRA_PATTERNS[name] if name in EXTRA_PATTERNS else fovit.get_pattern(name)
+
+
+@st.composite
+def foveation_case(draw):
+    name = draw(st.sampled_from(PROPERTY_PATTERNS))
+    pattern = get_test_pattern(name)
+    height = draw(st.integers(1, 48))
+    width = draw(st.integers(1, 48))
+    batch = draw(st.integers(1, 3))
+    channels = draw(st.sampled_from([1, 3]))
+    canvas_h, canvas_w = pattern.canvas
+    # gaze points from well outside the image (beyond the canvas) to inside it
+    corners = [
+        (
+            draw(st.integers(-canvas_h // 2 - 8, height + canvas_h // 2 + 8)),
+            draw(st.integers(-canvas_w // 2 - 8, width + canvas_w // 2 + 8)),
+        )
+        for _ in range(batch)
+    ]
+    seed = draw(st.integers(0, 2**31 - 1))
+    return name, (batch, channels, height, width), corners, seed
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(case=foveation_case())
+def test_property_matches_naive_crop_and_area_resize(case):
+    name, shape, corners, seed = case
+    pattern = get_test_pattern(name)
+    images = torch.randn(shape, generator=torch.Generator().manual_seed(seed))
+    gaze = torch.tensor([whole_pixel_gaze(c, shape[2:], pattern.canvas) for c in corners])
+    tokens = Foveator(pattern)(images, gaze)
+    for b, corner in enumerate(corners):
+        shift = expected_shift(corner, pattern.canvas)
+        patches, valid = naive_tokens(images[b].double().numpy(), shift, pattern)
+        np.testing.assert_allclose(tokens.patches[b].numpy(), patches, rtol=0, atol=1e-5)
+        np.testing.assert_allclose(tokens.valid[b].numpy(), valid, rtol=0, atol=1e-6)
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    frac=st.tuples(st.floats(0.05, 0.95), st.floats(0.05, 0.95)),
+    corner=st.tuples(st.integers(-20, 30), st.integers(-20, 40)),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_property_subpixel_is_bilinear_in_the_shift(frac, corner, seed):
+    """Sub-pixel tokens are the bilinear blend of the four neighbouring whole-pixel results."""
+    pattern = EXTRA_PATTERNS["unaligned"]
+    images = torch.randn(1, 2, 17, 23, generator=torch.Generator().manual_seed(seed)).double()
+    x, y = whole_pixel_gaze(corner, (17, 23), pattern.canvas)
+    # moving the gaze point by -a pixels increases the shift by +a
+    gaze = torch.tensor([[x - 2 * frac[1] / 23, y - 2 * frac[0] / 17]], dtype=torch.float64)
+    tokens = Foveator(pattern, subpixel=True)(images, gaze)
+    base = expected_shift(corner, pattern.canvas)
+    blend = 0
+    for dy, wy in ((0, 1 - frac[0]), (1, frac[0])):
+        for dx, wx in ((0, 1 - frac[1]), (1, frac[1])):
+            patches, _ = naive_tokens(images[0].numpy(), (base[0] + dy, base[1] + dx), pattern)
+            blend = blend + wy * wx * patches
+    np.testing.assert_allclose(tokens.patches[0].numpy(), blend, atol=1e-9)
+
+
+def test_subpixel_equals_default_for_whole_pixel_gaze():
+    images = torch.randn(2, 3, 40, 52)
+    gaze = torch.tensor([whole_pixel_gaze(c, (40, 52), (288, 288)) for c in [(20, 26), (3, 60)]])
+    exact = Foveator("foveated")(images, gaze)
+    smooth = Foveator("foveated", subpixel=True)(images, gaze)
+    torch.testing.assert_close(smooth.patches, exact.patches, atol=1e-4, rtol=0)
+    torch.testing.assert_close(smooth.valid, exact.valid, atol=1e-4, rtol=0)
+
+
+def test_gradcheck_subpixel_gaze_and_pixels():
+    pattern = from_boxes((8, 8), 2, [(0, 0, 4), (4, 4, 4), (0, 4, 2), (6, 0, 2)])
+    fov = Foveator(pattern, subpixel=True)
+    generator = torch.Generator().manual_seed(1)
+    images = torch.randn(2, 1, 5, 6, dtype=torch.float64, generator=generator, requires_grad=True)
+    # shifts well away from whole pixels, where the bilinear weights are smooth
+    gaze = torch.tensor([[0.13, -0.21], [0.61, 0.37]], dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda g: fov(images.detach(), g).patches, (gaze,))
+    assert torch.autograd.gradcheck(
+        lambda im: fov(im, gaze.detach()).patches, (images,), fast_mode=True
+    )
+    # the default mode is differentiable w.r.t. pixels only
+    exact = Foveator(pattern)
+    assert torch.autograd.gradcheck(
+        lambda im: exact(im, gaze.detach()).patches, (images,), fast_mode=True
+    )
+    assert exact(images, gaze).patches.grad_fn is not None
+
+
+def test_gaze_gradient_is_nonzero_and_points_the_right_way():
+    # a bright column right of the gaze: moving the gaze right brings it towards the centre token
+    images = torch.zeros(1, 1, 32, 32)
+    images[..., 19] = 1.0
+    # gaze x 0.1: u = 17.6, the box's last column samples image columns 18 and 19
+    pattern = from_boxes((8, 8), 4, [(2, 2, 4)])
+    gaze = torch.tensor([[0.1, 0.0]], requires_grad=True)
+    Foveator(pattern, subpixel=True)(images, gaze).patches.sum().backward()
+    assert gaze.grad[0, 0] > 0 and gaze.grad[0, 1] == 0
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16, torch.float16])
+def test_dtypes(dtype):
+    images = torch.rand(2, 3, 50, 70)
+    gaze = torch.tensor([[0.1, -0.2], [-0.7, 0.4]])
+    reference = Foveator("foveated")(images, gaze)
+    for subpixel in (False, True):
+        # gaze stays float32: a bf16 gaze itself is only good to ~1e-3 (a fraction of a pixel)
+        tokens = Foveator("foveated", subpixel=subpixel)(images.to(dtype), gaze)
+        assert tokens.patches.dtype == dtype and tokens.valid.dtype == torch.float32
+        tolerance = 1e-5 if dtype == torch.float32 else 2e-2
+        if not subpixel:
+            torch.testing.assert_close(
+                tokens.patches.float(), reference.patches, atol=tolerance, rtol=tolerance
+            )
+            torch.testing.assert_close(tokens.valid, reference.valid)
+
+
+def test_module_half_keeps_box_geometry():
+    fov = Foveator("stt").half()
+    assert fov.boxes.dtype == torch.int64
+    tokens = fov(torch.rand(1, 3, 64, 64).half(), torch.tensor([[0.3, -0.2]]))
+    reference = Foveator("stt")(torch.rand(1, 3, 64, 64), torch.tensor([[0.3, -0.2]]))
+    torch.testing.assert_close(tokens.valid, reference.valid)
+
+
+def test_torch_compile():
+    pattern = rings(2, [1, 2], [2, 3])
+    fov = Foveator(pattern)
+    compiled = torch.compile(fov, fullgraph=True)
+    images = torch.rand(2, 3, 9, 11)
+    gaze = torch.tensor([[0.2, -0.4], [1.5, 0.3]])
+    expected = fov(images, gaze)
+    got = compiled(images, gaze)
+    torch.testing.assert_close(got.patches, expected.patches)
+    torch.testing.assert_close(got.valid, expected.valid)
+
+
+def test_meta_and_scale():
+    with torch.device("meta"):
+        tokens = Foveator("foveated")(torch.empty(4, 3, 240, 320), torch.empty(4, 2))
+    assert tokens.patches.shape == (4, 20, 3, 16, 16) and tokens.patches.device.type == "meta"
+    # scale 0.5 on a 2x-upsampled image equals scale 1 on the original (area averaging)
+    images = torch.rand(1, 3, 30, 40)
+    big = images.repeat_interleave(2, 2).repeat_interleave(2, 3)
+    gaze = torch.tensor([[0.25, -0.5]])
+    torch.testing.assert_close(
+        Foveator("foveated", scale=0.5)(big, gaze).patches,
+        Foveator("foveated")(images, gaze).patches,
+    )
+    assert (
+        Foveator("foveated", scale=2.0)(images, gaze).valid.sum()
+        > Foveator("foveated")(images, gaze).valid.sum()
+    )
+
+
+def test_gaze_on_another_device_type_is_moved():
+    images = torch.rand(1, 3, 20, 20, dtype=torch.float64)
+    tokens = Foveator("foveated")(images, torch.zeros(1, 2, dtype=torch.float32))
+    assert tokens.patches.dtype == torch.float64 and tokens.valid.dtype == torch.float64
+
+
+@pytest.mark.parametrize(
+    ("images", "gaze", "error", "message"),
+    [
+        (np.zeros((1, 3, 8, 8)), None, TypeError, r"images must be a torch.Tensor \(B, C, H, W\)"),
+        (torch.zeros(3, 8, 8), None, ValueError, r"shape \(B, C, H, W\), got shape \(3, 8, 8\)"),
+        (
+            torch.zeros(1, 3, 8, 8, dtype=torch.uint8),
+            None,
+            TypeError,
+            r"float tensor .* torch.uint8",
+        ),
+        (torch.zeros(1, 3, 0, 8), None, ValueError, r"non-empty"),
+        (torch.zeros(2, 3, 8, 8), torch.zeros(3, 2), ValueError, r"batch size mismatch.*\(2, 2\)"),
+        (torch.zeros(2, 3, 8, 8), torch.zeros(2, 3), ValueError, r"gaze must have shape \(B, 2\)"),
+        (torch.zeros(2, 3, 8, 8), torch.zeros(2), ValueError, r"gaze must have shape \(B, 2\)"),
+        (
+            torch.zeros(1, 3, 8, 8),
+            torch.zeros(1, 2, dtype=torch.long),
+            TypeError,
+            r"gaze must be a float",
+        ),
+        (torch.zeros(1, 3, 8, 8), [[0.0, 0.0]], TypeError, r"gaze must be a torch.Tensor"),
+        (torch.zeros(1, 3, 8, 8), torch.tensor([[float("nan"), 0.0]]), ValueError, r"finite"),
+        (torch.zeros(1, 3, 8, 8), torch.tensor([[0.0, float("inf")]]), ValueError, r"finite"),
+    ],
+)
+def test_bad_inputs(images, gaze, error, message):
+    with pytest.raises(error, match=message):
+        Foveator("foveated")(images, gaze)
+
+
+def test_bad_options():
+    with pytest.raises(ValueError, match="scale must be a positive finite float, got 0"):
+        Foveator("foveated", scale=0)
+    with pytest.raises(ValueError, match="scale must be a positive finite float"):
+        Foveator("foveated", scale=float("nan"))
+    with pytest.raises(TypeError, match="scale must be a positive float"):
+        Foveator("foveated", scale="1")
+    with pytest.raises(ValueError, match="unknown pattern 'nope'; known patterns"):
+        Foveator("nope")
