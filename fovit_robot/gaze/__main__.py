@@ -1,0 +1,82 @@
+"""``python -m fovit_robot.gaze train|eval``: train a GazeUNet, or print its held-out gaze error."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+
+def _channels(text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 5 comma-separated ints, got {text!r}") from None
+    if len(values) != 5 or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"expected 5 positive comma-separated ints, got {text!r}")
+    return values
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m fovit_robot.gaze", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    train = sub.add_parser("train", help="train a GazeUNet on a recorded dataset")
+    train.add_argument(
+        "--data", required=True, help="dataset folder (python -m fovit_robot.record)"
+    )
+    train.add_argument("--steps", type=int, required=True, help="optimizer steps")
+    train.add_argument("--out", required=True, help="run directory")
+    train.add_argument("--batch", type=int, default=64, help="batch size (default 64)")
+    train.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default 1e-4)")
+    train.add_argument(
+        "--pretrained", default=None, help="torchvision-format ResNet18 state dict file"
+    )
+    train.add_argument(
+        "--decoder-channels",
+        type=_channels,
+        default=(256, 128, 64, 32, 16),
+        help="five decoder widths, coarse to fine (default 256,128,64,32,16)",
+    )
+    train.add_argument(
+        "--val-fraction", type=float, default=0.1, help="episodes held out (default 0.1)"
+    )
+    train.add_argument(
+        "--checkpoint-every", type=int, default=500, help="steps between checkpoints"
+    )
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    train.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
+    train.add_argument("--resume", action="store_true", help="continue the run in --out")
+    evaluate = sub.add_parser("eval", help="mean gaze error in pixels on the held-out episodes")
+    evaluate.add_argument("run", help="gaze run directory")
+    evaluate.add_argument(
+        "--data", default=None, help="dataset folder (default: the training data)"
+    )
+    evaluate.add_argument("--device", default="cpu")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+
+    from fovit_robot.gaze.train import evaluate_gaze_run, train_gaze
+
+    if args.command == "train":
+        train_gaze(
+            args.data, args.out, args.steps, batch_size=args.batch, lr=args.lr,
+            pretrained=args.pretrained, decoder_channels=args.decoder_channels,
+            val_fraction=args.val_fraction,
+            checkpoint_every=args.checkpoint_every, seed=args.seed, num_workers=args.workers,
+            device=args.device, resume=args.resume,
+        )  # fmt: skip
+        return 0
+    result = evaluate_gaze_run(args.run, args.data, device=args.device)
+    height, width = result["image_hw"]
+    print(
+        f"mean gaze error: {result['mean_px']:.2f} px (median {result['median_px']:.2f} px) "
+        f"at {width}x{height} "
+        f"over {result['frames']} frames of {len(result['episodes'])} held-out episodes; "
+        f"always-centre baseline {result['centre_mean_px']:.2f} px"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,251 @@
+"""Train and evaluate a GazeUNet on a recorded dataset (MSE on the gaze, Adam 1e-4, batch 64).
+
+A run directory holds ``checkpoints/step_*.pt`` (resumable), ``log.jsonl``, ``run.json`` (the
+arguments and the held-out episodes) and, at the end, ``gaze.pt`` (the model alone, what policies
+load).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+
+from fovit_robot.gaze.unet import (
+    DEFAULT_DECODER_CHANNELS,
+    GazeUNet,
+    load_gaze_model,
+    save_gaze_model,
+)
+
+logger = logging.getLogger(__name__)
+
+IMAGE_KEY = "observation.images.left_eye"
+GAZE_KEY = "observation.gaze"
+
+
+def _frame_dataset(
+    data: str | os.PathLike, episodes: list[int] | None, image_size: tuple[int, int]
+):
+    """Per-frame samples (image, gaze) of the given episodes, resized once to the UNet's input."""
+    from fovit_robot.data import EpisodeDataset
+
+    return EpisodeDataset(
+        data, chunk_size=1, episodes=episodes, image_size=tuple(image_size), image_dtype="uint8"
+    )
+
+
+def _frame_hw(dataset) -> tuple[int, int]:
+    """(H, W) of the recorded frames (pixel errors are measured at this resolution)."""
+    shape = dataset.meta.features[IMAGE_KEY]["shape"]
+    return int(shape[0]), int(shape[1])
+
+
+def _batch_to(batch: dict[str, Any], device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    for key in (IMAGE_KEY, GAZE_KEY):
+        if key not in batch:
+            raise KeyError(f"gaze training: samples lack {key!r} (have {sorted(batch)})")
+    return batch[IMAGE_KEY].to(device, non_blocking=True), batch[GAZE_KEY].float().to(device)
+
+
+@torch.no_grad()
+def gaze_errors(
+    model: GazeUNet,
+    dataset,
+    frame_hw: tuple[int, int],
+    batch_size: int = 64,
+    device: str | torch.device = "cpu",
+) -> dict:
+    """Mean gaze error over a dataset, in normalised units and in pixels of ``frame_hw`` frames.
+
+    Returns:
+        ``{"frames", "mean_px", "median_px", "mean_norm", "centre_mean_px", "image_hw"}``; the
+        centre baseline always predicts (0, 0).
+    """
+    from torch.utils.data import DataLoader
+
+    device = torch.device(device)
+    model = model.to(device).eval()
+    pixel_errors, norm_errors, centre_errors = [], [], []
+    half = torch.tensor([frame_hw[1] / 2, frame_hw[0] / 2], device=device)
+    for batch in DataLoader(dataset, batch_size=batch_size, shuffle=False):
+        images, gaze = _batch_to(batch, device)
+        predicted = model(images)
+        pixel_errors.append(((predicted - gaze) * half).norm(dim=-1).cpu())
+        norm_errors.append((predicted - gaze).norm(dim=-1).cpu())
+        centre_errors.append((gaze * half).norm(dim=-1).cpu())
+    if not pixel_errors:
+        raise ValueError("gaze_errors: the dataset is empty")
+    px = torch.cat(pixel_errors)
+    return {
+        "frames": int(px.numel()),
+        "mean_px": float(px.mean()),
+        "median_px": float(px.median()),
+        "mean_norm": float(torch.cat(norm_errors).mean()),
+        "centre_mean_px": float(torch.cat(centre_errors).mean()),
+        "image_hw": list(frame_hw),
+    }
+
+
+def train_gaze(
+    data: str | os.PathLike,
+    out: str | os.PathLike,
+    steps: int,
+    *,
+    batch_size: int = 64,
+    lr: float = 1e-4,
+    pretrained: str | None = None,
+    decoder_channels: tuple[int, ...] = DEFAULT_DECODER_CHANNELS,
+    val_fraction: float = 0.1,
+    checkpoint_every: int = 500,
+    log_every: int = 10,
+    seed: int = 0,
+    num_workers: int = 0,
+    device: str | None = None,
+    resume: bool = False,
+) -> Path:
+    """Train a GazeUNet; returns the path of the exported ``gaze.pt``.
+
+    Raises:
+        FileExistsError: ``out`` already holds a run and ``resume`` is False.
+        ValueError: bad arguments.
+    """
+    from fovit import training
+
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ValueError(f"train_gaze: steps must be a positive int, got {steps!r}")
+    if not lr > 0:
+        raise ValueError(f"train_gaze: lr must be > 0, got {lr}")
+    if not 0.0 <= val_fraction < 1.0:
+        raise ValueError(f"train_gaze: val_fraction must be in [0, 1), got {val_fraction}")
+    out = Path(out)
+    run_file = out / "run.json"
+    info = training.init_distributed(device)
+    manager_dir = out / "checkpoints"
+    if not resume and (run_file.exists() or any(manager_dir.glob("step_*.pt"))):
+        raise FileExistsError(
+            f"train_gaze: {out} already holds a run; pass --resume to continue it"
+        )
+
+    training.seed_everything(seed + info.rank)
+    from fovit_robot.data import split_episodes
+
+    train_episodes, val_episodes = split_episodes(data, held_out=val_fraction, seed=seed)
+    run = {
+        "kind": "gaze_unet_run",
+        "data": str(Path(data).resolve()),
+        "steps": steps,
+        "batch_size": batch_size,
+        "lr": lr,
+        "pretrained": pretrained,
+        "decoder_channels": list(decoder_channels),
+        "seed": seed,
+        "train_episodes": list(train_episodes),
+        "val_episodes": list(val_episodes),
+    }
+    if info.is_main and not run_file.exists():
+        from fovit.utils import atomic_write_text
+
+        atomic_write_text(json.dumps(run, indent=2), run_file)
+
+    model = GazeUNet(decoder_channels=decoder_channels, pretrained=pretrained).to(info.device)
+    ddp_model = training.wrap_ddp(model, info)
+    optimizer = torch.optim.Adam(model.parameters(), lr=lr)
+    scaler = training.grad_scaler(info.device)
+    train_set = _frame_dataset(data, list(train_episodes), model.input_size)
+    frame_hw = _frame_hw(train_set)
+    loader = training.ResumableLoader(train_set, batch_size, seed=seed, num_workers=num_workers)
+    manager = training.CheckpointManager(
+        manager_dir,
+        every=checkpoint_every,
+        model=model,
+        optimizer=optimizer,
+        scaler=scaler,
+        loader=loader,
+    )
+    log = training.JsonlLogger(out / "log.jsonl")
+    start = 0
+    if resume:
+        restored = manager.restore(map_location=info.device)
+        if restored is not None:
+            start = restored["step"]
+            log.truncate_after(start)
+            logger.info("gaze: resumed %s at step %d", restored["path"], start)
+
+    bar = training.ProgressBar(steps, initial=start, desc="gaze", unit="step", item_unit="img")
+    ddp_model.train()
+    batches = iter(loader)
+    for step in range(start + 1, steps + 1):
+        images, gaze = _batch_to(next(batches), info.device)
+        with training.autocast(info.device):
+            predicted = ddp_model(images)
+        loss = F.mse_loss(predicted.float(), gaze)
+        if not math.isfinite(loss.item()):
+            raise FloatingPointError(f"gaze training: loss is {loss.item()} at step {step}")
+        training.optimizer_step(loss, optimizer, scaler)
+        half = gaze.new_tensor([frame_hw[1] / 2, frame_hw[0] / 2])
+        px = float(((predicted.detach().float() - gaze) * half).norm(dim=-1).mean())
+        bar.update(1, items=images.shape[0] * info.world_size, loss=loss.item(), px=px)
+        if step % log_every == 0 or step == steps:
+            log.log(step=step, loss=loss.item(), train_px=px, lr=optimizer.param_groups[0]["lr"])
+        manager.maybe_save(step, final=step == steps)
+    bar.close()
+
+    export = out / "gaze.pt"
+    if info.is_main:
+        extra: dict[str, Any] = {"steps": steps, "val_episodes": list(val_episodes)}
+        if val_episodes:
+            val_set = _frame_dataset(data, list(val_episodes), model.input_size)
+            errors = gaze_errors(model, val_set, frame_hw, device=info.device)
+            extra["val"] = errors
+            log.log(step=steps, **{f"val_{k}": v for k, v in errors.items() if k != "image_hw"})
+            bar.write(
+                f"gaze: held-out mean error {errors['mean_px']:.2f} px "
+                f"over {errors['frames']} frames "
+                f"(always-centre baseline {errors['centre_mean_px']:.2f} px)"
+            )
+        save_gaze_model(model.cpu(), export, extra=extra)
+        bar.write(f"gaze: wrote {export}")
+    log.close()
+    training.barrier()
+    training.cleanup_distributed()
+    return export
+
+
+def evaluate_gaze_run(
+    run: str | os.PathLike, data: str | os.PathLike | None = None, device: str = "cpu"
+) -> dict:
+    """Held-out gaze error of a run (its ``gaze.pt``) on the episodes held out in training.
+
+    Args:
+        run: run directory (or a gaze.pt file next to a run.json).
+        data: dataset folder; default the one the run was trained on.
+
+    Returns:
+        ``gaze_errors`` output plus ``episodes``.
+    """
+    run = Path(run)
+    run_dir = run if run.is_dir() else run.parent
+    run_file = run_dir / "run.json"
+    if not run_file.exists():
+        raise FileNotFoundError(
+            f"evaluate_gaze_run: {run_file} not found (not a gaze training run)"
+        )
+    meta = json.loads(run_file.read_text())
+    model = load_gaze_model(run)
+    same_data = data is None or Path(data).resolve() == Path(meta["data"])
+    if same_data:
+        episodes = meta["val_episodes"]
+        if not episodes:
+            raise ValueError(f"evaluate_gaze_run: {run} held out no episodes (val_fraction 0)")
+    else:
+        episodes = None  # a different dataset: every episode is held out
+    dataset = _frame_dataset(data or meta["data"], episodes, model.input_size)
+    errors = gaze_errors(model, dataset, _frame_hw(dataset), device=device)
+    return {**errors, "episodes": list(dataset.episodes)}

@@ -1,0 +1,490 @@
+"""GazePolicy: look (gaze), focus (foveated ViT), act (conditional flow matching).
+
+```
+image (B,3,H,W) --resize, ImageNet norm--> ViT(pattern)(image, gaze) --> features (B,N,Dv), valid
+                                   Q-Former (16 queries, masked) --> image tokens (B,16,D)
+state (B,21) [+ gaze (B,2)] --min-max--> proprio MLP --> proprio token (B,1,D)
+FlowTransformer(x_t (B,K,A), t | proprio token, image tokens) --8 Euler steps--> chunk (B,K,A)
+```
+
+Where the gaze comes from depends on the variant (see ``config.py``). Batches use LeRobot key
+names: ``observation.images.left_eye`` (B, 3, H, W) uint8 or float in [0, 1], ``observation.state``
+(B, 21), ``observation.gaze`` (B, 2), ``action`` (B, K, 21), ``action_is_pad`` (B, K) bool and, for
+fov-act, ``action.gaze`` (B, K, 2) (the gaze over the chunk).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from fovit_robot.policy.config import PolicyConfig
+from fovit_robot.policy.ensemble import TemporalEnsembler
+from fovit_robot.policy.flow import FlowTransformer, euler_sample, flow_matching_loss
+from fovit_robot.policy.qformer import QFormer
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+STATE_KEY = "observation.state"
+GAZE_KEY = "observation.gaze"
+ACTION_KEY = "action"
+ACTION_GAZE_KEY = "action.gaze"
+PAD_KEY = "action_is_pad"
+UNET_GAZE_KEY = "observation.gaze_unet"  # optional: the frozen UNet's gaze, precomputed per frame
+
+
+class MinMaxNormalizer(nn.Module):
+    """Maps each dim's [min, max] to [-1, 1] (constant dims to 0); the stats are buffers.
+
+    Args:
+        dim: feature size.
+    """
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.register_buffer("low", -torch.ones(dim))
+        self.register_buffer("high", torch.ones(dim))
+
+    def set_stats(self, low: Any, high: Any, name: str = "stats") -> None:
+        low = torch.as_tensor(np.asarray(low, dtype=np.float32)).reshape(-1)
+        high = torch.as_tensor(np.asarray(high, dtype=np.float32)).reshape(-1)
+        if low.shape != self.low.shape or high.shape != self.high.shape:
+            raise ValueError(
+                f"MinMaxNormalizer: {name} min/max must have {self.low.numel()} values, "
+                f"got {low.numel()} and {high.numel()}"
+            )
+        if not (torch.isfinite(low).all() and torch.isfinite(high).all()) or (high < low).any():
+            raise ValueError(f"MinMaxNormalizer: {name} min/max must be finite with min <= max")
+        self.low.copy_(low)
+        self.high.copy_(high)
+
+    def _centre_half(self) -> tuple[torch.Tensor, torch.Tensor]:
+        return (self.high + self.low) / 2, ((self.high - self.low) / 2).clamp_min(1e-4)
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        centre, half = self._centre_half()
+        return (x - centre) / half
+
+    def unnormalize(self, x: torch.Tensor) -> torch.Tensor:
+        centre, half = self._centre_half()
+        return x * half + centre
+
+
+def _stat_range(stats: Mapping[str, Any], key: str) -> tuple[Any, Any]:
+    if key not in stats:
+        raise KeyError(f"GazePolicy: dataset stats lack {key!r} (have {sorted(stats)})")
+    entry = stats[key]
+    for low_name, high_name in (("min", "max"), ("low", "high")):
+        if low_name in entry and high_name in entry:
+            return entry[low_name], entry[high_name]
+    raise KeyError(f"GazePolicy: stats[{key!r}] needs 'min' and 'max', has {sorted(entry)}")
+
+
+class GazePolicy(nn.Module):
+    """The flow matching policy in any of its four variants.
+
+    Args:
+        config: a validated PolicyConfig.
+        stats: dataset statistics, ``{"observation.state": {"min", "max"}, "action": {...}}``
+            (arrays of 21); None keeps [-1, 1] ranges (set them later with ``set_stats``).
+        gaze_model: for fov-unet, a trained GazeUNet (frozen here); None builds one from
+            ``config.gaze_unet`` whose weights are expected to come from a checkpoint.
+        load_vit_weights: read ``config.vit_weights`` (False when a checkpoint brings the weights).
+    """
+
+    def __init__(
+        self,
+        config: PolicyConfig,
+        stats: Mapping[str, Any] | None = None,
+        gaze_model: nn.Module | None = None,
+        load_vit_weights: bool = True,
+    ) -> None:
+        super().__init__()
+        if not isinstance(config, PolicyConfig):
+            raise TypeError(
+                f"GazePolicy: config must be a PolicyConfig, got {type(config).__name__}"
+            )
+        import fovit
+
+        self.config = config
+        vit_options = {} if config.vit_depth is None else {"depth": config.vit_depth}
+        self.vit = fovit.create_vit(
+            config.vit,
+            pattern=config.pattern,
+            num_registers=config.num_registers,
+            pos_embed=config.vit_pos_embed,
+            drop_path=config.vit_drop_path,
+            final_norm=False,
+            weights=config.vit_weights if load_vit_weights else None,
+            **vit_options,
+        )
+        num_tokens = self.vit.pattern.num_tokens
+        self.qformer = QFormer(
+            self.vit.embed_dim,
+            config.width,
+            num_tokens,
+            num_queries=config.num_queries,
+            num_layers=config.qformer_layers,
+            num_heads=config.num_heads,
+            mlp_ratio=config.mlp_ratio,
+            dropout=config.dropout,
+        )
+        self.proprio_mlp = nn.Sequential(
+            nn.Linear(config.proprio_dim, config.width),
+            nn.GELU(),
+            nn.Linear(config.width, config.width),
+        )
+        self.flow = FlowTransformer(
+            config.output_dim,
+            config.chunk_size,
+            config.width,
+            config.depth,
+            config.num_heads,
+            mlp_ratio=config.mlp_ratio,
+            dropout=config.dropout,
+            timestep_dim=config.timestep_dim,
+            timestep_hidden=config.timestep_hidden,
+            timestep_scale=config.timestep_scale,
+        )
+        self.gaze_model: nn.Module | None = None
+        if config.gaze_source == "unet":
+            from fovit_robot.gaze import GazeUNet
+
+            if gaze_model is None:
+                gaze_model = GazeUNet(**config.gaze_unet)
+            elif not isinstance(gaze_model, GazeUNet):
+                raise TypeError(
+                    f"GazePolicy: gaze_model must be a GazeUNet, got {type(gaze_model)}"
+                )
+            config.gaze_unet = gaze_model.config()
+            self.gaze_model = gaze_model.freeze()
+        elif gaze_model is not None:
+            raise ValueError(f"GazePolicy: variant {config.variant!r} takes no gaze_model")
+        self.state_norm = MinMaxNormalizer(config.state_dim)
+        self.action_norm = MinMaxNormalizer(config.action_dim)
+        if stats is not None:
+            self.set_stats(stats)
+        weights = torch.ones(config.output_dim)
+        weights[config.action_dim :] = config.gaze_loss_weight
+        self.register_buffer("loss_dim_weights", weights, persistent=False)
+        self.register_buffer(
+            "image_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False
+        )
+        self.register_buffer(
+            "image_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False
+        )
+        self.ensembler = TemporalEnsembler(
+            config.chunk_size, config.ensemble_decay, config.temporal_ensemble
+        )
+        self.reset()
+
+    # ---------------------------------------------------------------------------------- setup
+    def set_stats(self, stats: Mapping[str, Any]) -> None:
+        """Min-max stats from ``{"observation.state": {"min", "max"}, "action": {...}}``."""
+        self.state_norm.set_stats(*_stat_range(stats, STATE_KEY), name=STATE_KEY)
+        self.action_norm.set_stats(*_stat_range(stats, ACTION_KEY), name=ACTION_KEY)
+
+    def trainable_parameter_groups(self) -> dict[str, list[nn.Parameter]]:
+        """Trainable parameters as ``vit`` and ``head`` (the rest; the frozen UNet has none)."""
+        vit = [p for p in self.vit.parameters() if p.requires_grad]
+        vit_ids = {id(p) for p in vit}
+        head = [p for p in self.parameters() if p.requires_grad and id(p) not in vit_ids]
+        return {"vit": vit, "head": head}
+
+    # ------------------------------------------------------------------------------------ inputs
+    def _raw_images(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        key = self.config.image_key
+        if key not in batch:
+            raise KeyError(f"GazePolicy: batch lacks the image {key!r} (has {sorted(batch)})")
+        images = batch[key]
+        if images.dim() != 4 or images.shape[1] != 3:
+            raise ValueError(f"GazePolicy: {key} must be (B, 3, H, W), got {tuple(images.shape)}")
+        images = images.float() / 255.0 if images.dtype == torch.uint8 else images.float()
+        if tuple(images.shape[-2:]) != self.config.image_size:
+            images = F.interpolate(
+                images,
+                size=self.config.image_size,
+                mode="bilinear",
+                antialias=True,
+                align_corners=False,
+            )
+        return images
+
+    def _unet_gaze(
+        self, batch: Mapping[str, torch.Tensor], raw_images: torch.Tensor
+    ) -> torch.Tensor:
+        if UNET_GAZE_KEY in batch:
+            return batch[UNET_GAZE_KEY].float()
+        assert self.gaze_model is not None
+        with torch.no_grad():
+            return self.gaze_model(raw_images).float()
+
+    def _current_gaze(
+        self, batch: Mapping[str, torch.Tensor], raw_images: torch.Tensor, gaze: torch.Tensor | None
+    ) -> torch.Tensor | None:
+        """(B, 2) foveation centre for this step, or None for uniform variants."""
+        source = self.config.gaze_source
+        if source == "none":
+            return None
+        if gaze is not None:
+            return gaze.float()
+        if source == "unet":
+            gaze = self._unet_gaze(batch, raw_images)
+        elif self.training:
+            if GAZE_KEY not in batch:
+                raise KeyError(f"GazePolicy: fov-act training needs the recorded gaze {GAZE_KEY!r}")
+            gaze = batch[GAZE_KEY].float()  # teacher forcing
+        else:
+            gaze = torch.zeros(raw_images.shape[0], 2, device=raw_images.device)  # image centre
+        if self.training and self.config.gaze_noise_std > 0:
+            gaze = gaze + self.config.gaze_noise_std * torch.randn_like(gaze)
+        return gaze.clamp(-1.0, 1.0)
+
+    def encode(
+        self, batch: Mapping[str, torch.Tensor], gaze: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Conditioning for the flow transformer.
+
+        Args:
+            batch: observation batch (image and state).
+            gaze: (B, 2) foveation centre to use; None picks it per variant (UNet, recorded gaze in
+                training, image centre at inference for fov-act).
+
+        Returns:
+            proprio_token (B, 1, D), image_tokens (B, Q, D), gaze (B, 2) or None (uniform variants).
+        """
+        raw = self._raw_images(batch)
+        gaze = self._current_gaze(batch, raw, gaze)
+        out = self.vit((raw - self.image_mean) / self.image_std, gaze)
+        image_tokens = self.qformer(out.features, out.valid)
+        if STATE_KEY not in batch:
+            raise KeyError(f"GazePolicy: batch lacks {STATE_KEY!r} (has {sorted(batch)})")
+        state = batch[STATE_KEY].float()
+        if state.shape[-1] != self.config.state_dim:
+            raise ValueError(
+                f"GazePolicy: {STATE_KEY} must have {self.config.state_dim} dims, "
+                f"got {tuple(state.shape)}"
+            )
+        proprio = self.state_norm.normalize(state)
+        if gaze is not None:
+            proprio = torch.cat([proprio, gaze], dim=-1)
+        return self.proprio_mlp(proprio).unsqueeze(1), image_tokens, gaze
+
+    def _target(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        actions = batch[ACTION_KEY].float()
+        if actions.dim() != 3 or actions.shape[1:] != (
+            self.config.chunk_size,
+            self.config.action_dim,
+        ):
+            raise ValueError(
+                f"GazePolicy: {ACTION_KEY} must be (B, {self.config.chunk_size}, "
+                f"{self.config.action_dim}), got {tuple(actions.shape)}"
+            )
+        target = self.action_norm.normalize(actions)
+        if self.config.gaze_source == "policy":
+            if ACTION_GAZE_KEY not in batch:
+                raise KeyError(
+                    f"GazePolicy: fov-act training needs the gaze chunk {ACTION_GAZE_KEY!r}"
+                )
+            target = torch.cat([target, batch[ACTION_GAZE_KEY].float()], dim=-1)
+        return target
+
+    # ---------------------------------------------------------------------------------- training
+    def forward(
+        self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """Flow matching loss on one batch.
+
+        Args:
+            batch: a training batch (see the module docstring for keys and shapes).
+            generator: optional RNG for the flow noise and times (default: torch's global one).
+
+        Returns:
+            loss: scalar tensor.
+            metrics: ``loss``, ``action_loss`` and, for fov-act, ``gaze_loss`` (floats).
+        """
+        target = self._target(batch)
+        proprio_token, image_tokens, _ = self.encode(batch)
+        is_pad = batch.get(PAD_KEY)
+
+        def velocity(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            return self.flow(x_t, t, proprio_token, image_tokens)
+
+        loss, per_dim = flow_matching_loss(
+            velocity, target, is_pad, self.loss_dim_weights, generator=generator
+        )
+        metrics = {
+            "loss": float(loss.detach()),
+            "action_loss": float(per_dim[: self.config.action_dim].mean()),
+        }
+        if self.config.gaze_source == "policy":
+            metrics["gaze_loss"] = float(per_dim[self.config.action_dim :].mean())
+        return loss, metrics
+
+    # --------------------------------------------------------------------------------- inference
+    @torch.no_grad()
+    def predict_chunk(
+        self,
+        batch: Mapping[str, torch.Tensor],
+        gaze: torch.Tensor | None = None,
+        steps: int | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Sample an action chunk.
+
+        Args:
+            batch: observation batch (image, state).
+            gaze: (B, 2) foveation centre (fov-act: the previous plan's gaze); None = per variant.
+            steps: Euler steps (default ``config.flow_steps``).
+            generator: optional RNG for the initial noise.
+
+        Returns:
+            (B, K, A) chunk in robot units; for fov-act A = 23 with the gaze (in [-1, 1]) last.
+            The foveation centre used is kept in ``self.last_gaze`` ((B, 2) or None).
+        """
+        proprio_token, image_tokens, used_gaze = self.encode(batch, gaze)
+        self.last_gaze = used_gaze
+
+        def velocity(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            return self.flow(x_t, t, proprio_token, image_tokens)
+
+        shape = (proprio_token.shape[0], self.config.chunk_size, self.config.output_dim)
+        sample = euler_sample(
+            velocity,
+            shape,
+            steps or self.config.flow_steps,
+            proprio_token.device,
+            generator=generator,
+        ).clamp(-1.0, 1.0)
+        actions = self.action_norm.unnormalize(sample[..., : self.config.action_dim])
+        return torch.cat([actions, sample[..., self.config.action_dim :]], dim=-1)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start a new episode: forget plans, the step counter and the fov-act gaze.
+
+        Args:
+            seed: seeds the flow noise of this episode's plans (reproducible rollouts); None uses
+                torch's global generator.
+        """
+        self.generator: torch.Generator | None = None
+        if seed is not None:
+            self.generator = torch.Generator(device=self.image_mean.device).manual_seed(int(seed))
+        self.ensembler.reset()
+        self.step = 0
+        self.last_gaze: torch.Tensor | None = None
+        self.gaze_history: list[np.ndarray] = []
+
+    @torch.no_grad()
+    def select_action(self, observation: Mapping[str, Any]) -> np.ndarray:
+        """One env step: replan every ``config.replan_every`` steps, ensemble, return the action.
+
+        Args:
+            observation: an env observation (``agent_pos`` (21,), ``pixels`` {camera: (H, W, 3)
+                uint8}) or a LeRobot-style dict of one sample (unbatched or batch of 1).
+
+        Returns:
+            (21,) float32 absolute joint targets.
+        """
+        if self.training:
+            raise RuntimeError("GazePolicy.select_action: call policy.eval() first")
+        cfg = self.config
+        device = self.image_mean.device
+        if self.step % cfg.replan_every == 0 or not self.ensembler.covers(self.step):
+            batch = observation_to_batch(observation, cfg.image_key, device)
+            gaze = None
+            if cfg.gaze_source == "policy":
+                gaze = self._planned_gaze(self.step)
+            chunk = self.predict_chunk(batch, gaze=gaze, generator=self.generator)[0]
+            self.ensembler.add(self.step, chunk.cpu())
+        action = self.ensembler.action(self.step)
+        gaze_now = self.last_gaze[0].cpu().numpy() if self.last_gaze is not None else None
+        if gaze_now is not None:
+            self.gaze_history.append(gaze_now)
+        self.step += 1
+        return action[: cfg.action_dim].numpy().astype(np.float32)
+
+    def _planned_gaze(self, step: int) -> torch.Tensor:
+        """fov-act: the newest plan's gaze for ``step``; the image centre before any plan."""
+        device = self.image_mean.device
+        latest = self.ensembler.latest()
+        if latest is None:
+            return torch.zeros(1, 2, device=device)
+        start, chunk = latest
+        index = min(step - start, self.config.chunk_size - 1)
+        return chunk[index, self.config.action_dim :].reshape(1, 2).to(device)
+
+    # ---------------------------------------------------------------------------- checkpoints
+    def save(self, path: str | os.PathLike, extra: Mapping[str, Any] | None = None) -> None:
+        """Write config + weights (normalisation stats and the frozen UNet included), atomically."""
+        from fovit.utils import atomic_save
+
+        blob = {"kind": "gaze_policy", "config": self.config.to_dict(), "model": self.state_dict()}
+        atomic_save({**blob, **(extra or {})}, path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, map_location: str | torch.device = "cpu") -> GazePolicy:
+        """Rebuild a policy written by ``save`` (or a training run directory: its ``policy.pt``)."""
+        path = os.fspath(path)
+        if os.path.isdir(path):
+            path = os.path.join(path, "policy.pt")
+        if not os.path.isfile(path):
+            raise FileNotFoundError(f"GazePolicy.load: {path} not found")
+        blob = torch.load(path, map_location=map_location, weights_only=False)
+        if not isinstance(blob, dict) or blob.get("kind") != "gaze_policy":
+            raise ValueError(f"GazePolicy.load: {path} is not a GazePolicy checkpoint")
+        policy = cls(PolicyConfig.from_dict(blob["config"]), load_vit_weights=False)
+        policy.load_state_dict(blob["model"])
+        return policy.eval()
+
+
+def observation_to_batch(
+    observation: Mapping[str, Any], image_key: str, device: torch.device | str = "cpu"
+) -> dict[str, torch.Tensor]:
+    """One observation (env-style or LeRobot-style) -> a batch of one.
+
+    Env style: ``{"agent_pos": (21,), "pixels": {"left_eye": (H, W, 3) uint8}}``. LeRobot style:
+    ``{"observation.state": (21,) or (1, 21), image_key: (3, H, W) / (1, 3, H, W) / (H, W, 3)}``.
+
+    Returns:
+        ``{image_key: (1, 3, H, W), "observation.state": (1, 21)}`` tensors on ``device``.
+    """
+    if "agent_pos" in observation:
+        state = observation["agent_pos"]
+        pixels = observation.get("pixels")
+        camera = image_key.rsplit(".", 1)[-1]
+        if isinstance(pixels, Mapping):
+            if camera not in pixels:
+                raise KeyError(
+                    f"observation_to_batch: pixels lack camera {camera!r} (have {sorted(pixels)})"
+                )
+            image = pixels[camera]
+        elif pixels is not None:
+            image = pixels
+        else:
+            raise KeyError("observation_to_batch: env observation has no 'pixels'")
+    else:
+        if STATE_KEY not in observation or image_key not in observation:
+            raise KeyError(
+                f"observation_to_batch: need 'agent_pos'+'pixels' or {STATE_KEY!r}+{image_key!r}, "
+                f"got {sorted(observation)}"
+            )
+        state, image = observation[STATE_KEY], observation[image_key]
+    state = torch.as_tensor(np.asarray(state, dtype=np.float32)).reshape(1, -1)
+    image = torch.as_tensor(np.asarray(image)) if not isinstance(image, torch.Tensor) else image
+    if image.dim() == 4:
+        if image.shape[0] != 1:
+            raise ValueError(f"observation_to_batch: expected one image, got {tuple(image.shape)}")
+        image = image[0]
+    if image.dim() != 3:
+        raise ValueError(
+            f"observation_to_batch: image must be (H, W, 3) or (3, H, W), got {tuple(image.shape)}"
+        )
+    if image.shape[-1] == 3 and image.shape[0] != 3:
+        image = image.permute(2, 0, 1)
+    return {image_key: image.unsqueeze(0).contiguous().to(device), STATE_KEY: state.to(device)}
