@@ -320,12 +320,27 @@ class MAE(nn.Module):
         return gaze.clamp(-1.0, 1.0)
 
     # -- forward -----------------------------------------------------------------------------------
+    @staticmethod
+    def token_content(tokens: Tokens, pixel_weight: Tensor) -> Tensor:
+        """(B, N, C * p * p) the image content of each token pixel, padding removed.
+
+        A token pixel averages its source block including any zero padding, so a pixel whose block
+        is a fraction ``w`` inside the image holds ``w`` times the in-image mean; dividing by ``w``
+        recovers that mean. Pixels wholly outside the image (``w = 0``) are 0 and carry no weight.
+        """
+        values = tokens.patches.flatten(2).float()
+        weight = pixel_weight.repeat(1, 1, tokens.patches.shape[2])  # channel-major, like values
+        return torch.where(weight > 0, values / weight.clamp_min(1e-12), torch.zeros_like(values))
+
     def targets(self, tokens: Tokens, pixel_weight: Tensor) -> Tensor:
-        """(B, N, C * p * p) regression targets, normalised per token over its in-image pixels."""
-        target = tokens.patches.flatten(2).float()
+        """(B, N, C * p * p) regression targets.
+
+        :meth:`token_content`, normalised per token over its in-image pixels when ``norm_pix_loss``.
+        """
+        target = self.token_content(tokens, pixel_weight)
         if not self.norm_pix_loss:
             return target
-        weight = pixel_weight.repeat(1, 1, tokens.patches.shape[2])  # channel-major, like target
+        weight = pixel_weight.repeat(1, 1, tokens.patches.shape[2])
         mean = _weighted_mean(target, weight)[..., None]
         var = _weighted_mean((target - mean) ** 2, weight)[..., None]
         return (target - mean) / torch.sqrt(var + 1e-6)
@@ -423,21 +438,22 @@ class MAE(nn.Module):
         return self.decoder_pred(sequence)
 
     def reconstruct(self, output: MAEOutput) -> Tensor:
-        """Predicted token pixels in image units, (B, N, C, p, p).
+        """Predicted token pixels in image units, (B, N, C, p, p), padded as the encoder's input.
 
         With ``norm_pix_loss`` the prediction is de-normalised with each target token's own mean and
-        standard deviation (as in the MAE paper's figures); visible tokens keep their true pixels.
+        standard deviation (as in the MAE paper's figures). Predictions are multiplied by the pixel
+        weights (padding shows as 0, like the input tokens); visible tokens keep their true pixels.
         """
         patches = output.tokens.patches.float()
         batch, num_tokens, channels, p, _ = patches.shape
+        weight = output.pixel_weight.repeat(1, 1, channels)
         pred = output.pred.float()
         if self.norm_pix_loss:
-            flat = patches.flatten(2)
-            weight = output.pixel_weight.repeat(1, 1, channels)
-            mean = _weighted_mean(flat, weight)[..., None]
-            std = torch.sqrt(_weighted_mean((flat - mean) ** 2, weight)[..., None] + 1e-6)
+            content = self.token_content(output.tokens, output.pixel_weight)
+            mean = _weighted_mean(content, weight)[..., None]
+            std = torch.sqrt(_weighted_mean((content - mean) ** 2, weight)[..., None] + 1e-6)
             pred = pred * std + mean
-        pred = pred.view(batch, num_tokens, channels, p, p)
+        pred = (pred * weight).view(batch, num_tokens, channels, p, p)
         return torch.where(output.visible[..., None, None, None], patches, pred)
 
 
@@ -545,6 +561,7 @@ class TrainConfig:
     eval_images: int = 0
     seed: int = 0
     device: str | None = None
+    threads: int | None = None
     amp: bool = True
     resume: bool = False
 
@@ -672,6 +689,8 @@ def train(
     Returns:
         {"step", "loss", "model" (the unwrapped MAE), "checkpoint" (last path or None), "eval"}.
     """
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
     info = training.init_distributed(cfg.device)
     try:
         return _train(cfg, info, callback)
@@ -1047,6 +1066,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     t.add_argument("--seed", type=int, default=defaults.seed)
     t.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
+    t.add_argument("--threads", type=int, default=None, help="torch CPU threads per process")
     t.add_argument("--amp", action=argparse.BooleanOptionalAction, default=defaults.amp)
     t.add_argument("--resume", action="store_true", help="continue the run's newest checkpoint")
 

@@ -1,0 +1,136 @@
+"""MAE training as real processes: SIGKILL mid-run then --resume gives the uninterrupted loss curve;
+torchrun with 2 CPU processes (gloo) keeps the ranks in agreement."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import torch
+
+from fovit import mae, training
+
+STEPS = 16
+
+
+def _command(out: Path, *extra: str) -> list[str]:
+    return [
+        "train",
+        "--out",
+        str(out),
+        "--size",
+        "vit_tiny",
+        "--depth",
+        "1",
+        "--decoder-width",
+        "32",
+        "--decoder-depth",
+        "1",
+        "--decoder-heads",
+        "2",
+        "--pattern",
+        "foveated",
+        "--image-size",
+        "64",
+        "--batch",
+        "4",
+        "--synthetic-images",
+        "40",  # 10 steps per epoch: the runs cross an epoch boundary
+        "--log-every",
+        "1",
+        "--threads",
+        "1",
+        "--device",
+        "cpu",
+        *extra,
+    ]
+
+
+def _env() -> dict[str, str]:
+    root = str(Path(__file__).resolve().parents[1])
+    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": root}
+
+
+def _steps(run: Path) -> dict[int, tuple[float, float]]:
+    records = training.read_jsonl(run / "log.jsonl")
+    return {r["step"]: (r["loss"], r["lr"]) for r in records if "loss" in r and "event" not in r}
+
+
+def _kill_at(process: subprocess.Popen, run: Path, step: int, outcome: dict) -> None:
+    """SIGKILL ``process`` as soon as its log shows ``step`` (runs in a thread)."""
+    deadline = time.monotonic() + 240
+    while process.poll() is None and time.monotonic() < deadline:
+        if (run / "log.jsonl").exists() and max(_steps(run), default=0) >= step:
+            process.send_signal(signal.SIGKILL)
+            break
+        time.sleep(0.01)
+    outcome["returncode"] = process.wait()
+
+
+def test_killed_run_resumes_with_the_same_loss_curve(tmp_path):
+    """A training process is SIGKILLed after step 7 (checkpoints at 3 and 6); ``--resume`` redoes
+    step 7 on. Its loss curve must equal, float for float, an uninterrupted run's (this process)."""
+    args = ["--steps", str(STEPS), "--save-every", "3", "--workers", "1"]
+    victim = subprocess.Popen(
+        [sys.executable, "-m", "fovit.mae", *_command(tmp_path / "b", *args)],
+        env=_env(),
+        stderr=subprocess.DEVNULL,
+    )
+    outcome: dict = {}
+    watcher = threading.Thread(target=_kill_at, args=(victim, tmp_path / "b", 7, outcome))
+    watcher.start()
+    threads = torch.get_num_threads()
+    try:
+        assert mae.main(_command(tmp_path / "a", *args)) == 0  # the uninterrupted reference
+        watcher.join()
+        assert outcome["returncode"] == -signal.SIGKILL, "the run was not killed mid-way"
+        killed_at = max(_steps(tmp_path / "b"))
+        assert 7 <= killed_at < STEPS
+        assert mae.main(_command(tmp_path / "b", *args, "--resume")) == 0
+    finally:
+        torch.set_num_threads(threads)
+        if victim.poll() is None:
+            victim.kill()
+
+    reference, continued = _steps(tmp_path / "a"), _steps(tmp_path / "b")
+    assert sorted(reference) == sorted(continued) == list(range(1, STEPS + 1))
+    assert continued == reference  # the same floats at every step, before and after the kill
+    final_a = training.load_checkpoint(tmp_path / "a" / "checkpoints" / f"step_{STEPS:08d}.pt")
+    final_b = training.load_checkpoint(tmp_path / "b" / "checkpoints" / f"step_{STEPS:08d}.pt")
+    for key, value in final_a["state"]["model"].items():
+        assert torch.equal(value, final_b["state"]["model"][key]), key
+    assert final_a["state"]["loader"] == final_b["state"]["loader"]
+
+
+def test_torchrun_two_cpu_processes_agree(tmp_path):
+    run = tmp_path / "ddp"
+    command = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc-per-node",
+        "2",
+        "-m",
+        "fovit.mae",
+        *_command(run, "--steps", "3", "--workers", "0", "--save-every", "0"),
+    ]
+    result = subprocess.run(command, env=_env(), capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    records = training.read_jsonl(run / "log.jsonl")
+    ranks = [r for r in records if r.get("event") == "ranks"]
+    assert len(ranks) == 1 and ranks[0]["world_size"] == 2 and ranks[0]["agree"] is True
+    assert ranks[0]["checksums"][0] == ranks[0]["checksums"][1]
+    config = json.loads((run / "config.json").read_text())
+    assert config["world_size"] == 2 and config["effective_batch"] == 8
+    assert config["lr"] == 1.5e-4 * 8 / 256
+    assert [r["step"] for r in records if "loss" in r and "event" not in r] == [1, 2, 3]
+    final = training.load_checkpoint(run / "checkpoints" / "step_00000003.pt")
+    assert final["world_size"] == 2 and len(final["rng"]) == 2
+    assert not torch.equal(final["rng"][0]["torch"], final["rng"][1]["torch"])  # per-rank streams
