@@ -109,6 +109,7 @@ class _Group(NamedTuple):
     y1: int
     x1: int
     cells: bool
+    dense: bool = False  # cells, and the boxes are every cell in row-major order
 
     @property
     def pooled_hw(self) -> tuple[int, int]:
@@ -216,16 +217,18 @@ class Foveator(nn.Module):
                 and ((gy1 - gy0) // f) % p == 0
                 and ((gx1 - gx0) // f) % p == 0
             )
-            group = _Group(f, gy0, gx0, gy1, gx1, cells)
-            pooled_w = group.pooled_hw[1]
+            pooled_w = (gx1 - gx0) // f
+            dense = False
             if cells:
                 index = (row // p) * (pooled_w // p) + col // p  # (n,) cell ids
+                grid_cells = ((gy1 - gy0) // f // p) * (pooled_w // p)
+                dense = bool(np.array_equal(index, np.arange(grid_cells)))
             else:
                 ii = np.arange(p)
                 base = row * pooled_w + col
                 index = (base[:, None, None] + ii[None, :, None] * pooled_w + ii).reshape(-1)
             self.register_buffer(f"group{key_index}_index", torch.tensor(index), persistent=False)
-            groups.append(group)
+            groups.append(_Group(f, gy0, gx0, gy1, gx1, cells, dense))
             concatenated.append(members)
         self.groups = tuple(groups)
         order = np.concatenate(concatenated)
@@ -409,6 +412,8 @@ class Foveator(nn.Module):
         if group.cells:
             grid_h, grid_w = pooled_h // p, pooled_w // p
             cells = pooled.view(batch, grid_h, p, channels, grid_w, p).permute(0, 1, 4, 3, 2, 5)
+            if group.dense:
+                return cells.reshape(batch, grid_h * grid_w, channels * p * p)
             table = cells.reshape(batch * grid_h * grid_w, channels * p * p)
             return F.embedding(offsets * (grid_h * grid_w) + index, table)
         table = pooled.permute(0, 1, 3, 2).reshape(batch * pooled_h * pooled_w, channels)

@@ -1,0 +1,376 @@
+"""Pictures: a pattern's boxes over an image at a gaze, and what the ViT sees.
+
+All pictures are ``(H, W, 3)`` uint8 RGB numpy arrays. opencv is imported lazily (only here and in
+:mod:`fovit.show`), so ``import fovit`` stays light.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from fovit.foveate import Foveator, gaze_to_shift
+from fovit.patterns import Pattern, get_pattern
+from fovit.utils import atomic_write_bytes
+
+__all__ = [
+    "LEVEL_COLOURS",
+    "to_rgb_uint8",
+    "image_boxes",
+    "draw_pattern",
+    "paint_tokens",
+    "vit_view",
+    "side_by_side",
+    "foveation_figure",
+    "demo_image",
+    "read_image",
+    "save_png",
+]
+
+# one colour per ring level (RGB), cycled for deeper patterns
+LEVEL_COLOURS = [(255, 60, 60), (255, 200, 0), (60, 220, 60), (60, 160, 255), (220, 80, 255)]
+
+
+def _cv2() -> Any:
+    try:
+        import cv2
+    except ImportError as error:  # pragma: no cover - opencv is a core dependency
+        raise ImportError("fovit.viz needs opencv: pip install opencv-python-headless") from error
+    return cv2
+
+
+def to_rgb_uint8(
+    image: Any, mean: Sequence[float] | None = None, std: Sequence[float] | None = None
+) -> np.ndarray:
+    """Any image to an ``(H, W, 3)`` uint8 RGB array.
+
+    Args:
+        image: uint8 ``(H, W, 3)`` / ``(H, W)`` array, or a float tensor/array ``(3, H, W)`` or
+            ``(H, W, 3)`` in ``[0, 1]`` (or normalised, with ``mean``/``std``), or ``(1, H, W)``.
+        mean, std: per-channel normalisation to undo (``x * std + mean``).
+    """
+    if isinstance(image, Tensor):
+        image = image.detach().float().cpu().numpy()
+    array = np.asarray(image)
+    if array.ndim == 2:
+        array = array[..., None]
+    if array.ndim != 3:
+        raise ValueError(f"image must be (H, W, 3), (3, H, W) or (H, W), got shape {array.shape}")
+    if array.shape[0] in (1, 3) and array.shape[2] not in (1, 3):
+        array = array.transpose(1, 2, 0)
+    if array.shape[2] == 1:
+        array = np.repeat(array, 3, axis=2)
+    if array.shape[2] != 3:
+        raise ValueError(f"image must have 1 or 3 channels, got shape {array.shape}")
+    if array.dtype == np.uint8:
+        return np.ascontiguousarray(array)
+    array = array.astype(np.float32)
+    if std is not None:
+        array = array * np.asarray(std, dtype=np.float32)
+    if mean is not None:
+        array = array + np.asarray(mean, dtype=np.float32)
+    array = np.nan_to_num(array, nan=0.5)
+    return np.ascontiguousarray((np.clip(array, 0, 1) * 255).round().astype(np.uint8))
+
+
+def _rgb_float(image: np.ndarray) -> Tensor:
+    """(H, W, 3) uint8 -> (1, 3, H, W) float in [0, 1]."""
+    return torch.from_numpy(image).permute(2, 0, 1)[None].float() / 255
+
+
+def _shift(
+    foveator: Foveator, image_hw: tuple[int, int], gaze: Sequence[float] | None
+) -> tuple[np.ndarray, tuple[float, float]]:
+    """The foveator's shift (canvas minus resized-image position) and the resize factors."""
+    height, width = image_hw
+    scaled = (height, width)
+    if foveator.scale != 1.0:
+        scaled = (max(1, round(height * foveator.scale)), max(1, round(width * foveator.scale)))
+    gaze_t = torch.tensor([list(gaze) if gaze is not None else [0.0, 0.0]], dtype=torch.float64)
+    shift = gaze_to_shift(gaze_t, scaled, foveator.pattern.canvas)[0]
+    if not foveator.subpixel:
+        shift = torch.floor(shift + 0.5)
+    return shift.numpy(), (scaled[0] / height, scaled[1] / width)
+
+
+def image_boxes(
+    pattern: Pattern | str,
+    image_hw: tuple[int, int],
+    gaze: Sequence[float] | None = None,
+    scale: float = 1.0,
+    subpixel: bool = False,
+) -> np.ndarray:
+    """Where each token's box lies in the image.
+
+    Args:
+        pattern: pattern or name.
+        image_hw: ``(H, W)`` of the image.
+        gaze: ``(x, y)`` in ``[-1, 1]``; None is the centre.
+        scale, subpixel: as :class:`~fovit.foveate.Foveator`.
+
+    Returns:
+        (N, 4) float64 ``(y0, x0, y1, x1)`` in image pixels (may extend past the image).
+    """
+    foveator = Foveator(pattern, scale=scale, subpixel=subpixel)
+    shift, (factor_y, factor_x) = _shift(foveator, image_hw, gaze)
+    boxes = foveator.pattern.numpy_boxes().astype(np.float64)
+    y0 = (boxes[:, 0] - shift[0]) / factor_y
+    x0 = (boxes[:, 1] - shift[1]) / factor_x
+    return np.stack([y0, x0, y0 + boxes[:, 2] / factor_y, x0 + boxes[:, 2] / factor_x], 1)
+
+
+def draw_pattern(
+    image: Any,
+    pattern: Pattern | str,
+    gaze: Sequence[float] | None = None,
+    scale: float = 1.0,
+    subpixel: bool = False,
+    thickness: int = 1,
+) -> np.ndarray:
+    """The pattern's boxes drawn over the image at a gaze, coloured by ring level.
+
+    Args:
+        image: anything :func:`to_rgb_uint8` accepts.
+        pattern: pattern or name.
+        gaze: ``(x, y)`` in ``[-1, 1]``; None is the centre.
+        scale, subpixel: as :class:`~fovit.foveate.Foveator`.
+        thickness: line width in pixels.
+
+    Returns:
+        (H, W, 3) uint8 RGB.
+    """
+    cv2 = _cv2()
+    pattern = get_pattern(pattern)
+    picture = to_rgb_uint8(image).copy()
+    boxes = image_boxes(pattern, picture.shape[:2], gaze, scale, subpixel)
+    for (y0, x0, y1, x1), level in zip(boxes, pattern.levels.tolist(), strict=True):
+        colour = LEVEL_COLOURS[level % len(LEVEL_COLOURS)]
+        top_left = (int(round(x0)), int(round(y0)))
+        bottom_right = (int(round(x1)) - 1, int(round(y1)) - 1)
+        cv2.rectangle(picture, top_left, bottom_right, colour, thickness)
+    height, width = picture.shape[:2]
+    gaze_xy = (0.0, 0.0) if gaze is None else tuple(gaze)
+    centre = (int(round((gaze_xy[0] + 1) / 2 * width)), int(round((gaze_xy[1] + 1) / 2 * height)))
+    cv2.drawMarker(picture, centre, (255, 255, 255), cv2.MARKER_CROSS, 9, 1)
+    return picture
+
+
+def paint_tokens(
+    pattern: Pattern | str, patches: Tensor, show: Tensor | None = None, fill: float = float("nan")
+) -> Tensor:
+    """Each token upsampled (nearest) back into its box on the canvas.
+
+    Args:
+        pattern: pattern or name.
+        patches: (N, C, p, p) token pixels.
+        show: optional (N,) bool: tokens to paint (others keep ``fill``).
+        fill: value of canvas pixels no token paints.
+
+    Returns:
+        (C, H_c, W_c) float32 canvas.
+    """
+    pattern = get_pattern(pattern)
+    p = pattern.token_size
+    if patches.ndim != 4 or tuple(patches.shape[::2]) != (pattern.num_tokens, p):
+        raise ValueError(
+            f"patches must have shape (N, C, p, p) = ({pattern.num_tokens}, C, {p}, {p}), "
+            f"got {tuple(patches.shape)}"
+        )
+    patches = patches.detach().float().cpu()
+    canvas = torch.full((patches.shape[1], *pattern.canvas), fill)
+    keep = [True] * pattern.num_tokens if show is None else show.tolist()
+    for (y0, x0, size), patch, on in zip(pattern.boxes.tolist(), patches, keep, strict=True):
+        if on:
+            factor = size // p
+            up = patch.repeat_interleave(factor, 1).repeat_interleave(factor, 2)
+            canvas[:, y0 : y0 + size, x0 : x0 + size] = up
+    return canvas
+
+
+def vit_view(
+    image: Any,
+    pattern: Pattern | str,
+    gaze: Sequence[float] | None = None,
+    scale: float = 1.0,
+    subpixel: bool = False,
+) -> np.ndarray:
+    """What the ViT sees, laid back onto the image frame: every token upsampled into its box.
+
+    Image areas no token covers are grey.
+
+    Args:
+        image: anything :func:`to_rgb_uint8` accepts.
+        pattern: pattern or name.
+        gaze: ``(x, y)`` in ``[-1, 1]``; None is the centre.
+        scale, subpixel: as :class:`~fovit.foveate.Foveator`.
+
+    Returns:
+        (H, W, 3) uint8 RGB, the size of the input.
+    """
+    picture = to_rgb_uint8(image)
+    height, width = picture.shape[:2]
+    foveator = Foveator(pattern, scale=scale, subpixel=subpixel)
+    gaze_t = torch.tensor([list(gaze) if gaze is not None else [0.0, 0.0]])
+    tokens = foveator(_rgb_float(picture), gaze_t)
+    canvas = paint_tokens(foveator.pattern, tokens.patches[0])  # (3, H_c, W_c), NaN unpainted
+    shift, (factor_y, factor_x) = _shift(foveator, (height, width), gaze)
+    # sample the canvas at each (resized) image pixel's centre: canvas = image + shift
+    rows = np.floor((np.arange(height) + 0.5) * factor_y + shift[0]).astype(np.int64)
+    cols = np.floor((np.arange(width) + 0.5) * factor_x + shift[1]).astype(np.int64)
+    canvas_h, canvas_w = foveator.pattern.canvas
+    inside = (rows[:, None] >= 0) & (rows[:, None] < canvas_h)
+    inside = inside & (cols[None] >= 0) & (cols[None] < canvas_w)
+    sampled = canvas.numpy()[:, rows.clip(0, canvas_h - 1)][:, :, cols.clip(0, canvas_w - 1)]
+    sampled = np.where(inside[None], sampled, np.nan)
+    return to_rgb_uint8(sampled)
+
+
+def side_by_side(
+    panels: Sequence[np.ndarray], labels: Sequence[str] | None = None, gap: int = 6
+) -> np.ndarray:
+    """Panels of equal height next to each other on white, with optional labels above.
+
+    Args:
+        panels: (H, W_i, 3) uint8 RGB arrays.
+        labels: one caption per panel.
+        gap: white pixels between panels.
+
+    Returns:
+        (H + label strip, sum W_i + gaps, 3) uint8 RGB.
+    """
+    cv2 = _cv2()
+    if not panels:
+        raise ValueError("side_by_side needs at least one panel")
+    height = panels[0].shape[0]
+    if any(panel.shape[0] != height for panel in panels):
+        raise ValueError(f"panels must share a height, got {[panel.shape for panel in panels]}")
+    if labels is not None and len(labels) != len(panels):
+        raise ValueError(f"got {len(labels)} labels for {len(panels)} panels")
+    strip = 0 if labels is None else max(18, height // 14)
+    width = sum(panel.shape[1] for panel in panels) + gap * (len(panels) - 1)
+    figure = np.full((height + strip, width, 3), 255, np.uint8)
+    left = 0
+    for index, panel in enumerate(panels):
+        figure[strip:, left : left + panel.shape[1]] = panel
+        if labels is not None:
+            cv2.putText(
+                figure,
+                labels[index],
+                (left + 2, int(strip * 0.75)),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                strip / 36,
+                (0, 0, 0),
+                1,
+                cv2.LINE_AA,
+            )
+        left += panel.shape[1] + gap
+    return figure
+
+
+def foveation_figure(
+    image: Any,
+    pattern: Pattern | str,
+    gaze: Sequence[float] | None = None,
+    scale: float = 1.0,
+    subpixel: bool = False,
+) -> np.ndarray:
+    """Input with the pattern drawn at the gaze | what the ViT sees, side by side.
+
+    Returns:
+        (H + label strip, 2 W + gap, 3) uint8 RGB.
+    """
+    pattern = get_pattern(pattern)
+    gaze_xy = (0.0, 0.0) if gaze is None else tuple(float(g) for g in gaze)
+    name = pattern.name or "pattern"
+    return side_by_side(
+        [
+            draw_pattern(image, pattern, gaze_xy, scale, subpixel),
+            vit_view(image, pattern, gaze_xy, scale, subpixel),
+        ],
+        [
+            f"{name}: {pattern.num_tokens} tokens, gaze ({gaze_xy[0]:+.2f}, {gaze_xy[1]:+.2f})",
+            "what the ViT sees",
+        ],
+    )
+
+
+def demo_image(height: int = 240, width: int = 320, seed: int = 0) -> np.ndarray:
+    """A generated test picture with fine detail (checkerboard, rings, text, shapes).
+
+    Returns:
+        (height, width, 3) uint8 RGB.
+    """
+    cv2 = _cv2()
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
+    picture = np.stack(
+        [80 + 120 * xx / max(width - 1, 1), 90 + 100 * yy / max(height - 1, 1), 150 + 0 * xx], -1
+    )
+    checker = ((yy // 8 + xx // 8) % 2).astype(np.float32)
+    picture[: height // 3, : width // 3] = (60 + 160 * checker[: height // 3, : width // 3])[
+        ..., None
+    ]
+    radius = np.hypot(yy - height * 0.6, xx - width * 0.7)
+    rings = (np.sin(radius / 2.5) > 0).astype(np.float32)
+    disk = radius < min(height, width) * 0.22
+    picture[disk] = np.stack([230 * rings, 80 + 0 * rings, 60 + 120 * rings], -1)[disk]
+    picture = np.ascontiguousarray(picture.clip(0, 255).astype(np.uint8))
+    for _ in range(6):
+        centre = (int(rng.integers(0, width)), int(rng.integers(0, height)))
+        colour = tuple(int(c) for c in rng.integers(0, 256, 3))
+        cv2.circle(picture, centre, int(rng.integers(4, 14)), colour, -1, cv2.LINE_AA)
+    font_scale = max(height, 60) / 480
+    cv2.putText(
+        picture,
+        "fovit",
+        (width // 20, height - height // 10),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        3 * font_scale,
+        (255, 255, 255),
+        2,
+        cv2.LINE_AA,
+    )
+    cv2.putText(
+        picture,
+        "small print 0123456789",
+        (width // 3, height // 2),
+        cv2.FONT_HERSHEY_PLAIN,
+        2 * font_scale,
+        (10, 10, 10),
+        1,
+        cv2.LINE_AA,
+    )
+    return picture
+
+
+def read_image(path: str | os.PathLike) -> np.ndarray:
+    """Read an image file as (H, W, 3) uint8 RGB.
+
+    Raises:
+        FileNotFoundError: if the file is missing; ValueError if opencv cannot decode it.
+    """
+    cv2 = _cv2()
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no image file at {os.fspath(path)!r}")
+    data = np.frombuffer(path.read_bytes(), np.uint8)
+    picture = cv2.imdecode(data, cv2.IMREAD_COLOR)
+    if picture is None:
+        raise ValueError(f"cannot decode {os.fspath(path)!r} as an image")
+    return cv2.cvtColor(picture, cv2.COLOR_BGR2RGB)
+
+
+def save_png(picture: np.ndarray, path: str | os.PathLike) -> Path:
+    """Write an (H, W, 3) uint8 RGB array as PNG (atomically); returns the path."""
+    cv2 = _cv2()
+    picture = to_rgb_uint8(picture)
+    ok, encoded = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+    if not ok:  # pragma: no cover - opencv failure
+        raise RuntimeError(f"opencv could not encode a PNG of shape {picture.shape}")
+    return atomic_write_bytes(encoded.tobytes(), path)
