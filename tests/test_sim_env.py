@@ -177,8 +177,11 @@ def test_get_and_set_state_round_trip() -> None:
     assert all(_obs_equal(a, b) for a, b in zip(after, replay, strict=True))
 
 
-def test_gymnasium_ids() -> None:
+# Absolute joint targets and unbounded poses are the design; the checker's advice does not apply.
+@pytest.mark.filterwarnings("ignore:.*(symmetric and normalized|infinity):UserWarning")
+def test_gymnasium_ids_and_env_checker() -> None:
     import gymnasium
+    from gymnasium.utils.env_checker import check_env
 
     env = gymnasium.make(fovit_robot.sim.gym_id("HookPackage"), cameras=(), distractors=True)
     assert isinstance(env.unwrapped, AlohaEnv) and env.unwrapped.task.name == "HookPackage"
@@ -186,6 +189,7 @@ def test_gymnasium_ids() -> None:
     obs, *_ = env.step(env.unwrapped.home_action())
     assert obs["agent_pos"].shape == (21,)
     env.close()
+    check_env(fovit_robot.make("CubeTransfer", image_size=SMALL).unwrapped, skip_render_check=True)
 
 
 def test_render_mode_rgb_array() -> None:
@@ -263,6 +267,28 @@ def test_bad_reset_option_and_camera_name(cube_env: AlohaEnv) -> None:
         cube_env.render_camera("top")
     with pytest.raises(ValueError, match="no body named"):
         cube_env.object_pose("sphere")
+
+
+def _run(code: str, **env: str) -> subprocess.CompletedProcess:
+    import os
+
+    return subprocess.run(
+        [sys.executable, "-c", code], env={**os.environ, **env}, capture_output=True, text=True
+    )
+
+
+def test_unusable_gl_backend_gives_a_clear_error() -> None:
+    build = "import fovit_robot; fovit_robot.make('CubeTransfer', cameras=())"
+    result = _run(build, MUJOCO_GL="no-such-backend")
+    assert result.returncode != 0
+    assert "RuntimeError" in result.stderr and "MUJOCO_GL=disable" in result.stderr
+    # Without GL, physics still runs and rendering says why it cannot.
+    code = (
+        "import fovit_robot; env = fovit_robot.make('CubeTransfer', cameras=()); "
+        "env.reset(seed=0); env.step(env.home_action()); env.render_camera('left_eye')"
+    )
+    result = _run(code, MUJOCO_GL="disable")
+    assert "creating the offscreen renderer failed" in result.stderr, result.stderr
 
 
 def test_missing_mujoco_says_how_to_install(monkeypatch: pytest.MonkeyPatch) -> None:

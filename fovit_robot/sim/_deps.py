@@ -46,7 +46,8 @@ def gl_help(what: str) -> str:
         f"{what} with MUJOCO_GL={backend!r}. MuJoCo renders offscreen through one of "
         f"{GL_BACKENDS}: 'egl' needs libEGL (Mesa on CPU: apt install libegl1 libgl1-mesa-dri), "
         "'osmesa' needs libOSMesa and PyOpenGL, 'glfw' needs a display. Set MUJOCO_GL before "
-        "importing fovit_robot, or build the environment with cameras=() to run without rendering."
+        "importing fovit_robot; to simulate without rendering, set MUJOCO_GL=disable and build "
+        "the environment with cameras=()."
     )
 
 

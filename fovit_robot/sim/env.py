@@ -22,10 +22,18 @@ and three independent child generators are drawn from it for the object layout, 
 the lighting, so the same seed gives bit-identical states and renders, and the object layout for a
 seed does not depend on the distractor / lighting options. Nothing touches numpy's global RNG.
 
-For scripted experts and tests the env also exposes the raw ``model`` / ``data``, the ``mjcf`` text,
-joint / site / camera names (module constants of ``fovit_robot.sim.workcell``), ``object_pose``,
-``site_pose``, ``set_robot_state``, ``set_object_pose``, ``get_state`` / ``set_state`` and
-``compute_stage``.
+For scripted experts and tests the env also exposes:
+
+* the raw MuJoCo ``model`` / ``data`` and the ``mjcf`` text it was compiled from (e.g. for
+  ``pytorch_kinematics.build_chain_from_mjcf(env.mjcf, body="left_base_link")``; pytorch-kinematics
+  0.10 needs its ``mjcf.JOINT_TYPE_MAP`` keyed by int, see REFERENCE.md section 7);
+* names: ``ACTUATOR_NAMES`` / ``ACTION_SLICES`` (action layout), ``ARM_JOINTS`` (per arm),
+  ``FINGER_JOINTS``, ``GRIP_SITES`` (a site midway between each gripper's finger pads, x axis
+  along the fingers, y axis along the opening), ``AV_CAMERA_SITE`` (between the eyes) and
+  ``CAMERA_NAMES``; joint qpos indices come from the model, e.g. ``env.model.joint(n).qposadr``;
+* ``object_pose(name)`` / ``site_pose(name)`` to read poses; ``set_object_pose``,
+  ``set_robot_state``, ``get_state`` / ``set_state`` to write them (hand-placed states); and
+  ``compute_stage()`` to score the current state.
 """
 
 from __future__ import annotations
@@ -43,13 +51,16 @@ from fovit_robot.sim.tasks import TASKS, ContactQuery, Task
 from fovit_robot.sim.tasks.base import yaw_quat
 from fovit_robot.sim.workcell import (
     ACTION_DIM,
+    ACTION_SLICES,
     ACTUATOR_NAMES,
+    AV_CAMERA_SITE,
     AV_JOINTS,
     CAMERA_NAMES,
     CONTROL_DT,
     FINGER_CLOSED,
     FINGER_JOINTS,
     FINGER_OPEN,
+    GRIP_SITES,
     HOME_ACTION,
     LEFT_ARM_JOINTS,
     MAIN_LIGHT,
@@ -124,6 +135,15 @@ class AlohaEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+
+    #: Names for scripted experts (the same constants as in ``fovit_robot.sim.workcell``).
+    ACTUATOR_NAMES = ACTUATOR_NAMES
+    ACTION_SLICES = ACTION_SLICES
+    ARM_JOINTS = {"left": LEFT_ARM_JOINTS, "right": RIGHT_ARM_JOINTS, "av": AV_JOINTS}
+    FINGER_JOINTS = FINGER_JOINTS
+    GRIP_SITES = GRIP_SITES
+    AV_CAMERA_SITE = AV_CAMERA_SITE
+    CAMERA_NAMES = CAMERA_NAMES
 
     def __init__(
         self,

@@ -28,12 +28,15 @@ FLOOR_TOP = -TUBE_HALF_HEIGHT + 2 * TUBE_FLOOR_HALF  # in the tube frame
 def _add_tube(worldbody: Any, name: str, rgba: tuple[float, ...], x: float) -> Any:
     tube = sub(worldbody, "body", name=name, pos=(x, 0, TUBE_HALF_HEIGHT))
     sub(tube, "freejoint", name=f"{name}_joint")
+    # The walls stand on the floor plate, so only the plate touches the table (fewer contacts).
     offset = TUBE_INNER_HALF + TUBE_WALL_HALF
+    wall_half_height = TUBE_HALF_HEIGHT - TUBE_FLOOR_HALF
+    z = TUBE_FLOOR_HALF
     walls = (
-        (f"{name}_wall_py", (0, offset, 0), (TUBE_OUTER_HALF, TUBE_WALL_HALF, TUBE_HALF_HEIGHT)),
-        (f"{name}_wall_ny", (0, -offset, 0), (TUBE_OUTER_HALF, TUBE_WALL_HALF, TUBE_HALF_HEIGHT)),
-        (f"{name}_wall_px", (offset, 0, 0), (TUBE_WALL_HALF, TUBE_INNER_HALF, TUBE_HALF_HEIGHT)),
-        (f"{name}_wall_nx", (-offset, 0, 0), (TUBE_WALL_HALF, TUBE_INNER_HALF, TUBE_HALF_HEIGHT)),
+        (f"{name}_wall_py", (0, offset, z), (TUBE_OUTER_HALF, TUBE_WALL_HALF, wall_half_height)),
+        (f"{name}_wall_ny", (0, -offset, z), (TUBE_OUTER_HALF, TUBE_WALL_HALF, wall_half_height)),
+        (f"{name}_wall_px", (offset, 0, z), (TUBE_WALL_HALF, TUBE_INNER_HALF, wall_half_height)),
+        (f"{name}_wall_nx", (-offset, 0, z), (TUBE_WALL_HALF, TUBE_INNER_HALF, wall_half_height)),
     )
     for geom, pos, size in walls:
         sub(
@@ -54,7 +57,7 @@ def _add_tube(worldbody: Any, name: str, rgba: tuple[float, ...], x: float) -> A
         class_="object",
         type="box",
         pos=(0, 0, -TUBE_HALF_HEIGHT + TUBE_FLOOR_HALF),
-        size=(TUBE_INNER_HALF, TUBE_INNER_HALF, TUBE_FLOOR_HALF),
+        size=(TUBE_OUTER_HALF, TUBE_OUTER_HALF, TUBE_FLOOR_HALF),
         rgba=rgba,
         mass=0.01,
     )
