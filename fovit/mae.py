@@ -486,6 +486,19 @@ def _find_checkpoint(run_or_file: str | os.PathLike) -> Path:
     return latest
 
 
+def _run_config(run_or_file: str | os.PathLike) -> TrainConfig:
+    """The TrainConfig a run was trained with (from its checkpoint, else its config.json)."""
+    path = _find_checkpoint(run_or_file)
+    saved = training.load_checkpoint(path)["extra"].get("train")
+    if saved is None:
+        config_file = path.parent.parent / "config.json"
+        if not config_file.is_file():
+            raise ValueError(f"{str(path)!r} does not record its training settings")
+        saved = json.loads(config_file.read_text(encoding="utf-8"))["train"]
+    known = {field.name for field in dataclasses.fields(TrainConfig)}
+    return TrainConfig(**{key: value for key, value in saved.items() if key in known})
+
+
 def load_mae(
     run_or_file: str | os.PathLike,
     pattern: str | Pattern | None = None,
@@ -607,9 +620,8 @@ def _image_size(cfg: TrainConfig, pattern: Pattern) -> tuple[int, int]:
     return (cfg.image_size, cfg.image_size)
 
 
-def build_dataset(cfg: TrainConfig, pattern: Pattern, seed_offset: int = 0):
-    """The training dataset: an image folder, or ``synthetic`` generated images, augmented for
-    MAE."""
+def build_dataset(cfg: TrainConfig, pattern: Pattern, seed_offset: int = 0) -> Any:
+    """The training set: an image folder or ``synthetic`` images, with MAE augmentation."""
     from fovit import images
 
     size = _image_size(cfg, pattern)
@@ -630,7 +642,13 @@ def evaluate(
     jitter: bool = False,
     device: torch.device | str | None = None,
 ) -> dict[str, float]:
-    """Masked-token loss and the per-token-mean baseline over a whole dataset, with fixed masks.
+    """Masked-token loss against two context-free baselines over a dataset, with fixed masks.
+
+    - ``baseline``: predict each masked token's own mean (the zero prediction with
+      ``norm_pix_loss``, loss ~1 per token). It even knows the true mean, but nothing else.
+    - ``slot_baseline``: predict, for each token slot, the average target of that slot over this
+      very dataset (fitted on the evaluation data, so optimistic): the best a model can do that
+      ignores the visible tokens.
 
     Uses its own generator (seeded by ``seed``), so it neither depends on nor disturbs the global
     RNG.
@@ -644,33 +662,76 @@ def evaluate(
         device: default: the model's device.
 
     Returns:
-        {"loss", "baseline", "ratio", "tokens"}: token-weighted means over the dataset.
+        {"loss", "baseline", "slot_baseline", "ratio" (loss / baseline), "tokens"}: means over all
+        masked valid tokens of the dataset.
     """
     device = torch.device(device) if device is not None else next(mae.parameters()).device
     generator = torch.Generator(device=device).manual_seed(seed)
     was_training = mae.training
     mae.eval()
-    loss_sum = baseline_sum = 0.0
-    tokens = 0
+    losses, baselines, targets, weights, masks = [], [], [], [], []
     for start in range(0, len(dataset), batch_size):
-        batch = torch.stack(
-            [dataset[i] for i in range(start, min(len(dataset), start + batch_size))]
-        )
-        batch = batch.to(device)
+        items = [dataset[i] for i in range(start, min(len(dataset), start + batch_size))]
+        batch = torch.stack(items).to(device)
         gaze = mae.sample_gaze(batch.shape[0], device, generator) if jitter else None
         out = mae(batch, gaze=gaze, generator=generator)
-        count = int(out.loss_mask.sum())
-        loss_sum += out.loss.item() * count
-        baseline_sum += out.baseline.item() * count
-        tokens += count
+        weight = out.pixel_weight.repeat(1, 1, 3)
+        per_token = _weighted_mean((out.pred.float() - out.target) ** 2, weight)
+        token_mean = _weighted_mean(out.target, weight)[..., None]
+        losses.append(per_token[out.loss_mask].cpu())
+        baselines.append(
+            _weighted_mean((out.target - token_mean) ** 2, weight)[out.loss_mask].cpu()
+        )
+        targets.append(out.target.cpu())
+        weights.append(weight.cpu())
+        masks.append(out.loss_mask.cpu())
     mae.train(was_training)
-    loss, baseline = loss_sum / max(tokens, 1), baseline_sum / max(tokens, 1)
+    target, weight, mask = torch.cat(targets), torch.cat(weights), torch.cat(masks)
+    # The constant per slot that minimises the loss: a per-pixel mean of the target over the loss
+    # tokens, each token's pixels weighted as in its own loss (w / sum of its w).
+    slot_weight = weight / weight.sum(-1, keepdim=True).clamp_min(1e-12) * mask[..., None]
+    slot_mean = (target * slot_weight).sum(0) / slot_weight.sum(0).clamp_min(1e-12)
+    slot_loss = _weighted_mean((slot_mean[None] - target) ** 2, weight)[mask]
+    loss = torch.cat(losses).mean().item() if mask.any() else float("nan")
+    baseline = torch.cat(baselines).mean().item() if mask.any() else float("nan")
     return {
         "loss": loss,
         "baseline": baseline,
+        "slot_baseline": slot_loss.mean().item() if mask.any() else float("nan"),
         "ratio": loss / max(baseline, 1e-12),
-        "tokens": tokens,
+        "tokens": int(mask.sum()),
     }
+
+
+def _eval_dataset(cfg: TrainConfig, pattern: Pattern, num_images: int) -> Any:
+    """Held-out images: generated with another seed, or the data folder centre-cropped."""
+    from fovit import images
+
+    size = _image_size(cfg, pattern)
+    if cfg.data == "synthetic":
+        return images.SyntheticImages(
+            num_images, size, transform=images.EvalTransform(size), seed=cfg.seed + 1_000_003
+        )
+    folder = images.ImageFolder(cfg.data, images.EvalTransform(size), seed=cfg.seed)
+    return torch.utils.data.Subset(folder, range(min(num_images, len(folder))))
+
+
+def _evaluate_both(mae: MAE, dataset: Any, seed: int) -> dict[str, dict[str, float]]:
+    return {
+        "centred": evaluate(mae, dataset, seed=seed),
+        "jittered": evaluate(mae, dataset, seed=seed, jitter=True),
+    }
+
+
+def _describe_eval(result: Mapping[str, Mapping[str, float]], num_images: int) -> str:
+    lines = [f"held-out evaluation on {num_images} images (masked valid tokens only):"]
+    for name, row in result.items():
+        lines.append(
+            f"  {name:9s} gaze: loss {row['loss']:.4f} | per-token-mean baseline "
+            f"{row['baseline']:.4f} | best per-slot constant {row['slot_baseline']:.4f} "
+            f"| {row['tokens']} tokens"
+        )
+    return "\n".join(lines)
 
 
 def train(
@@ -831,7 +892,7 @@ def _train(
             )
             window_start, window_images = now, 0
         path = ckpt.maybe_save(
-            step, final=step == total_steps, mae=mae.config(), pattern=pattern.to_dict()
+            step, final=step == total_steps, mae=mae.config(), train=dataclasses.asdict(cfg)
         )
         last_path = path or last_path
         if callback is not None:
@@ -846,34 +907,10 @@ def _train(
     if info.is_distributed:
         result["ranks_agree"] = _check_ranks_agree(mae, logger, step)
     if cfg.eval_images and info.is_main:
-        eval_cfg = dataclasses.replace(cfg, synthetic_images=cfg.eval_images)
-        from fovit import images as images_module
-
-        size = _image_size(cfg, pattern)
-        if cfg.data == "synthetic":  # held out: another seed
-            eval_set = images_module.SyntheticImages(
-                cfg.eval_images,
-                size,
-                transform=images_module.EvalTransform(size),
-                seed=cfg.seed + 1_000_003,
-            )
-        else:
-            eval_set = build_dataset(eval_cfg, pattern)
-        result["eval"] = {
-            "centred": evaluate(mae, eval_set, seed=cfg.seed),
-            "jittered": evaluate(mae, eval_set, seed=cfg.seed, jitter=True),
-        }
+        eval_set = _eval_dataset(cfg, pattern, cfg.eval_images)
+        result["eval"] = _evaluate_both(mae, eval_set, cfg.seed)
         logger.log(event="eval", step=step, images=len(eval_set), **result["eval"])
-        bar.write(
-            "eval on {} held-out images: masked-token loss {:.4f} vs per-token-mean baseline "
-            "{:.4f} (centred gaze), {:.4f} vs {:.4f} (jittered gaze)".format(
-                len(eval_set),
-                result["eval"]["centred"]["loss"],
-                result["eval"]["centred"]["baseline"],
-                result["eval"]["jittered"]["loss"],
-                result["eval"]["jittered"]["baseline"],
-            )
-        )
+        bar.write(_describe_eval(result["eval"], len(eval_set)))
     logger.close()
     return result
 
@@ -1070,6 +1107,14 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--amp", action=argparse.BooleanOptionalAction, default=defaults.amp)
     t.add_argument("--resume", action="store_true", help="continue the run's newest checkpoint")
 
+    v = commands.add_parser(
+        "eval", help="masked-token loss vs context-free baselines on held-out images"
+    )
+    v.add_argument("run", help="run folder or checkpoint file")
+    v.add_argument("--data", default=None, help="image folder (default: the run's own data)")
+    v.add_argument("--images", type=int, default=256, help="how many images")
+    v.add_argument("--seed", type=int, default=0, help="mask seed")
+
     e = commands.add_parser("export", help="write the encoder alone (for create_vit(weights=...))")
     e.add_argument("run", help="run folder or checkpoint file")
     e.add_argument("--out", required=True, help="encoder file, e.g. encoder.pt")
@@ -1094,6 +1139,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"done: {result['step']} steps, loss {result['loss']:.4f}; checkpoint "
                 f"{result['checkpoint']}"
             )
+        return 0
+    if args.command == "eval":
+        model = load_mae(args.run)
+        run_config = _run_config(args.run)
+        if args.data is not None:
+            run_config = dataclasses.replace(run_config, data=args.data)
+        dataset = _eval_dataset(run_config, model.pattern, args.images)
+        result = _evaluate_both(model, dataset, args.seed)
+        print(_describe_eval(result, len(dataset)))
+        print(json.dumps(result))
         return 0
     if args.command == "export":
         path = export_encoder(args.run, args.out)

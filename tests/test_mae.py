@@ -210,9 +210,20 @@ def test_train_writes_log_config_and_checkpoints(trained_run):
     assert [r["step"] for r in steps] == [1, 2, 3]
     assert all(np.isfinite(r["loss"]) and r["images_per_s"] > 0 for r in steps)
     assert records[-1]["event"] == "eval" and records[-1]["centred"]["tokens"] > 0
+    for gaze in ("centred", "jittered"):
+        row = records[-1][gaze]
+        assert 0.9 < row["baseline"] <= 1.0 and 0 < row["slot_baseline"] <= row["baseline"] + 1e-6
     config = json.loads((trained_run / "config.json").read_text())
     assert config["lr"] == pytest.approx(1.5e-4 * 4 / 256) and config["total_steps"] == 3
     assert [p.name for p in (trained_run / "checkpoints").iterdir()] == ["step_00000003.pt"]
+
+
+def test_eval_command_reports_loss_and_baselines(trained_run, capsys):
+    assert mae.main(["eval", str(trained_run), "--images", "6"]) == 0
+    printed = capsys.readouterr().out
+    result = json.loads(printed.strip().splitlines()[-1])
+    assert "per-token-mean baseline" in printed and set(result) == {"centred", "jittered"}
+    assert result["centred"]["tokens"] > 0 and np.isfinite(result["centred"]["loss"])
 
 
 def test_export_round_trip_through_create_vit(trained_run, tmp_path):
