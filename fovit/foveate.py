@@ -43,7 +43,7 @@ NaN/inf pixel spreads to its whole row band).
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -116,52 +116,41 @@ class _Group(NamedTuple):
         return ((self.y1 - self.y0) // self.factor, (self.x1 - self.x0) // self.factor)
 
 
-def _bin_index(
-    canvas_pos: Tensor, start: int, factor: int, num_bins: int, inside: Tensor
-) -> Tensor:
-    """Bin of each canvas position (-1 outside the bins or the image); shaped as ``canvas_pos``."""
-    bins = torch.div(canvas_pos - start, factor, rounding_mode="floor")
-    keep = inside & (canvas_pos >= start) & (bins < num_bins)
-    return torch.where(keep, bins, torch.full_like(bins, -1))
-
-
-def _axis_weights(
-    positions: Tensor,
-    whole: Tensor,
-    frac: Tensor | None,
+def _bin_table(
     start: int,
     factor: int,
     num_bins: int,
+    first_position: int,
     length: int,
+    value: float,
+    device: torch.device,
     dtype: torch.dtype,
 ) -> Tensor:
-    """Summing weights from image positions to canvas bins along one axis.
+    """Which bin each canvas position falls in, as a (length, num_bins) table.
 
-    Image position ``r`` lands on canvas position ``r + whole`` (weight ``1 - frac``) and, in
-    sub-pixel mode, also on ``r + whole + 1`` (weight ``frac``); bin ``k`` sums canvas positions
-    ``[start + k * factor, start + (k + 1) * factor)``. Positions outside ``[0, length)`` weigh 0.
+    Row ``j`` is canvas position ``first_position + j``; it holds ``value`` in the column of its bin
+    (bin ``k`` covers ``[start + k * factor, start + (k + 1) * factor)``) and 0 elsewhere.
+    """
+    positions = torch.arange(first_position, first_position + length, device=device)
+    bins = torch.div(positions - start, factor, rounding_mode="floor")
+    hit = bins[:, None] == torch.arange(num_bins, device=device)[None, :]
+    return hit.to(dtype) * value
+
+
+def _windows(table: Tensor, first_row: Tensor, rows: int) -> Tensor:
+    """Per-sample windows of ``rows`` consecutive table rows, in one gather.
 
     Args:
-        positions: (B, L) or (1, L) int64 image positions.
-        whole: (B,) int64 integer part of the shift.
-        frac: (B,) fractional part of the shift in ``[0, 1)``, or None (whole-pixel mode).
-        start, factor, num_bins: the bins, in canvas pixels.
-        length: image size along this axis.
-        dtype: weight dtype.
+        table: (J, K) contiguous.
+        first_row: (B,) int64 first row of each window, ``0 <= first_row <= J - rows``.
+        rows: window height.
 
     Returns:
-        (B, num_bins, L) weights.
+        (B, rows, K).
     """
-    canvas_pos = positions + whole[:, None]  # (B, L)
-    inside = (positions >= 0) & (positions < length)
-    bin_ids = torch.arange(num_bins, device=positions.device)[None, :, None]
-    first = _bin_index(canvas_pos, start, factor, num_bins, inside)[:, None, :]
-    weights = (first == bin_ids).to(dtype)
-    if frac is None:
-        return weights
-    second = _bin_index(canvas_pos + 1, start, factor, num_bins, inside)[:, None, :]
-    frac = frac.to(dtype)[:, None, None]
-    return weights * (1 - frac) + (second == bin_ids).to(dtype) * frac
+    num_rows, width = table.shape
+    overlapping = table.as_strided((num_rows - rows + 1, rows * width), (width, 1))
+    return overlapping.index_select(0, first_row).view(-1, rows, width)
 
 
 class Foveator(nn.Module):
@@ -220,9 +209,10 @@ class Foveator(nn.Module):
             pooled_w = (gx1 - gx0) // f
             dense = False
             if cells:
-                index = (row // p) * (pooled_w // p) + col // p  # (n,) cell ids
+                index = np.stack([row // p, col // p])  # (2, n) cell row and column
+                cell_ids = index[0] * (pooled_w // p) + index[1]
                 grid_cells = ((gy1 - gy0) // f // p) * (pooled_w // p)
-                dense = bool(np.array_equal(index, np.arange(grid_cells)))
+                dense = bool(np.array_equal(cell_ids, np.arange(grid_cells)))
             else:
                 ii = np.arange(p)
                 base = row * pooled_w + col
@@ -310,8 +300,80 @@ class Foveator(nn.Module):
             shift = torch.floor(shift + 0.5)
         return images, shift
 
+    def _axis_weights(
+        self,
+        group: _Group,
+        axis: int,
+        image_length: int,
+        first_position: Tensor,
+        length: int,
+        whole: Tensor,
+        frac: Tensor | None,
+        dtype: torch.dtype,
+    ) -> Tensor:
+        """Weights from image positions to the group's bins along one axis.
+
+        Image position ``r`` lands on canvas position ``r + whole`` (weight ``1 - frac``) and, in
+        sub-pixel mode, also on ``r + whole + 1`` (weight ``frac``).
+
+        Args:
+            group: the group.
+            axis: 0 for rows, 1 for columns.
+            image_length: image size along the axis.
+            first_position: (B,) first image position of each sample's window.
+            length: window length L.
+            whole: (B,) integer shift, clamped as in :meth:`_prepare`.
+            frac: (B,) fractional shift, or None (whole-pixel mode).
+            dtype: weight dtype.
+
+        Returns:
+            (B, L, K) weights; K bins.
+        """
+        canvas_length = self.pattern.canvas[axis]
+        start = group.y0 if axis == 0 else group.x0
+        num_bins = group.pooled_hw[axis]
+        # canvas positions r + whole (+1) lie in [lowest, lowest + table_length)
+        lowest = -image_length - 3
+        table_length = 2 * image_length + canvas_length + 8
+        # rows carry 1 / factor^2 so no division follows, except in low precision where the
+        # rounded 1 / factor^2 would bias every token: there the sums are divided afterwards
+        exact_scale = dtype in (torch.float32, torch.float64)
+        value = 1.0 / group.factor**2 if axis == 0 and exact_scale else 1.0
+        table = self._cached(
+            ("bins", group, axis, image_length, first_position.device, dtype),
+            lambda: _bin_table(
+                start,
+                group.factor,
+                num_bins,
+                lowest,
+                table_length,
+                value,
+                first_position.device,
+                dtype,
+            ),
+            first_position,
+        )
+        offset = first_position + whole - lowest
+        weights = _windows(table, offset, length)
+        if frac is None:
+            return weights
+        frac = frac.to(dtype)[:, None, None]
+        return weights * (1 - frac) + _windows(table, offset + 1, length) * frac
+
+    def _cached(self, key: tuple, build: Any, like: Tensor) -> Tensor:
+        """Shape-only tables (no data dependence) are built once per image size, device, dtype.
+
+        Nothing is cached while tracing or for meta/fake tensors.
+        """
+        if not _has_data(like):
+            return build()
+        cache = self.__dict__.setdefault("_table_cache", {})
+        if key not in cache:
+            cache[key] = build()
+        return cache[key]
+
     def _pool(self, images: Tensor, shift: Tensor, group: _Group) -> Tensor:
-        """Pooled canvas of one group: bin sums ``rows_b @ image_b @ cols_b^T`` divided by factor^2.
+        """Pooled canvas of one group: bin means ``rows_b @ image_b @ cols_b^T``.
 
         Args:
             images: (B, C, H, W).
@@ -329,43 +391,40 @@ class Foveator(nn.Module):
         pooled_h, pooled_w = group.pooled_hw
         extra = 1 if self.subpixel else 0
         band = group.y1 - group.y0 + extra
+        images = images.contiguous()
         if band < height:
-            # only image rows that can reach the group's region: gather that band first
-            first_row = group.y0 - extra - whole[:, 0]  # (B,)
-            positions = first_row[:, None] + torch.arange(band, device=device)  # (B, band)
-            per_plane = torch.arange(batch * channels, device=device).view(batch, channels, 1)
-            flat_rows = per_plane * height + positions.clamp(0, height - 1)[:, None, :]
-            table = images.reshape(batch * channels * height, width)
-            source = F.embedding(flat_rows, table)  # (B, C, band, W); fast row copies
+            # Only a band of image rows can reach the group's region. Clamped into the image, it is
+            # one contiguous block of band * W values per (sample, channel): view every such block
+            # as a row of one overlapping strided table and pick a row per plane (whole-block
+            # copies, much faster than gathering single image rows).
+            first_row = (group.y0 - extra - whole[:, 0]).clamp(0, height - band)  # (B,)
+            planes = images.view(batch * channels * height, width)
+            plane_rows = torch.arange(batch * channels, device=device).view(batch, channels)
+            starts = (plane_rows * height + first_row[:, None]).reshape(-1)
+            source = _windows(planes, starts, band).view(batch, channels * band, width)
         else:
             band = height
-            positions = torch.arange(height, device=device)[None]
-            source = images
-        cols = _axis_weights(
-            torch.arange(width, device=device)[None],
-            whole[:, 1],
-            None if frac is None else frac[:, 1],
-            group.x0,
-            group.factor,
-            pooled_w,
-            width,
-            dtype,
-        )  # (B, w, W)
-        rows = _axis_weights(
-            positions,
+            first_row = torch.zeros_like(whole[:, 0])
+            source = images.view(batch, channels * height, width)
+        zero = torch.zeros_like(whole[:, 1])
+        cols = self._axis_weights(
+            group, 1, width, zero, width, whole[:, 1], None if frac is None else frac[:, 1], dtype
+        )  # (B, W, w)
+        rows = self._axis_weights(
+            group,
+            0,
+            height,
+            first_row,
+            band,
             whole[:, 0],
             None if frac is None else frac[:, 0],
-            group.y0,
-            group.factor,
-            pooled_h,
-            height,
             dtype,
-        )  # (B, h, band)
-        summed = torch.bmm(source.reshape(batch, channels * band, width), cols.transpose(1, 2))
+        )  # (B, band, h)
+        summed = torch.bmm(source, cols)  # (B, C * band, w)
         summed = summed.view(batch, channels, band, pooled_w).transpose(1, 2)
-        summed = torch.bmm(rows, summed.reshape(batch, band, channels * pooled_w))
+        summed = torch.bmm(rows.transpose(1, 2), summed.reshape(batch, band, channels * pooled_w))
         summed = summed.view(batch, pooled_h, channels, pooled_w)
-        if group.factor > 1:
+        if group.factor > 1 and dtype not in (torch.float32, torch.float64):
             summed = summed / (group.factor * group.factor)
         return summed
 
@@ -401,21 +460,20 @@ class Foveator(nn.Module):
         Args:
             pooled: (B, h, C, w).
             group: the group.
-            index: cell ids (n,) or pixel ids (n * p * p,) into the pooled map.
+            index: (2, n) cell rows and columns, or (n * p * p,) pixel ids into the pooled map.
 
         Returns:
             (B, n, C * p * p).
         """
         batch, pooled_h, channels, pooled_w = pooled.shape
         p = self.token_size
-        offsets = torch.arange(batch, device=pooled.device)[:, None]
         if group.cells:
             grid_h, grid_w = pooled_h // p, pooled_w // p
             cells = pooled.view(batch, grid_h, p, channels, grid_w, p).permute(0, 1, 4, 3, 2, 5)
             if group.dense:
                 return cells.reshape(batch, grid_h * grid_w, channels * p * p)
-            table = cells.reshape(batch * grid_h * grid_w, channels * p * p)
-            return F.embedding(offsets * (grid_h * grid_w) + index, table)
+            return cells[:, index[0], index[1]].reshape(batch, -1, channels * p * p)
+        offsets = torch.arange(batch, device=pooled.device)[:, None]
         table = pooled.permute(0, 1, 3, 2).reshape(batch * pooled_h * pooled_w, channels)
         picked = F.embedding(offsets * (pooled_h * pooled_w) + index, table)  # (B, n*p*p, C)
         picked = picked.view(batch, -1, p * p, channels).transpose(2, 3)
