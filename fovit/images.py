@@ -25,6 +25,7 @@ from torch.utils.data import Dataset
 
 from fovit.training import sample_rng
 from fovit.utils import atomic_write_bytes
+from fovit.viz import read_image  # (H, W, 3) uint8 RGB; FileNotFoundError / ValueError
 
 __all__ = [
     "IMAGE_EXTENSIONS",
@@ -73,23 +74,6 @@ def _as_size(size: int | Sequence[int], what: str = "size") -> Size:
 # --------------------------------------------------------------------------------------------------
 # Files and conversions
 # --------------------------------------------------------------------------------------------------
-
-
-def read_image(path: str | os.PathLike) -> np.ndarray:
-    """Read a PNG/JPEG (any bit depth, grey or with alpha) as ``(H, W, 3) uint8`` RGB.
-
-    Raises:
-        FileNotFoundError: the file does not exist.
-        ValueError: opencv cannot decode it.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"image {str(path)!r} does not exist")
-    data = np.fromfile(path, dtype=np.uint8)  # imdecode also copes with non-ASCII paths
-    image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-    if image is None:
-        raise ValueError(f"cannot decode image {str(path)!r} (not a readable PNG/JPEG)")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
 def write_image(path: str | os.PathLike, image: np.ndarray) -> Path:

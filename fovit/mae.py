@@ -937,50 +937,28 @@ def _check_ranks_agree(model: nn.Module, logger: training.JsonlLogger, step: int
 # --------------------------------------------------------------------------------------------------
 
 
-def _paint_tokens(pattern: Pattern, patches: Tensor, show: Tensor) -> Tensor:
-    """Paint tokens onto a blank canvas at their boxes (nearest-neighbour, token resolution shown).
-
-    Args:
-        pattern: the token pattern.
-        patches: (N, C, p, p) token pixels.
-        show: (N,) bool, which tokens to paint (others stay grey).
-
-    Returns:
-        (C, H_c, W_c) canvas in the patches' units; unpainted area is NaN (drawn grey).
-    """
-    height, width = pattern.canvas
-    canvas = torch.full((patches.shape[1], height, width), float("nan"))
-    for (y0, x0, size), patch, on in zip(
-        pattern.boxes.tolist(), patches.float().cpu(), show.tolist(), strict=True
-    ):
-        if on:
-            up = torch.nn.functional.interpolate(patch[None], size=(size, size), mode="nearest")
-            canvas[:, y0 : y0 + size, x0 : x0 + size] = up[0]
-    return canvas
-
-
 def reconstruction_figure(
     mae: MAE,
     image: Tensor,
     gaze: Sequence[float] | None = None,
     seed: int = 0,
-    gap: int = 6,
 ) -> Any:
     """The MAE figure for one image: input | visible tokens | reconstruction | all tokens.
+
+    Every panel is the gaze-centred canvas: the input with the pattern drawn over it, the visible
+    tokens (masked ones grey), the visible tokens plus the predicted ones (:meth:`MAE.reconstruct`)
+    and every token as the encoder would see it (the best reconstruction at token resolution).
 
     Args:
         mae: a trained model.
         image: (3, H, W) float, normalised.
         gaze: (x, y) in [-1, 1]; default centred.
         seed: seed of the random mask.
-        gap: pixels between panels.
 
     Returns:
-        (H_c + label strip, 4 * W_c + 3 * gap, 3) uint8 RGB numpy array.
+        (H_c + label strip, 4 * W_c + 3 gaps, 3) uint8 RGB numpy array.
     """
-    import cv2
-    import numpy as np
-
+    from fovit import viz
     from fovit.images import IMAGENET_MEAN, IMAGENET_STD
 
     device = next(mae.parameters()).device
@@ -992,52 +970,30 @@ def reconstruction_figure(
     with torch.no_grad():
         out = mae(images, gaze=gaze_t, generator=generator)
         recon = mae.reconstruct(out)[0]
-        canvas = mae.encoder.foveator.canvas(images, gaze_t)[0].cpu()
+        canvas = mae.encoder.foveator.canvas(images, gaze_t)[0]
     mae.train(was_training)
     pattern = mae.pattern
     patches = out.tokens.patches[0]
     valid = out.tokens.valid[0] > 0
+    visible = out.visible[0]
+
+    def picture(values: Tensor) -> Any:  # normalised (3, H, W), NaN = grey
+        return viz.to_rgb_uint8(values, IMAGENET_MEAN, IMAGENET_STD)
+
+    grey = float("nan")
     panels = [
-        canvas,
-        _paint_tokens(pattern, patches, out.visible[0]),
-        _paint_tokens(pattern, recon, valid),
-        _paint_tokens(pattern, patches, valid),
+        viz.draw_pattern(picture(canvas), pattern),
+        picture(viz.paint_tokens(pattern, patches, visible, fill=grey)),
+        picture(viz.paint_tokens(pattern, recon, valid, fill=grey)),
+        picture(viz.paint_tokens(pattern, patches, valid, fill=grey)),
     ]
     labels = [
         "input",
-        f"visible ({int(out.visible[0].sum())}/{pattern.num_tokens})",
+        f"visible ({int(visible.sum())}/{pattern.num_tokens})",
         "reconstruction",
         "all tokens",
     ]
-    mean = torch.tensor(IMAGENET_MEAN).view(3, 1, 1)
-    std = torch.tensor(IMAGENET_STD).view(3, 1, 1)
-    pictures = []
-    for panel in panels:
-        grey = torch.isnan(panel)
-        rgb = (torch.nan_to_num(panel) * std + mean).clamp(0, 1)
-        rgb = torch.where(grey, torch.full_like(rgb, 0.5), rgb)
-        pictures.append(np.ascontiguousarray((rgb * 255).round().byte().permute(1, 2, 0).numpy()))
-    boxes = pattern.boxes.tolist()
-    for y0, x0, size in boxes:  # the pattern drawn over the input
-        cv2.rectangle(pictures[0], (x0, y0), (x0 + size - 1, y0 + size - 1), (255, 255, 255), 1)
-    height, width = pattern.canvas
-    strip = max(18, height // 14)
-    figure = np.full((height + strip, 4 * width + 3 * gap, 3), 255, np.uint8)
-    scale = strip / 30
-    for index, (picture, label) in enumerate(zip(pictures, labels, strict=True)):
-        left = index * (width + gap)
-        figure[strip:, left : left + width] = picture
-        cv2.putText(
-            figure,
-            label,
-            (left + 2, int(strip * 0.75)),
-            cv2.FONT_HERSHEY_SIMPLEX,
-            scale,
-            (0, 0, 0),
-            1,
-            cv2.LINE_AA,
-        )
-    return figure
+    return viz.side_by_side(panels, labels)
 
 
 # --------------------------------------------------------------------------------------------------
