@@ -696,18 +696,27 @@ def _check_patterns(items: Sequence[tuple[str, Any]]) -> None:
             )
 
 
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+"""CPU clocks: wall time (what a user waits), or this process's CPU time (``--clock cpu``: on a
+machine shared with other jobs and with ``--threads 1``, the core-seconds the work itself takes;
+with more threads it also counts the threads' spin-waiting)."""
+
+
 def _time_round_robin(
     steps: Sequence[Callable[[], Any]],
     device: torch.device,
     iters: int,
     progress: Callable[[str], None],
+    clock: str = "wall",
 ) -> list[Measurement]:
     """Time ``iters`` calls of every step, one call of each in turn.
 
     Each call is timed alone (CUDA events and a synchronisation on CUDA, ``time.perf_counter`` like
-    ``torch.utils.benchmark.Timer`` elsewhere), with torch's thread count fixed, so that medians and
-    IQRs come from ``iters`` samples; ``Timer.timeit`` would add two warm-up calls to every sample.
+    ``torch.utils.benchmark.Timer`` or ``time.process_time`` elsewhere), with torch's thread count
+    fixed, so that medians and IQRs come from ``iters`` samples; ``Timer.timeit`` would add two
+    warm-up calls to every sample.
     """
+    now = CLOCKS[clock]
     from torch.utils.benchmark.utils.common import TaskSpec, set_torch_threads
 
     times: list[list[float]] = [[] for _ in steps]
@@ -724,9 +733,9 @@ def _time_round_robin(
                     torch.cuda.synchronize(device)
                     samples.append(start.elapsed_time(end) / 1e3)
                 else:
-                    start_s = time.perf_counter()
+                    start_s = now()
                     step()
-                    samples.append(time.perf_counter() - start_s)
+                    samples.append(now() - start_s)
     task = TaskSpec(stmt="step()", setup="pass", num_threads=torch.get_num_threads())
     return [Measurement(number_per_run=1, raw_times=samples, task_spec=task) for samples in times]
 
@@ -794,6 +803,7 @@ def profile(
     final_norm: bool = False,
     image_size: tuple[int, int] | None = None,
     flops_only: bool = False,
+    clock: str = "wall",
     seed: int = 0,
     progress: bool | Callable[[str], None] = False,
 ) -> list[ProfileRecord]:
@@ -813,6 +823,7 @@ def profile(
         final_norm: end the ViT with a LayerNorm (the paper's encoder has none).
         image_size: (H, W) of the images for "foveate"; default each pattern's canvas.
         flops_only: count FLOPs only (no model on the device, no timing, no memory).
+        clock: "wall" or "cpu" (process CPU time, see :data:`CLOCKS`); CUDA always uses events.
         seed: seed for weights and inputs.
         progress: print progress to stderr (True) or pass each message to a callable.
 
@@ -830,6 +841,8 @@ def profile(
     num_registers = _positive_int(num_registers, "num_registers", minimum=0)
     device_ = _parse_device(device)
     dtype_ = _parse_dtype(dtype)
+    if clock not in CLOCKS:
+        raise ValueError(f"unknown clock {clock!r}; expected one of {list(CLOCKS)}")
     items = [_resolve_item(item) for item in (patterns or entry.default_items)]
     if not items:
         raise ValueError("patterns must name at least one pattern")
@@ -876,12 +889,13 @@ def profile(
         say(f"[{spec.label}] building and warming up ({warmup} calls)")
         workload = entry.builder(spec)
         step = _in_mode(workload)
-        for _ in range(warmup):
+        for _ in range(warmup - 1):
             step()
+        # the last warm-up call (or one extra call without warm-up) measures memory
         peak, record.sdpa_backend = _measure_peak(workload, step, device_)
         record.peak_mib = peak / MIB
         workloads.append((workload, step))
-    measurements = _time_round_robin([step for _, step in workloads], device_, iters, say)
+    measurements = _time_round_robin([step for _, step in workloads], device_, iters, say, clock)
     for record, (workload, _), measurement in zip(records, workloads, measurements, strict=True):
         median = measurement.median
         record.latency_ms = median * 1e3
@@ -972,7 +986,11 @@ def make_header(
         "GFLOPs = 2 x GMACs; LayerNorm 5/element; softmax, GELU, adds not counted",
     }
     if not flops_only:
-        timer = "CUDA events + synchronize" if device.type == "cuda" else "time.perf_counter"
+        clock = settings.get("clock", "wall")
+        if device.type == "cuda":
+            timer = "CUDA events + synchronize"
+        else:
+            timer = "wall time (perf_counter)" if clock == "wall" else "process CPU time"
         memory = (
             "torch.cuda.max_memory_allocated after reset_peak_memory_stats"
             if device.type == "cuda"
@@ -985,6 +1003,11 @@ def make_header(
             "inference_mode for forward-only workloads"
         )
         header["memory"] = f"peak MiB: resident tensors + peak allocated by one call ({memory})"
+        if device.type == "cpu" and hasattr(os, "getloadavg"):
+            header["load"] = (
+                f"1-min load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs when done "
+                "(other processes slow every pattern alike; compare ratios)"
+            )
     return header
 
 
@@ -1132,6 +1155,12 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--flops-only", action="store_true", help="count FLOPs only, no timing")
     parser.add_argument(
+        "--clock",
+        default="wall",
+        choices=list(CLOCKS),
+        help="CPU timing: wall time, or process CPU time (fair on a shared CPU with --threads 1)",
+    )
+    parser.add_argument(
         "--format",
         default="text",
         choices=["text", "markdown", "csv", "json"],
@@ -1157,6 +1186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         dtype=args.dtype,
         num_registers=args.registers,
         final_norm=args.final_norm,
+        clock=args.clock,
         **preset,
     )
     try:
@@ -1177,6 +1207,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             final_norm=args.final_norm,
             image_size=tuple(args.image_size) if args.image_size else None,
             flops_only=args.flops_only,
+            clock=args.clock,
             seed=args.seed,
             progress=not args.quiet,
         )
@@ -1199,4 +1230,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Run the importable module's main: providers (fovit_robot.policy) register their workloads in
+    # ``fovit.profile``'s registry, not in this ``__main__`` copy's.
+    from fovit import profile as _importable
+
+    sys.exit(_importable.main())

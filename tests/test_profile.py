@@ -11,6 +11,17 @@ import torch.nn.functional as F
 import fovit
 from fovit import profile as fp
 
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One torch thread: on a CPU shared with other jobs, two OpenMP threads run tiny models many
+    times slower (every parallel region waits for a descheduled thread)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 # -- FLOP counting on hand-built modules -----------------------------------------------------------
 
 
@@ -194,9 +205,12 @@ def test_custom_workload_registers_and_profiles() -> None:
 
 
 def test_policy_mode_without_provider_says_what_is_missing(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(fp._PROVIDERS, "policy", "fovit_robot.no_such_policy_module")
     monkeypatch.delitem(fp._WORKLOADS, "policy", raising=False)
-    with pytest.raises(fp.WorkloadUnavailableError, match="register_workload|pip install"):
+    monkeypatch.setitem(fp._PROVIDERS, "policy", "fovit_robot.no_such_policy_module")
+    with pytest.raises(fp.WorkloadUnavailableError, match="could not be imported.*pip install"):
+        fp.profile("policy", flops_only=True)
+    monkeypatch.setitem(fp._PROVIDERS, "policy", "json")  # importable, registers nothing
+    with pytest.raises(fp.WorkloadUnavailableError, match="register_workload\\('policy'"):
         fp.profile("policy", flops_only=True)
 
 
