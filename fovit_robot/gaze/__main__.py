@@ -37,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
         default=(256, 128, 64, 32, 16),
         help="five decoder widths, coarse to fine (default 256,128,64,32,16)",
     )
+    train.add_argument("--input-size", type=int, nargs=2, default=(120, 160), metavar=("H", "W"),
+                       help="UNet input size (default 120 160)")  # fmt: skip
     train.add_argument(
         "--val-fraction", type=float, default=0.1, help="episodes held out (default 0.1)"
     )
@@ -62,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         train_gaze(
             args.data, args.out, args.steps, batch_size=args.batch, lr=args.lr,
             pretrained=args.pretrained, decoder_channels=args.decoder_channels,
-            val_fraction=args.val_fraction,
+            input_size=tuple(args.input_size), val_fraction=args.val_fraction,
             checkpoint_every=args.checkpoint_every, seed=args.seed, num_workers=args.workers,
             device=args.device, resume=args.resume,
         )  # fmt: skip

@@ -19,6 +19,7 @@ import torch.nn.functional as F
 
 from fovit_robot.gaze.unet import (
     DEFAULT_DECODER_CHANNELS,
+    DEFAULT_INPUT_SIZE,
     GazeUNet,
     load_gaze_model,
     save_gaze_model,
@@ -102,6 +103,7 @@ def train_gaze(
     lr: float = 1e-4,
     pretrained: str | None = None,
     decoder_channels: tuple[int, ...] = DEFAULT_DECODER_CHANNELS,
+    input_size: tuple[int, int] = DEFAULT_INPUT_SIZE,
     val_fraction: float = 0.1,
     checkpoint_every: int = 500,
     log_every: int = 10,
@@ -126,15 +128,13 @@ def train_gaze(
         raise ValueError(f"train_gaze: val_fraction must be in [0, 1), got {val_fraction}")
     out = Path(out)
     run_file = out / "run.json"
-    info = training.init_distributed(device)
     manager_dir = out / "checkpoints"
     if not resume and (run_file.exists() or any(manager_dir.glob("step_*.pt"))):
-        raise FileExistsError(
-            f"train_gaze: {out} already holds a run; pass --resume to continue it"
-        )
-
-    training.seed_everything(seed + info.rank)
+        raise FileExistsError(f"train_gaze: {out} already holds a run; pass --resume to continue")
     from fovit_robot.data import split_episodes
+
+    info = training.init_distributed(device)
+    training.seed_everything(seed + info.rank)
 
     train_episodes, val_episodes = split_episodes(data, held_out=val_fraction, seed=seed)
     run = {
@@ -145,6 +145,7 @@ def train_gaze(
         "lr": lr,
         "pretrained": pretrained,
         "decoder_channels": list(decoder_channels),
+        "input_size": list(input_size),
         "seed": seed,
         "train_episodes": list(train_episodes),
         "val_episodes": list(val_episodes),
@@ -154,7 +155,7 @@ def train_gaze(
 
         atomic_write_text(json.dumps(run, indent=2), run_file)
 
-    model = GazeUNet(decoder_channels=decoder_channels, pretrained=pretrained).to(info.device)
+    model = GazeUNet(input_size, decoder_channels, pretrained=pretrained).to(info.device)
     ddp_model = training.wrap_ddp(model, info)
     optimizer = torch.optim.Adam(model.parameters(), lr=lr)
     scaler = training.grad_scaler(info.device)

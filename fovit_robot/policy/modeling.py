@@ -296,6 +296,24 @@ class GazePolicy(nn.Module):
         return target
 
     # ---------------------------------------------------------------------------------- training
+    def compute_loss(
+        self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Flow matching loss as tensors (no host synchronisation).
+
+        Returns:
+            loss: scalar tensor; per_dim: (A,) detached squared error per output dim.
+        """
+        target = self._target(batch)
+        proprio_token, image_tokens, _ = self.encode(batch)
+
+        def velocity(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            return self.flow(x_t, t, proprio_token, image_tokens)
+
+        return flow_matching_loss(
+            velocity, target, batch.get(PAD_KEY), self.loss_dim_weights, generator=generator
+        )
+
     def forward(
         self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None
     ) -> tuple[torch.Tensor, dict[str, float]]:
@@ -309,16 +327,7 @@ class GazePolicy(nn.Module):
             loss: scalar tensor.
             metrics: ``loss``, ``action_loss`` and, for fov-act, ``gaze_loss`` (floats).
         """
-        target = self._target(batch)
-        proprio_token, image_tokens, _ = self.encode(batch)
-        is_pad = batch.get(PAD_KEY)
-
-        def velocity(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            return self.flow(x_t, t, proprio_token, image_tokens)
-
-        loss, per_dim = flow_matching_loss(
-            velocity, target, is_pad, self.loss_dim_weights, generator=generator
-        )
+        loss, per_dim = self.compute_loss(batch, generator)
         metrics = {
             "loss": float(loss.detach()),
             "action_loss": float(per_dim[: self.config.action_dim].mean()),

@@ -9,8 +9,9 @@ cross-attention.
 from __future__ import annotations
 
 import torch
-from fovit.layers import Attention, CrossAttention, Mlp
 from torch import nn
+
+from fovit.layers import Attention, CrossAttention, Mlp
 
 
 class QFormerLayer(nn.Module):
@@ -102,7 +103,8 @@ class QFormer(nn.Module):
             # A sample with no valid token would make softmax NaN: let it attend everything instead.
             key_mask = key_mask | ~key_mask.any(dim=-1, keepdim=True)
         context = self.input_proj(tokens) + self.key_pos_embed
-        queries = self.queries.expand(batch, -1, -1)
+        queries = self.queries.repeat(batch, 1, 1)  # not a view: a view of a parameter taken
+        # under inference_mode still "requires grad", which trips autograd hooks (FlopCounterMode)
         for layer in self.layers:
             queries = layer(queries, context, key_mask)
         return self.norm(queries)

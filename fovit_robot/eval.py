@@ -1,0 +1,334 @@
+"""Evaluate a trained policy in the simulator.
+
+``python -m fovit_robot.eval RUN --episodes 50 [--distractors] [--video OUT.mp4] [--workers 2]``
+
+Episode ``i`` resets the environment with seed ``seed_base + i`` (default base 100000, disjoint from
+the recording seeds 0, 1, ...), so every policy meets the same start states. Prints the success
+rate with a 95% Wilson interval and the fraction of episodes that reached each task stage;
+``--video`` writes the left-eye view of the first episodes with the gaze and the foveation pattern
+drawn. Several environments run in parallel processes with ``--workers``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+DEFAULT_SEED_BASE = 100_000
+
+
+def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> tuple[float, float]:
+    """95% (by default) Wilson score interval of a binomial proportion.
+
+    Raises:
+        ValueError: trials < 1 or successes outside [0, trials].
+    """
+    if trials < 1 or not 0 <= successes <= trials:
+        raise ValueError(
+            f"wilson_interval: need 0 <= successes <= trials >= 1, got {successes}/{trials}"
+        )
+    p = successes / trials
+    denominator = 1 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / denominator
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denominator
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+@dataclass
+class EpisodeResult:
+    """One evaluation episode: its seed, success, the highest stage reached and its length."""
+
+    seed: int
+    success: bool
+    max_stage: int
+    steps: int
+
+
+@dataclass
+class EvalResult:
+    """All episodes of one evaluation."""
+
+    task: str
+    distractors: bool
+    max_reward: int
+    episodes: list[EpisodeResult] = field(default_factory=list)
+
+    @property
+    def successes(self) -> int:
+        return sum(e.success for e in self.episodes)
+
+    @property
+    def success_rate(self) -> float:
+        return self.successes / len(self.episodes) if self.episodes else float("nan")
+
+    def stage_rates(self) -> list[float]:
+        """Fraction of episodes that reached stage >= k, for k = 1 .. max_reward."""
+        n = max(1, len(self.episodes))
+        return [
+            sum(e.max_stage >= k for e in self.episodes) / n for k in range(1, self.max_reward + 1)
+        ]
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-friendly figures: success rate, its 95% interval, per-stage rates, mean length."""
+        low, high = wilson_interval(self.successes, len(self.episodes))
+        return {
+            "task": self.task,
+            "distractors": self.distractors,
+            "episodes": len(self.episodes),
+            "successes": self.successes,
+            "success_rate": self.success_rate,
+            "ci_low": low,
+            "ci_high": high,
+            "stage_rates": self.stage_rates(),
+            "mean_steps": float(np.mean([e.steps for e in self.episodes])),
+        }
+
+    def format(self) -> str:
+        s = self.summary()
+        stages = "  ".join(f"stage>={k}: {r:.0%}" for k, r in enumerate(s["stage_rates"], start=1))
+        return (
+            f"{s['task']}{' (distractors)' if s['distractors'] else ''}: success "
+            f"{s['successes']}/{s['episodes']} = {s['success_rate']:.1%} "
+            f"(95% Wilson interval {s['ci_low']:.1%} .. {s['ci_high']:.1%})\n  {stages}"
+        )
+
+
+def resolve_task(task: str) -> str:
+    """Accept ``CubeTransfer`` or ``cube_transfer``; returns the simulator's task name."""
+    from fovit_robot import list_tasks
+
+    tasks = list_tasks()
+    if task in tasks:
+        return task
+    camel = "".join(part.capitalize() for part in task.split("_"))
+    if camel in tasks:
+        return camel
+    raise ValueError(f"unknown task {task!r}; known tasks: {', '.join(tasks)}")
+
+
+# ------------------------------------------------------------------------------ one episode
+
+
+def draw_overlay(image: np.ndarray, pattern: Any, gaze: np.ndarray | None) -> np.ndarray:
+    """The frame (H, W, 3) uint8 with the foveation pattern's boxes and the gaze drawn on it."""
+    from fovit import viz
+
+    return viz.draw_pattern(image, pattern, None if gaze is None else np.asarray(gaze))
+
+
+def run_episode(
+    policy: Any,
+    env: Any,
+    seed: int,
+    distractors: bool = False,
+    record: bool = False,
+) -> tuple[EpisodeResult, list[np.ndarray]]:
+    """Roll one seeded episode out; returns its result and (if ``record``) the annotated frames."""
+    camera = policy.config.image_key.rsplit(".", 1)[-1]
+    observation, info = env.reset(seed=int(seed), options={"distractors": distractors})
+    policy.reset(seed=int(seed))
+    frames: list[np.ndarray] = []
+    max_stage, steps, success = int(info.get("stage", 0)), 0, bool(info.get("is_success", False))
+    while not success:
+        action = policy.select_action(observation)
+        if record:
+            gaze = None if policy.last_gaze is None else policy.last_gaze[0].cpu().numpy()
+            frames.append(draw_overlay(observation["pixels"][camera], policy.vit.pattern, gaze))
+        observation, reward, terminated, truncated, info = env.step(action)
+        steps += 1
+        max_stage = max(max_stage, int(info["stage"]))
+        success = bool(info["is_success"])
+        if terminated or truncated:
+            break
+    if record:
+        frames.append(draw_overlay(observation["pixels"][camera], policy.vit.pattern, None))
+    return EpisodeResult(int(seed), success, max_stage, steps), frames
+
+
+# ----------------------------------------------------------------------------------- workers
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(policy_path: str, task: str, env_kwargs: dict[str, Any], threads: int) -> None:
+    import torch
+
+    from fovit_robot import make
+    from fovit_robot.policy import GazePolicy
+
+    torch.set_num_threads(threads)
+    _WORKER["policy"] = GazePolicy.load(policy_path).eval()
+    _WORKER["env"] = make(task, **env_kwargs)
+
+
+def _worker_episode(seed: int, distractors: bool, record: bool) -> tuple[EpisodeResult, list]:
+    return run_episode(_WORKER["policy"], _WORKER["env"], seed, distractors, record)
+
+
+def evaluate_policy(
+    policy: str | os.PathLike,
+    task: str,
+    episodes: int = 50,
+    *,
+    distractors: bool = False,
+    workers: int = 1,
+    seed_base: int = DEFAULT_SEED_BASE,
+    video: str | os.PathLike | None = None,
+    video_episodes: int = 1,
+    progress: bool = True,
+) -> EvalResult:
+    """Evaluate a saved policy on ``episodes`` seeded episodes.
+
+    Args:
+        policy: a policy file (``policy.pt`` / ``best.pt``) or a training run directory.
+        task: simulator task (``CubeTransfer`` or ``cube_transfer``).
+        episodes: number of episodes; episode i uses seed ``seed_base + i``.
+        distractors: add the distractor objects.
+        workers: parallel environment processes (1: in this process).
+        video: optional mp4 path for the first ``video_episodes`` episodes.
+        progress: show a progress bar.
+
+    Raises:
+        ValueError: bad arguments.
+        ImportError: the simulator's dependencies are missing.
+    """
+    from fovit.training import ProgressBar
+
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"evaluate_policy: episodes must be a positive int, got {episodes!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"evaluate_policy: workers must be a positive int, got {workers!r}")
+    path = Path(policy)
+    if path.is_dir():
+        path = path / "policy.pt"
+    if not path.is_file():
+        raise FileNotFoundError(f"evaluate_policy: no policy at {path}")
+    task = resolve_task(task)
+    from fovit_robot.policy import GazePolicy
+
+    probe = GazePolicy.load(path)
+    camera = probe.config.image_key.rsplit(".", 1)[-1]
+    env_kwargs = {"cameras": (camera,), "image_size": tuple(probe.config.image_size)}
+    seeds = [seed_base + i for i in range(episodes)]
+    record = set(seeds[: video_episodes if video else 0])
+    result: EvalResult | None = None
+    frames: dict[int, list[np.ndarray]] = {}
+    bar = ProgressBar(episodes, desc=f"eval {task}", unit="ep", enabled=None if progress else False)
+
+    def collect(outcome: EpisodeResult, episode_frames: list) -> None:
+        result.episodes.append(outcome)
+        if episode_frames:
+            frames[outcome.seed] = episode_frames
+        bar.update(1, success=f"{result.successes}/{len(result.episodes)}")
+
+    if workers == 1:
+        import torch
+
+        from fovit_robot import make
+
+        env = make(task, **env_kwargs)
+        result = EvalResult(task, distractors, int(env.task.max_reward))
+        probe.eval()
+        with torch.no_grad():
+            for seed in seeds:
+                collect(*run_episode(probe, env, seed, distractors, seed in record))
+        env.close()
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        from fovit_robot import make
+
+        probe_env = make(task, cameras=())
+        result = EvalResult(task, distractors, int(probe_env.task.max_reward))
+        probe_env.close()
+        del probe
+        threads = max(1, (os.cpu_count() or 1) // workers)
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(
+            workers, mp_context=context, initializer=_worker_init,
+            initargs=(str(path), task, env_kwargs, threads),
+        ) as pool:  # fmt: skip
+            futures = [pool.submit(_worker_episode, s, distractors, s in record) for s in seeds]
+            for future in as_completed(futures):
+                collect(*future.result())
+    bar.close()
+    result.episodes.sort(key=lambda e: e.seed)
+    if video:
+        write_video([f for s in sorted(frames) for f in frames[s]], video)
+    return result
+
+
+def write_video(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: float = 8.33) -> Path:
+    """Write RGB frames (H, W, 3) uint8 to an mp4 (OpenCV, mp4v): a temporary name, then renamed."""
+    import cv2
+
+    if not frames:
+        raise ValueError("write_video: no frames")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    height, width = frames[0].shape[:2]
+    writer = cv2.VideoWriter(str(temporary), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
+    if not writer.isOpened():
+        raise RuntimeError(f"write_video: OpenCV cannot write {path} (no mp4v encoder?)")
+    try:
+        for frame in frames:
+            writer.write(cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2BGR))
+    finally:
+        writer.release()
+    os.replace(temporary, path)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m fovit_robot.eval",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("run", help="training run directory or policy file")
+    parser.add_argument("--task", default=None, help="default: the task of the run's dataset")
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--distractors", action="store_true")
+    parser.add_argument("--workers", type=int, default=1, help="parallel environment processes")
+    parser.add_argument("--seed-base", type=int, default=DEFAULT_SEED_BASE)
+    parser.add_argument("--video", default=None, help="mp4 of the first episode(s)")
+    parser.add_argument("--video-episodes", type=int, default=1)
+    parser.add_argument("--json", default=None, help="also write the summary to this JSON file")
+    args = parser.parse_args(argv)
+    task = args.task or _task_of_run(args.run)
+    result = evaluate_policy(
+        args.run, task, args.episodes, distractors=args.distractors, workers=args.workers,
+        seed_base=args.seed_base, video=args.video, video_episodes=args.video_episodes,
+    )  # fmt: skip
+    print(result.format())
+    if args.json:
+        from fovit.utils import atomic_write_text
+
+        payload = {**result.summary(), "per_episode": [asdict(e) for e in result.episodes]}
+        atomic_write_text(json.dumps(payload, indent=2), args.json)
+    return 0
+
+
+def _task_of_run(run: str) -> str:
+    path = Path(run)
+    run_file = (path if path.is_dir() else path.parent) / "run.json"
+    if not run_file.exists():
+        raise ValueError(f"--task is needed: {run_file} not found")
+    from fovit_robot.data import read_meta
+
+    return read_meta(json.loads(run_file.read_text())["data"]).task
+
+
+if __name__ == "__main__":
+    sys.exit(main())
