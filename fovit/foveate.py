@@ -381,7 +381,7 @@ class Foveator(nn.Module):
             group: the group's region and factor.
 
         Returns:
-            (B, h, C, w) bin means in the images' dtype.
+            (B, C, h, w) bin means in the images' dtype (a transposed view).
         """
         batch, channels, height, width = images.shape
         device, dtype = images.device, images.dtype
@@ -423,10 +423,46 @@ class Foveator(nn.Module):
         summed = torch.bmm(source, cols)  # (B, C * band, w)
         summed = summed.view(batch, channels, band, pooled_w).transpose(1, 2)
         summed = torch.bmm(rows.transpose(1, 2), summed.reshape(batch, band, channels * pooled_w))
-        summed = summed.view(batch, pooled_h, channels, pooled_w)
+        summed = summed.view(batch, pooled_h, channels, pooled_w).transpose(1, 2)
         if group.factor > 1 and dtype not in (torch.float32, torch.float64):
             summed = summed / (group.factor * group.factor)
         return summed
+
+    def _copy(self, images: Tensor, shift: Tensor, group: _Group) -> Tensor:
+        """Canvas region of a factor-1 group at a whole-pixel shift, by copying pixels.
+
+        Nothing is pooled, so two gathers (whole rows, then columns) and a zero mask beat the
+        matmuls of :meth:`_pool` by far.
+
+        Args:
+            images: (B, C, H, W).
+            shift: (B, 2) whole-pixel ``(shift_y, shift_x)``.
+            group: a group with ``factor == 1``.
+
+        Returns:
+            (B, C, h, w) in the images' dtype.
+        """
+        batch, channels, height, width = images.shape
+        device = images.device
+        whole = shift.long()
+        rows = torch.arange(group.y0, group.y1, device=device)[None] - whole[:, :1]  # (B, h)
+        cols = torch.arange(group.x0, group.x1, device=device)[None] - whole[:, 1:]  # (B, w)
+        inside = ((rows >= 0) & (rows < height))[:, :, None] & ((cols >= 0) & (cols < width))[
+            :, None
+        ]
+        planes = torch.arange(batch * channels, device=device).view(batch, channels, 1) * height
+        picked_rows = F.embedding(  # (B, C, h, W): whole-row copies
+            planes + rows.clamp(0, height - 1)[:, None], images.reshape(-1, width)
+        )
+        cols = cols.clamp(0, width - 1)[:, None, None, :].expand(-1, channels, rows.shape[1], -1)
+        region = picked_rows.gather(3, cols)
+        return region * inside[:, None].to(images.dtype)
+
+    def _region(self, images: Tensor, shift: Tensor, group: _Group) -> Tensor:
+        """(B, C, h, w) pooled canvas region of one group."""
+        if group.factor == 1 and not self.subpixel:
+            return self._copy(images, shift, group)
+        return self._pool(images, shift, group)
 
     def _valid(self, shift: Tensor, image_hw: tuple[int, int]) -> Tensor:
         """(B, N) fraction of each box inside the image, analytic from the shift."""
@@ -452,29 +488,30 @@ class Foveator(nn.Module):
         images, shift = self._prepare(images, gaze)
         canvas_h, canvas_w = self.pattern.canvas
         whole_canvas = _Group(1, 0, 0, canvas_h, canvas_w, False)
-        return self._pool(images, shift, whole_canvas).permute(0, 2, 1, 3).contiguous()
+        return self._region(images, shift, whole_canvas).contiguous()
 
     def _group_tokens(self, pooled: Tensor, group: _Group, index: Tensor) -> Tensor:
         """Tokens of one group from its pooled map.
 
         Args:
-            pooled: (B, h, C, w).
+            pooled: (B, C, h, w), any strides.
             group: the group.
             index: (2, n) cell rows and columns, or (n * p * p,) pixel ids into the pooled map.
 
         Returns:
             (B, n, C * p * p).
         """
-        batch, pooled_h, channels, pooled_w = pooled.shape
+        batch, channels, pooled_h, pooled_w = pooled.shape
         p = self.token_size
         if group.cells:
             grid_h, grid_w = pooled_h // p, pooled_w // p
-            cells = pooled.view(batch, grid_h, p, channels, grid_w, p).permute(0, 1, 4, 3, 2, 5)
+            cells = pooled.unflatten(2, (grid_h, p)).unflatten(4, (grid_w, p))
+            cells = cells.permute(0, 2, 4, 1, 3, 5)  # (B, grid_h, grid_w, C, p, p)
             if group.dense:
                 return cells.reshape(batch, grid_h * grid_w, channels * p * p)
             return cells[:, index[0], index[1]].reshape(batch, -1, channels * p * p)
         offsets = torch.arange(batch, device=pooled.device)[:, None]
-        table = pooled.permute(0, 1, 3, 2).reshape(batch * pooled_h * pooled_w, channels)
+        table = pooled.permute(0, 2, 3, 1).reshape(batch * pooled_h * pooled_w, channels)
         picked = F.embedding(offsets * (pooled_h * pooled_w) + index, table)  # (B, n*p*p, C)
         picked = picked.view(batch, -1, p * p, channels).transpose(2, 3)
         return picked.reshape(batch, -1, channels * p * p)
@@ -486,7 +523,7 @@ class Foveator(nn.Module):
         p = self.token_size
         pieces = []
         for group_index, group in enumerate(self.groups):
-            pooled = self._pool(images, shift, group)
+            pooled = self._region(images, shift, group)
             index = getattr(self, f"group{group_index}_index")
             pieces.append(self._group_tokens(pooled, group, index))
         tokens = pieces[0] if len(pieces) == 1 else torch.cat(pieces, 1)  # (B, N, C*p*p)
