@@ -212,7 +212,8 @@ class Expert:
         """Forget the episode; the next ``act`` plans a new one. ``seed`` fixes gaze noise."""
         self.rng = np.random.default_rng(seed)
         self.gaze_model.reset(np.random.default_rng(self.rng.integers(2**63)))
-        self.points: dict[str, np.ndarray] = {}
+        #: named gaze targets of the plan: a point (3,) or a function of the context
+        self.points: dict[str, Any] = {}
         self.phases: list[Phase] = []
         self.phase = ""
         self.look = ""
@@ -321,7 +322,8 @@ class Expert:
         if key in ("left_gripper", "right_gripper"):
             return self.grip_pose(key.split("_")[0], ctx)[0]
         if key in self.points:
-            return np.asarray(self.points[key], dtype=np.float64)
+            point = self.points[key]
+            return np.asarray(point(ctx) if callable(point) else point, dtype=np.float64)
         raise ValueError(f"unknown gaze target {key!r} in task {self.task}")
 
     def grip_pose(self, side: str, ctx: Context) -> Pose:
@@ -329,6 +331,16 @@ class Expert:
         q = ctx.q[0:6] if side == "left" else ctx.q[7:13]
         pos, rot = self.arms[side].forward(q)
         return pos[0].numpy(), rot[0].numpy()
+
+    def holding(self, side: str, obj: str, ctx: Context, desired: np.ndarray) -> np.ndarray:
+        """Grip-site position (3,) that brings a held object's origin to ``desired`` (3,).
+
+        Uses the measured in-hand offset (grip site minus object), so an object that slipped or
+        was grasped off-centre still ends up where it should (the closed loop of a careful
+        operator who watches the object, not the hand).
+        """
+        site = self.grip_pose(side, ctx)[0]
+        return np.asarray(desired, dtype=np.float64) + (site - ctx.pos(obj))
 
     def commanded_pose(self, side: str) -> Pose:
         """The pose the gripper was last commanded to (its IK target)."""
