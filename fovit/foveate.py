@@ -390,36 +390,49 @@ class Foveator(nn.Module):
         whole = whole.long()
         pooled_h, pooled_w = group.pooled_hw
         extra = 1 if self.subpixel else 0
-        band = group.y1 - group.y0 + extra
+        band_h = min(group.y1 - group.y0 + extra, height)
+        band_w = min(group.x1 - group.x0 + extra, width)
         images = images.contiguous()
-        if band < height:
-            # Only a band of image rows can reach the group's region. Clamped into the image, it is
-            # one contiguous block of band * W values per (sample, channel): view every such block
-            # as a row of one overlapping strided table and pick a row per plane (whole-block
-            # copies, much faster than gathering single image rows).
-            first_row = (group.y0 - extra - whole[:, 0]).clamp(0, height - band)  # (B,)
-            planes = images.view(batch * channels * height, width)
-            plane_rows = torch.arange(batch * channels, device=device).view(batch, channels)
-            starts = (plane_rows * height + first_row[:, None]).reshape(-1)
-            source = _windows(planes, starts, band).view(batch, channels * band, width)
+        # Only a window of image pixels can reach the group's region. Clamped into the image, each
+        # (sample, channel) window is a block of rows at a fixed stride: one gather of whole blocks
+        # from an overlapping strided view fetches them all. Skipped when it would save little.
+        first_row = (group.y0 - extra - whole[:, 0]).clamp(0, height - band_h)  # (B,)
+        first_col = (group.x0 - extra - whole[:, 1]).clamp(0, width - band_w)
+        if band_h * band_w <= 0.6 * height * width:
+            plane = torch.arange(batch * channels, device=device).view(batch, channels)
+            starts = plane * (height * width) + (first_row * width + first_col)[:, None]
+            flat = images.view(-1)
+            blocks = flat.as_strided(
+                (flat.numel() - (band_h - 1) * width - band_w + 1, band_h, band_w), (1, width, 1)
+            )
+            source = blocks.index_select(0, starts.reshape(-1))
+            source = source.view(batch, channels * band_h, band_w)
         else:
-            band = height
-            first_row = torch.zeros_like(whole[:, 0])
+            band_h, band_w = height, width
+            first_row = torch.zeros_like(first_row)
+            first_col = torch.zeros_like(first_col)
             source = images.view(batch, channels * height, width)
-        zero = torch.zeros_like(whole[:, 1])
         cols = self._axis_weights(
-            group, 1, width, zero, width, whole[:, 1], None if frac is None else frac[:, 1], dtype
-        )  # (B, W, w)
+            group,
+            1,
+            width,
+            first_col,
+            band_w,
+            whole[:, 1],
+            None if frac is None else frac[:, 1],
+            dtype,
+        )  # (B, band_w, w)
         rows = self._axis_weights(
             group,
             0,
             height,
             first_row,
-            band,
+            band_h,
             whole[:, 0],
             None if frac is None else frac[:, 0],
             dtype,
-        )  # (B, band, h)
+        )  # (B, band_h, h)
+        band = band_h
         summed = torch.bmm(source, cols)  # (B, C * band, w)
         summed = summed.view(batch, channels, band, pooled_w).transpose(1, 2)
         summed = torch.bmm(rows.transpose(1, 2), summed.reshape(batch, band, channels * pooled_w))
