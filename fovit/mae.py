@@ -620,7 +620,7 @@ def _image_size(cfg: TrainConfig, pattern: Pattern) -> tuple[int, int]:
     return (cfg.image_size, cfg.image_size)
 
 
-def build_dataset(cfg: TrainConfig, pattern: Pattern, seed_offset: int = 0) -> Any:
+def build_dataset(cfg: TrainConfig, pattern: Pattern) -> Any:
     """The training set: an image folder or ``synthetic`` images, with MAE augmentation."""
     from fovit import images
 
@@ -628,7 +628,7 @@ def build_dataset(cfg: TrainConfig, pattern: Pattern, seed_offset: int = 0) -> A
     transform = images.TrainTransform(size)
     if cfg.data == "synthetic":
         return images.SyntheticImages(
-            cfg.synthetic_images, size, transform=transform, seed=cfg.seed + seed_offset
+            cfg.synthetic_images, size, transform=transform, seed=cfg.seed
         )
     return images.ImageFolder(cfg.data, transform, seed=cfg.seed)
 
