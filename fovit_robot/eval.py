@@ -137,6 +137,7 @@ def run_episode(
     observation, info = env.reset(seed=int(seed), options={"distractors": distractors})
     policy.reset(seed=int(seed))
     frames: list[np.ndarray] = []
+    gaze = None
     max_stage, steps, success = int(info.get("stage", 0)), 0, bool(info.get("is_success", False))
     while not success:
         action = policy.select_action(observation)
@@ -150,7 +151,7 @@ def run_episode(
         if terminated or truncated:
             break
     if record:
-        frames.append(draw_overlay(observation["pixels"][camera], policy.vit.pattern, None))
+        frames.append(draw_overlay(observation["pixels"][camera], policy.vit.pattern, gaze))
     return EpisodeResult(int(seed), success, max_stage, steps), frames
 
 
@@ -184,6 +185,7 @@ def evaluate_policy(
     seed_base: int = DEFAULT_SEED_BASE,
     video: str | os.PathLike | None = None,
     video_episodes: int = 1,
+    max_steps: int | None = None,
     progress: bool = True,
 ) -> EvalResult:
     """Evaluate a saved policy on ``episodes`` seeded episodes.
@@ -195,6 +197,7 @@ def evaluate_policy(
         distractors: add the distractor objects.
         workers: parallel environment processes (1: in this process).
         video: optional mp4 path for the first ``video_episodes`` episodes.
+        max_steps: episode limit; default the task's (50 steps for CubeTransfer).
         progress: show a progress bar.
 
     Raises:
@@ -217,7 +220,11 @@ def evaluate_policy(
 
     probe = GazePolicy.load(path)
     camera = probe.config.image_key.rsplit(".", 1)[-1]
-    env_kwargs = {"cameras": (camera,), "image_size": tuple(probe.config.image_size)}
+    env_kwargs = {
+        "cameras": (camera,),
+        "image_size": tuple(probe.config.image_size),
+        "max_episode_steps": max_steps,
+    }
     seeds = [seed_base + i for i in range(episodes)]
     record = set(seeds[: video_episodes if video else 0])
     result: EvalResult | None = None
@@ -304,12 +311,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed-base", type=int, default=DEFAULT_SEED_BASE)
     parser.add_argument("--video", default=None, help="mp4 of the first episode(s)")
     parser.add_argument("--video-episodes", type=int, default=1)
+    parser.add_argument("--max-steps", type=int, default=None, help="default: the task's limit")
     parser.add_argument("--json", default=None, help="also write the summary to this JSON file")
     args = parser.parse_args(argv)
     task = args.task or _task_of_run(args.run)
     result = evaluate_policy(
         args.run, task, args.episodes, distractors=args.distractors, workers=args.workers,
         seed_base=args.seed_base, video=args.video, video_episodes=args.video_episodes,
+        max_steps=args.max_steps,
     )  # fmt: skip
     print(result.format())
     if args.json:

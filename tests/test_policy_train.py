@@ -1,0 +1,128 @@
+"""Training and evaluation CLIs on tiny configs: exact resume, EMA export, errors, sim eval."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from fovit.training import read_jsonl
+
+TINY = [
+    "vit_depth=1", "width=32", "depth=1", "num_heads=2", "num_queries=4", "qformer_layers=2",
+    "timestep_dim=16", "timestep_hidden=32", "image_size=[120,160]",
+    'gaze_unet={"input_size":[48,64],"decoder_channels":[8,8,8,8,8]}',
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    from fovit_robot.data import make_synthetic_dataset
+
+    return make_synthetic_dataset(
+        tmp_path_factory.mktemp("train") / "data", episodes=3, frames=12, image_size=(120, 160)
+    )
+
+
+def train_args(data, out, variant="fov-act", steps=4, extra=()):
+    return [
+        "--data", str(data), "--policy", variant, "--preset", "cpu", "--steps", str(steps),
+        "--out", str(out), "--batch", "4", "--checkpoint-every", "2", "--log-every", "1",
+        "--lr", "1e-3", *extra, "--set", *TINY,
+    ]  # fmt: skip
+
+
+def test_train_resumes_exactly_and_exports_ema(data, tmp_path):
+    from fovit_robot.policy import GazePolicy
+    from fovit_robot.train import main
+
+    out = tmp_path / "run"
+    assert main(train_args(data, out)) == 0
+    full_log = [r for r in read_jsonl(out / "log.jsonl") if "loss" in r]
+    assert [r["step"] for r in full_log] == [1, 2, 3, 4]
+    exported = GazePolicy.load(out)
+    assert exported.config.variant == "fov-act" and exported.config.width == 32
+    # The export holds the EMA weights, not the raw ones.
+    checkpoint = torch.load(out / "checkpoints" / "step_00000004.pt", weights_only=True)
+    raw, shadow = checkpoint["state"]["policy"], checkpoint["state"]["ema"]["shadow"]
+    name = "flow.final.linear.weight"
+    torch.testing.assert_close(exported.state_dict()[name], shadow[name])
+    assert not torch.equal(raw[name], shadow[name])
+
+    # Simulate a kill after step 2: drop what came later, resume, and get the same run.
+    (out / "checkpoints" / "step_00000004.pt").unlink()
+    (out / "policy.pt").unlink()
+    assert main(train_args(data, out, extra=("--resume",))) == 0
+    resumed_log = [r for r in read_jsonl(out / "log.jsonl") if "loss" in r]
+    assert [r["step"] for r in resumed_log] == [1, 2, 3, 4]
+    for before, after in zip(full_log, resumed_log, strict=True):
+        assert before["loss"] == after["loss"], (before, after)
+    again = GazePolicy.load(out)
+    for key, value in exported.state_dict().items():
+        torch.testing.assert_close(again.state_dict()[key], value, rtol=0, atol=0)
+
+    with pytest.raises(FileExistsError, match="--resume"):
+        main(train_args(data, out))
+
+
+def test_fov_unet_training_needs_a_gaze_model_and_others_refuse_one(data, tmp_path):
+    from fovit_robot.gaze.__main__ import main as gaze_main
+    from fovit_robot.policy import GazePolicy
+    from fovit_robot.train import main
+
+    with pytest.raises(ValueError, match="needs --gaze-model"):
+        main(train_args(data, tmp_path / "a", variant="fov-unet"))
+    with pytest.raises(ValueError, match="only for fov-unet"):
+        main(train_args(data, tmp_path / "b", extra=("--gaze-model", str(tmp_path))))
+
+    gaze_run = tmp_path / "gaze"
+    gaze_args = [
+        "train", "--data", str(data), "--steps", "2", "--out", str(gaze_run), "--batch", "4",
+        "--input-size", "48", "64", "--decoder-channels", "8,8,8,8,8", "--checkpoint-every", "1",
+    ]  # fmt: skip
+    assert gaze_main(gaze_args) == 0
+    with pytest.raises(FileExistsError):
+        gaze_main(gaze_args)
+    assert gaze_main([*gaze_args[:4], "3", *gaze_args[5:], "--resume"]) == 0
+    steps = [r["step"] for r in read_jsonl(gaze_run / "log.jsonl") if "loss" in r]
+    assert steps == [2, 3]  # logged every 10 steps and at the end: 2 (first run), 3 (resumed)
+    meta = json.loads((gaze_run / "run.json").read_text())
+    assert meta["val_episodes"] and not set(meta["val_episodes"]) & set(meta["train_episodes"])
+    assert gaze_main(["eval", str(gaze_run)]) == 0
+
+    out = tmp_path / "unet_policy"
+    main(train_args(data, out, variant="fov-unet", steps=2, extra=("--gaze-model", str(gaze_run))))
+    policy = GazePolicy.load(out)
+    from fovit_robot.gaze import load_gaze_model
+
+    unet = load_gaze_model(gaze_run)
+    for key, value in unet.state_dict().items():  # the frozen UNet travels in the policy file
+        torch.testing.assert_close(policy.gaze_model.state_dict()[key], value, rtol=0, atol=0)
+
+
+@pytest.mark.sim
+def test_evaluation_is_seeded_and_writes_video(tmp_path):
+    pytest.importorskip("mujoco")
+    from fovit_robot.eval import evaluate_policy, wilson_interval
+    from fovit_robot.policy import GazePolicy, make_config
+
+    config = make_config(
+        "fov-act", "cpu", vit_depth=1, width=32, depth=1, num_heads=2, num_queries=4,
+        qformer_layers=2, timestep_dim=16, timestep_hidden=32,
+    )  # fmt: skip
+    torch.manual_seed(0)
+    GazePolicy(config).save(tmp_path / "policy.pt")
+    video = tmp_path / "eval.mp4"
+    first = evaluate_policy(tmp_path, "cube_transfer", 2, max_steps=3, video=video, progress=False)
+    second = evaluate_policy(tmp_path, "CubeTransfer", 2, max_steps=3, progress=False)
+    assert [e.seed for e in first.episodes] == [100_000, 100_001]
+    assert first.episodes == second.episodes  # same seeds, same rollouts
+    summary = first.summary()
+    assert summary["episodes"] == 2 and len(summary["stage_rates"]) == 4
+    assert summary["ci_low"] <= summary["success_rate"] <= summary["ci_high"]
+    assert video.stat().st_size > 0
+    low, high = wilson_interval(25, 50)
+    assert abs(low - 0.366) < 2e-3 and abs(high - 0.634) < 2e-3
+    with pytest.raises(ValueError, match="unknown task"):
+        evaluate_policy(tmp_path, "CubeTransfr", 1)
