@@ -193,6 +193,13 @@ def test_gradcheck_subpixel_gaze_and_pixels():
     assert torch.autograd.gradcheck(
         lambda im: fov(im, gaze.detach()).patches, (images,), fast_mode=True
     )
+    # a larger image: the pooled groups gather a window of it first
+    big = torch.randn(1, 1, 12, 14, dtype=torch.float64, generator=generator, requires_grad=True)
+    one_gaze = gaze[:1].detach().requires_grad_()
+    assert torch.autograd.gradcheck(lambda g: fov(big.detach(), g).patches, (one_gaze,))
+    assert torch.autograd.gradcheck(
+        lambda im: fov(im, one_gaze.detach()).patches, (big,), fast_mode=True
+    )
     # the default mode is differentiable w.r.t. pixels only
     exact = Foveator(pattern)
     assert torch.autograd.gradcheck(
