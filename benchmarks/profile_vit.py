@@ -8,6 +8,7 @@ relative to the first (the goal: foveated reaches >= 85% of fine's GFLOP/s on th
     python benchmarks/profile_vit.py                                   # ViT-S, batch 64, CPU-sized
     python benchmarks/profile_vit.py --model vit_base --iters 3 --repeats 2
     python benchmarks/profile_vit.py --patterns fine foveated --out /tmp/profile.json
+    python benchmarks/profile_vit.py --threads 1 --clock cpu      # fair on a CPU shared with others
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", default=None)
     parser.add_argument("--dtype", default="float32")
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--clock", default="wall", choices=list(fp.CLOCKS))
     parser.add_argument("--out", default=None, help="also write all runs as JSON here (atomically)")
     args = parser.parse_args(argv)
     if args.threads:
@@ -48,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
             dtype=args.dtype,
             iters=args.iters,
             warmup=args.warmup,
+            clock=args.clock,
             progress=True,
         )
         settings = dict(
@@ -60,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
             device=fp._parse_device(args.device),
             warmup=args.warmup,
             iters=args.iters,
+            clock=args.clock,
         )
         header = fp.make_header(records, settings, flops_only=False)
         print(f"\n## run {repeat + 1}/{args.repeats}", flush=True)

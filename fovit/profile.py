@@ -47,6 +47,7 @@ import math
 import os
 import sys
 import time
+import warnings
 import weakref
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -761,6 +762,25 @@ def _measure_peak(
     return resident + tracker.peak, _sdpa_backend(tracker.ops)
 
 
+def _busy_cpu_warning(device: torch.device, clock: str) -> str | None:
+    """A warning when other processes keep the CPU busy and several threads time the wall clock.
+
+    Each of the ~150 parallel regions of a ViT forward then waits for a descheduled thread, which
+    costs small workloads (foveated: short regions) far more than large ones (fine). ViT-S, batch
+    64, 2-core machine at load 6-8: foveated reached 105% of fine's GFLOP/s in CPU time on one
+    thread, 72% in wall time on two.
+    """
+    if device.type != "cpu" or clock != "wall" or torch.get_num_threads() < 2:
+        return None
+    if not hasattr(os, "getloadavg") or os.getloadavg()[0] <= (os.cpu_count() or 1):
+        return None
+    return (
+        f"the CPU is busy (1-min load {os.getloadavg()[0]:.1f} on {os.cpu_count()} "
+        f"CPUs); wall-clock timings with {torch.get_num_threads()} threads penalise small "
+        "workloads; for fair ratios use --threads 1 (and --clock cpu)"
+    )
+
+
 def _in_mode(workload: Workload) -> Callable[[], Any]:
     if not workload.inference:
         return workload.step
@@ -773,7 +793,7 @@ def _in_mode(workload: Workload) -> Callable[[], Any]:
 
 
 def _count_workload(
-    entry: _WorkloadEntry, spec: WorkloadSpec, progress
+    entry: _WorkloadEntry, spec: WorkloadSpec, progress: Callable[[str], None]
 ) -> tuple[Workload, FlopCount]:
     """Build on meta and count there; if the workload cannot run on meta, count on the device."""
     meta_spec = dataclasses.replace(spec, device=torch.device("meta"))
@@ -884,6 +904,11 @@ def profile(
     if flops_only:
         return records
 
+    busy = _busy_cpu_warning(device_, clock)
+    if busy and progress:
+        say(busy)
+    elif busy:
+        warnings.warn(busy, stacklevel=2)
     workloads = []
     for spec, record in zip(specs, records, strict=True):
         say(f"[{spec.label}] building and warming up ({warmup} calls)")

@@ -260,3 +260,18 @@ def test_bad_input_is_one_line_on_stderr_with_exit_2(argv, message, capsys) -> N
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_busy_cpu_warning_only_for_multithreaded_wall_clock(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    cpu = torch.device("cpu")
+    monkeypatch.setattr(fp.os, "getloadavg", lambda: (50.0, 50.0, 50.0))
+    torch.set_num_threads(2)
+    assert "--threads 1" in fp._busy_cpu_warning(cpu, "wall")
+    assert fp._busy_cpu_warning(cpu, "cpu") is None
+    torch.set_num_threads(1)
+    assert fp._busy_cpu_warning(cpu, "wall") is None
+    monkeypatch.setattr(fp.os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    torch.set_num_threads(2)
+    assert fp._busy_cpu_warning(cpu, "wall") is None
