@@ -45,6 +45,7 @@ PoseFn = Callable[["Context"], Pose]
 SIDES = ("left", "right")
 UPSTREAM_FPS = 25 / 3
 EYES = ("left_eye", "right_eye")
+GRIP_RAMP = 0.75  # a phase's gripper command reaches its goal at this fraction of the phase
 
 
 def minimum_jerk(tau: float) -> float:
@@ -143,7 +144,7 @@ class Phase:
         left, right: the gripper's target pose as a function of the current context, reached
             at the end of the phase; None keeps the current commanded pose.
         left_grip, right_grip: gripper command at the end of the phase (0 closed .. 1 open),
-            ramped linearly over the phase; None keeps it.
+            ramped linearly over the first 75% of the phase; None keeps it.
         look: the gaze target during the phase: a task object, "left_gripper" /
             "right_gripper", or a key of ``Expert.points``.
         joint_space: move the arms along a straight line in joint space to the IK solution of
@@ -287,7 +288,7 @@ class Expert:
             goal_grip = getattr(phase, f"{side}_grip")
             grip = self._start_grip[side]
             if goal_grip is not None:
-                grip = grip + (goal_grip - grip) * min(1.0, max(0.0, tau))
+                grip = grip + (goal_grip - grip) * min(1.0, max(0.0, tau / GRIP_RAMP))
             self._grip[side] = grip
             action[grip_index] = grip
 
@@ -342,6 +343,20 @@ class Expert:
         site = self.grip_pose(side, ctx)[0]
         return np.asarray(desired, dtype=np.float64) + (site - ctx.pos(obj))
 
+    def holding_pose(
+        self, side: str, obj: str, ctx: Context, position: np.ndarray, rotation: np.ndarray
+    ) -> Pose:
+        """Grip-site pose that puts a held object at ``position`` (3,) / ``rotation`` (3, 3).
+
+        Like ``holding`` but for a change of orientation too (e.g. tilting a tube to pour): the
+        measured pose of the grip site relative to the object is kept.
+        """
+        site_pos, site_rot = self.grip_pose(side, ctx)
+        obj_rot = ctx.rot(obj)
+        local_pos = obj_rot.T @ (site_pos - ctx.pos(obj))
+        local_rot = obj_rot.T @ site_rot
+        return np.asarray(position) + rotation @ local_pos, rotation @ local_rot
+
     def commanded_pose(self, side: str) -> Pose:
         """The pose the gripper was last commanded to (its IK target)."""
         return self._command_pose[side]
@@ -390,6 +405,12 @@ class Expert:
     def _advance_phase(self, t: float) -> None:
         index = self._phase_at(t)
         while self._phase_index < index:
+            if self._phase_index >= 0:  # finish the grip ramps of the phase being left
+                ending = self.phases[self._phase_index]
+                for side in SIDES:
+                    goal = getattr(ending, f"{side}_grip")
+                    if goal is not None:
+                        self._grip[side] = float(goal)
             self._phase_index += 1
             self._phase_start_time = sum(p.duration for p in self.phases[: self._phase_index])
             self._start_pose = dict(self._command_pose)
