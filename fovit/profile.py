@@ -158,7 +158,8 @@ def count_flops(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> FlopCount:
     with counter:
         fn(*args, **kwargs)
     by_op = {
-        str(op).split(".")[-1]: int(n) for op, n in counter.get_flop_counts()["Global"].items()
+        str(op).split(".")[-1]: int(n)
+        for op, n in counter.get_flop_counts().get("Global", {}).items()
     }
     return FlopCount(flops=int(counter.get_total_flops()), by_op=by_op)
 
