@@ -144,9 +144,11 @@ def rotation_error(target: torch.Tensor, current: torch.Tensor) -> torch.Tensor:
     axis = skew / torch.clamp(sin_norm, min=1e-12).unsqueeze(-1)
     near_pi = cos_angle < -0.99
     if near_pi.any():
-        # sin(angle) -> 0: read the axis from the symmetric part, (R + I) / 2 ~ axis axis^T
-        outer = 0.5 * (delta[near_pi] + delta[near_pi].transpose(-1, -2))
-        outer = 0.5 * (outer + torch.eye(3, dtype=delta.dtype))
+        # sin(angle) -> 0: read the axis from the symmetric part,
+        # (R + R^T) / 2 = cos I + (1 - cos) axis axis^T
+        cos = cos_angle[near_pi].reshape(-1, 1, 1)
+        symmetric = 0.5 * (delta[near_pi] + delta[near_pi].transpose(-1, -2))
+        outer = (symmetric - cos * torch.eye(3, dtype=delta.dtype)) / (1 - cos)
         column = outer.diagonal(dim1=-2, dim2=-1).argmax(-1)
         pi_axis = outer[torch.arange(len(column)), :, column]
         pi_axis = pi_axis / torch.linalg.norm(pi_axis, dim=-1, keepdim=True)

@@ -97,7 +97,7 @@ def test_ik_out_of_reach_stays_within_limits():
 
 def test_rotation_error_is_the_relative_rotation_vector():
     rng = np.random.default_rng(3)
-    for angle in (0.0, 0.3, 2.0, np.pi - 1e-4, np.pi):
+    for angle in (0.0, 0.3, 2.0, 3.0, np.pi - 1e-4, np.pi):
         axis = rng.normal(size=3)
         axis /= np.linalg.norm(axis)
         k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])

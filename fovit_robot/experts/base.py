@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from fovit_robot.experts.gaze import GazeParams, HumanGaze, eye_camera
-from fovit_robot.kinematics import arm_kinematics, av_kinematics, gripper_rotation
+from fovit_robot.kinematics import arm_kinematics, av_kinematics, gripper_rotation, rotation_error
 
 __all__ = [
     "Context",
@@ -56,27 +56,8 @@ def minimum_jerk(tau: float) -> float:
 
 def rotvec_from_matrix(rotation: np.ndarray) -> np.ndarray:
     """Rotation vector (3,) (axis times angle) of a rotation matrix (3, 3)."""
-    rotation = np.asarray(rotation, dtype=np.float64)
-    skew = np.array(
-        [
-            rotation[2, 1] - rotation[1, 2],
-            rotation[0, 2] - rotation[2, 0],
-            rotation[1, 0] - rotation[0, 1],
-        ]
-    )
-    sin2 = np.linalg.norm(skew)
-    cos = 0.5 * (np.trace(rotation) - 1)
-    angle = math.atan2(0.5 * sin2, cos)
-    if cos < -0.99:  # near pi: axis from the symmetric part
-        outer = 0.5 * (0.5 * (rotation + rotation.T) + np.eye(3))
-        axis = outer[:, int(np.argmax(np.diag(outer)))]
-        axis = axis / np.linalg.norm(axis)
-        if axis @ skew < 0:
-            axis = -axis
-        return axis * angle
-    if sin2 < 1e-12:
-        return np.zeros(3)
-    return skew / sin2 * angle
+    matrix = torch.as_tensor(np.asarray(rotation, dtype=np.float64)).reshape(1, 3, 3)
+    return rotation_error(matrix, torch.eye(3, dtype=torch.float64)[None])[0].numpy()
 
 
 def matrix_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
