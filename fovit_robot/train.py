@@ -23,6 +23,7 @@ import logging
 import math
 import os
 import sys
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -32,6 +33,7 @@ import torch
 logger = logging.getLogger(__name__)
 
 DEFAULT_WARMUP = 500
+CLOCKS = {"wall": time.monotonic, "cpu": time.process_time}
 
 
 def _parse_overrides(pairs: list[str]) -> dict[str, Any]:
@@ -160,6 +162,8 @@ def train_policy(
     num_workers: int = 0,
     device: str | None = None,
     resume: bool = False,
+    time_limit_min: float | None = None,
+    time_clock: str = "wall",
 ) -> Path:
     """Train a policy; returns the path of the exported EMA policy (``OUT/policy.pt``).
 
@@ -181,6 +185,10 @@ def train_policy(
         eval_workers: parallel environment processes during evaluation.
         eval_task: task to evaluate on; default the dataset's task.
         resume: continue the run in ``out``.
+        time_limit_min: stop (checkpoint, evaluate, export) once this many minutes of optimisation
+            (evaluations excluded) have passed, even before ``steps``.
+        time_clock: ``wall`` (seconds waited) or ``cpu`` (this process's CPU seconds, all threads:
+            on a machine shared with other jobs, the compute the run actually got).
 
     Raises:
         FileExistsError: ``out`` holds a run and ``resume`` is False.
@@ -199,6 +207,11 @@ def train_policy(
     for name, value in (("lr", lr), ("grad_clip", grad_clip)):
         if not value > 0:
             raise ValueError(f"train_policy: {name} must be > 0, got {value}")
+    if time_clock not in CLOCKS:
+        raise ValueError(
+            f"train_policy: time_clock must be one of {sorted(CLOCKS)}, got {time_clock!r}"
+        )
+    clock = CLOCKS[time_clock]
     if eval_every < 0 or checkpoint_every < 0:
         raise ValueError("train_policy: eval_every and checkpoint_every must be >= 0")
     warmup = min(DEFAULT_WARMUP, steps // 10) if warmup is None else warmup
@@ -264,12 +277,17 @@ def train_policy(
     log = training.JsonlLogger(out / "log.jsonl")
     evals_log = training.JsonlLogger(out / "evals.jsonl")
     start = 0
+    train_seconds = 0.0  # optimisation time on ``time_clock``, evaluations excluded
+    wall_seconds = 0.0
+    time_limit_s = 60.0 * time_limit_min if time_limit_min else 0.0
     best = {"success_rate": -1.0, "step": None}
     if resume:
         restored = manager.restore(map_location=info.device)
         if restored is not None:
             start = restored["step"]
             best = restored["extra"].get("best", best)
+            train_seconds = float(restored["extra"].get("train_seconds", 0.0))
+            wall_seconds = float(restored["extra"].get("wall_seconds", 0.0))
             log.truncate_after(start)
             evals_log.truncate_after(start)
             logger.info("train: resumed %s at step %d", restored["path"], start)
@@ -281,6 +299,8 @@ def train_policy(
     trainable = [p for group in optimizer.param_groups for p in group["params"]]
     model.train()
     batches = iter(loader)
+    last = start
+    tic, wall_tic = clock(), time.monotonic()
     for step in range(start + 1, steps + 1):
         batch = _to_device(next(batches), info.device)
         with training.autocast(info.device, enabled=amp):
@@ -292,21 +312,30 @@ def train_policy(
             scheduler=scheduler,
         )  # fmt: skip
         ema.update(policy)
+        train_seconds += clock() - tic
+        wall_seconds += time.monotonic() - wall_tic
+        last = step
+        stop = bool(time_limit_s) and train_seconds >= time_limit_s
+        if time_limit_s and info.is_distributed:
+            stop = training.broadcast_object(stop)
+        final = step == steps or stop
         bar.update(1, items=batch_size * info.world_size, loss=metrics["loss"])
-        if step % log_every == 0 or step == steps:
+        if step % log_every == 0 or final:
             log.log(
                 step=step,
                 **metrics,
                 grad_norm=float(grad_norm) if grad_norm is not None else None,
                 lr=optimizer.param_groups[1]["lr"],
                 vit_lr=optimizer.param_groups[0]["lr"],
+                train_s=train_seconds,
+                wall_s=wall_seconds,
             )
-        if eval_every and (step % eval_every == 0 or step == steps):
+        if eval_every and (step % eval_every == 0 or final):
             result = _evaluate_during_training(
                 policy, ema, out, step, eval_task, eval_episodes, eval_workers, info, data
             )
             if result is not None:
-                evals_log.log(step=step, **result)
+                evals_log.log(step=step, train_s=train_seconds, **result)
                 bar.write(
                     f"eval @ {step}: success {result['success_rate']:.2f} "
                     f"[{result['ci_low']:.2f}, {result['ci_high']:.2f}] "
@@ -317,14 +346,25 @@ def train_policy(
                     with ema.swapped_in(policy):
                         policy.save(out / "best.pt", extra={"step": step, "eval": result})
             best = training.broadcast_object(best)
-        manager.maybe_save(step, final=step == steps, best=best)
+        manager.maybe_save(
+            step, final=final, best=best, train_seconds=train_seconds, wall_seconds=wall_seconds
+        )
+        if stop:
+            bar.write(
+                f"train: time limit reached after {train_seconds / 60:.1f} min ({time_clock}) "
+                f"at step {step}"
+            )
+            break
+        tic, wall_tic = clock(), time.monotonic()
     bar.close()
 
     export = out / "policy.pt"
     if info.is_main:
         with ema.swapped_in(policy):
-            policy.save(export, extra={"step": steps, "ema_decay": ema_decay, "best": best})
-        bar.write(f"train: wrote {export} (EMA weights)")
+            policy.save(export, extra={"step": last, "ema_decay": ema_decay, "best": best,
+                                       "train_seconds": train_seconds, "time_clock": time_clock,
+                                       "wall_seconds": wall_seconds})  # fmt: skip
+        bar.write(f"train: wrote {export} (EMA weights, step {last})")
     log.close()
     evals_log.close()
     training.barrier()
@@ -348,8 +388,10 @@ def _evaluate_during_training(
         with ema.swapped_in(policy):
             policy.save(snapshot, extra={"step": step})
         try:
-            result = evaluate_policy(snapshot, task=task, episodes=episodes, workers=workers,
-                                     progress=False).summary()  # fmt: skip
+            # A private RNG stream: evaluating must not shift the training's random draws.
+            with torch.random.fork_rng(devices=[]):
+                result = evaluate_policy(snapshot, task=task, episodes=episodes, workers=workers,
+                                         progress=False).summary()  # fmt: skip
         except ImportError as error:
             logger.warning("train: skipping evaluation at step %d: %s", step, error)
         policy.train()
@@ -406,6 +448,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out")
     parser.add_argument(
+        "--time-limit",
+        type=float,
+        default=None,
+        metavar="MIN",
+        help="stop after MIN minutes of optimisation (evaluations excluded)",
+    )
+    parser.add_argument(
+        "--time-clock",
+        default="wall",
+        choices=("wall", "cpu"),
+        help="clock of --time-limit: wall time, or this process's CPU time",
+    )
+    parser.add_argument(
         "--set",
         nargs="*",
         default=[],
@@ -424,6 +479,7 @@ def main(argv: list[str] | None = None) -> int:
         eval_workers=args.eval_workers,
         eval_task=args.eval_task, checkpoint_every=args.checkpoint_every, log_every=args.log_every,
         seed=args.seed, num_workers=args.workers, device=args.device, resume=args.resume,
+        time_limit_min=args.time_limit, time_clock=args.time_clock,
     )  # fmt: skip
     return 0
 
