@@ -280,19 +280,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         episodes = 0 if args.export_frames and Path(args.out, "meta.json").exists() else 100
     status = 0
     if episodes > 0:
-        summary = record(
-            args.task,
-            episodes,
-            args.out,
-            seed=args.seed,
-            distractors=args.distractors,
-            lighting=args.lighting,
-            resume=args.resume,
-            image_size=tuple(args.image_size),
-            max_attempts=args.max_attempts,
-            workers=args.workers,
-            progress=not args.no_progress,
-        )
+        try:
+            summary = record(
+                args.task,
+                episodes,
+                args.out,
+                seed=args.seed,
+                distractors=args.distractors,
+                lighting=args.lighting,
+                resume=args.resume,
+                image_size=tuple(args.image_size),
+                max_attempts=args.max_attempts,
+                workers=args.workers,
+                progress=not args.no_progress,
+            )
+        except (FileExistsError, ValueError) as error:  # bad arguments or an existing dataset
+            print(f"error: {error}", file=sys.stderr)
+            return 2
         print(summary.format())
         if summary.total_episodes < episodes:
             print(

@@ -38,8 +38,8 @@ def test_record_resume_and_export(tmp_path, capsys):
     )
 
     # without --resume an existing dataset is never overwritten
-    with pytest.raises(FileExistsError):
-        record.main([*args, "--episodes", "3", "--no-progress"])
+    assert record.main([*args, "--episodes", "3", "--no-progress"]) == 2
+    assert "already holds a dataset" in capsys.readouterr().err
     # --resume continues after the last attempted seed up to the requested count
     assert record.main([*args, "--episodes", "3", "--resume", "--no-progress"]) == 0
     assert read_meta(out).seeds == [5, 6, 7]
