@@ -206,15 +206,9 @@ def record(
             enabled=None if progress else False,
         )
         if missing:
-
-            def seeds() -> Iterator[int]:
-                current = next_seed
-                while True:
-                    yield current
-                    current += 1
-
+            seeds = iter(range(next_seed, next_seed + limit))
             init_args = (name, distractors, lighting, (height, width))
-            stream = _episodes(seeds(), workers, init_args)
+            stream = _episodes(seeds, workers, init_args)
             with bar:
                 for episode in stream:
                     attempts += 1
