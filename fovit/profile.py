@@ -764,21 +764,25 @@ def _measure_peak(
 
 
 def _busy_cpu_warning(device: torch.device, clock: str) -> str | None:
-    """A warning when other processes keep the CPU busy and several threads time the wall clock.
+    """A warning when other processes keep the CPU busy and several OpenMP threads spin-wait.
 
-    Each of the ~150 parallel regions of a ViT forward then waits for a descheduled thread, which
+    Each of the ~170 parallel regions of a ViT forward ends at a barrier where OpenMP threads spin
+    by default; on a busy CPU the spinning thread takes the core from the one still working, which
     costs small workloads (foveated: short regions) far more than large ones (fine). ViT-S, batch
-    64, 2-core machine at load 6-8: foveated reached 105% of fine's GFLOP/s in CPU time on one
-    thread, 72% in wall time on two.
+    64, 2 threads, 2-core machine at load 6-8: foveated reached 69-72% of fine's GFLOP/s in wall
+    time, 100% with ``OMP_WAIT_POLICY=PASSIVE`` (read when OpenMP loads: set it before starting
+    Python) or with one thread.
     """
     if device.type != "cpu" or clock != "wall" or torch.get_num_threads() < 2:
+        return None
+    if os.environ.get("OMP_WAIT_POLICY", "").upper() == "PASSIVE":
         return None
     if not hasattr(os, "getloadavg") or os.getloadavg()[0] <= (os.cpu_count() or 1):
         return None
     return (
-        f"the CPU is busy (1-min load {os.getloadavg()[0]:.1f} on {os.cpu_count()} "
-        f"CPUs); wall-clock timings with {torch.get_num_threads()} threads penalise small "
-        "workloads; for fair ratios use --threads 1 (and --clock cpu)"
+        f"the CPU is busy (1-min load {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs): "
+        f"{torch.get_num_threads()} spin-waiting OpenMP threads penalise small workloads; "
+        "for fair ratios run with OMP_WAIT_POLICY=PASSIVE, or --threads 1"
     )
 
 
@@ -1029,6 +1033,9 @@ def make_header(
             "inference_mode for forward-only workloads"
         )
         header["memory"] = f"peak MiB: resident tensors + peak allocated by one call ({memory})"
+        if device.type == "cpu":
+            policy = os.environ.get("OMP_WAIT_POLICY", "unset")
+            header["threads"] = f"{torch.get_num_threads()} (OMP_WAIT_POLICY={policy})"
         if device.type == "cpu" and hasattr(os, "getloadavg"):
             header["load"] = (
                 f"1-min load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs when done "
@@ -1125,7 +1132,7 @@ def format_records(
 
 PRESETS: dict[str, dict[str, Any]] = {
     # finishes in well under a minute on a 2-core CPU
-    "default": {"model": "vit_small", "batch": 8, "iters": 5, "warmup": 1},
+    "default": {"model": "vit_small", "batch": 8, "iters": 3, "warmup": 1},
     # the paper's Table II configuration (for a GPU)
     "paper": {"model": "vit_base", "batch": 64, "iters": 100, "warmup": 10},
 }
@@ -1162,7 +1169,7 @@ def _build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--model", help="vit_tiny | vit_small | vit_base (default vit_small)")
     parser.add_argument("--batch", type=int, help="images per call (default 8; --paper 64)")
     parser.add_argument(
-        "--iters", type=int, help="timed calls per pattern (default 5; --paper 100)"
+        "--iters", type=int, help="timed calls per pattern (default 3; --paper 100)"
     )
     parser.add_argument(
         "--warmup", type=int, help="untimed calls per pattern (default 1; --paper 10)"

@@ -267,11 +267,19 @@ def test_busy_cpu_warning_only_for_multithreaded_wall_clock(
 ) -> None:
     cpu = torch.device("cpu")
     monkeypatch.setattr(fp.os, "getloadavg", lambda: (50.0, 50.0, 50.0))
+    monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
     torch.set_num_threads(2)
-    assert "--threads 1" in fp._busy_cpu_warning(cpu, "wall")
+    assert "OMP_WAIT_POLICY=PASSIVE" in fp._busy_cpu_warning(cpu, "wall")
     assert fp._busy_cpu_warning(cpu, "cpu") is None
+    monkeypatch.setenv("OMP_WAIT_POLICY", "passive")
+    assert fp._busy_cpu_warning(cpu, "wall") is None
+    monkeypatch.delenv("OMP_WAIT_POLICY")
     torch.set_num_threads(1)
     assert fp._busy_cpu_warning(cpu, "wall") is None
     monkeypatch.setattr(fp.os, "getloadavg", lambda: (0.0, 0.0, 0.0))
     torch.set_num_threads(2)
     assert fp._busy_cpu_warning(cpu, "wall") is None
+
+
+def test_work_without_counted_ops_is_zero() -> None:
+    assert fp.count_flops(lambda: torch.zeros(3).relu().sum()) == fp.FlopCount(0, {})
