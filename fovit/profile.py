@@ -708,7 +708,7 @@ def _time_round_robin(
     steps: Sequence[Callable[[], Any]],
     device: torch.device,
     iters: int,
-    progress: Callable[[str], None],
+    progress: Callable[..., None],
     clock: str = "wall",
 ) -> list[Measurement]:
     """Time ``iters`` calls of every step, one call of each in turn.
@@ -724,8 +724,8 @@ def _time_round_robin(
     times: list[list[float]] = [[] for _ in steps]
     with set_torch_threads(torch.get_num_threads()):
         for i in range(iters):
-            progress(f"timing {i + 1}/{iters}")
             for step, samples in zip(steps, times, strict=True):
+                progress(f"timing {i + 1}/{iters}")
                 if device.type == "cuda":
                     start = torch.cuda.Event(enable_timing=True)
                     end = torch.cuda.Event(enable_timing=True)
@@ -738,6 +738,7 @@ def _time_round_robin(
                     start_s = now()
                     step()
                     samples.append(now() - start_s)
+                progress(f"timing {i + 1}/{iters}", 1)
     task = TaskSpec(stmt="step()", setup="pass", num_threads=torch.get_num_threads())
     return [Measurement(number_per_run=1, raw_times=samples, task_spec=task) for samples in times]
 
@@ -798,7 +799,7 @@ def _in_mode(workload: Workload) -> Callable[[], Any]:
 
 
 def _count_workload(
-    entry: _WorkloadEntry, spec: WorkloadSpec, progress: Callable[[str], None]
+    entry: _WorkloadEntry, spec: WorkloadSpec, progress: _Progress
 ) -> tuple[Workload, FlopCount]:
     """Build on meta and count there; if the workload cannot run on meta, count on the device."""
     meta_spec = dataclasses.replace(spec, device=torch.device("meta"))
@@ -806,7 +807,7 @@ def _count_workload(
         workload = entry.builder(meta_spec)
         return workload, count_flops(_in_mode(workload))
     except (NotImplementedError, RuntimeError) as error:
-        progress(
+        progress.note(
             f"cannot count on meta tensors ({str(error).splitlines()[0][:80]}); "
             f"counting on {spec.device}"
         )
@@ -873,8 +874,6 @@ def profile(
         raise ValueError("patterns must name at least one pattern")
     if what in ("vit", "foveate", "train"):
         _check_patterns(items)
-    say = _progress_printer(progress)
-
     specs = [
         WorkloadSpec(
             item=item,
@@ -890,10 +889,29 @@ def profile(
         )
         for label, item in items
     ]
+    calls = len(specs) * (1 if flops_only else 1 + max(warmup, 1) + iters)
+    say = _Progress(progress, total=calls)
+    try:
+        return _profile_specs(entry, what, specs, flops_only, warmup, iters, clock, say)
+    finally:
+        say.close()
+
+
+def _profile_specs(
+    entry: _WorkloadEntry,
+    what: str,
+    specs: Sequence[WorkloadSpec],
+    flops_only: bool,
+    warmup: int,
+    iters: int,
+    clock: str,
+    say: _Progress,
+) -> list[ProfileRecord]:
     records = []
     for spec in specs:
         say(f"[{spec.label}] counting FLOPs")
         workload, flops = _count_workload(entry, spec, say)
+        say(f"[{spec.label}] counted", advance=1)
         records.append(
             ProfileRecord(
                 what=what,
@@ -909,23 +927,26 @@ def profile(
     if flops_only:
         return records
 
-    busy = _busy_cpu_warning(device_, clock)
-    if busy and progress:
-        say(busy)
-    elif busy:
-        warnings.warn(busy, stacklevel=2)
+    device = specs[0].device
+    busy = _busy_cpu_warning(device, clock)
+    if busy and not say.note(busy):
+        warnings.warn(busy, stacklevel=3)
     workloads = []
     for spec, record in zip(specs, records, strict=True):
-        say(f"[{spec.label}] building and warming up ({warmup} calls)")
+        say(f"[{spec.label}] building")
         workload = entry.builder(spec)
         step = _in_mode(workload)
-        for _ in range(warmup - 1):
+        for i in range(warmup - 1):
+            say(f"[{spec.label}] warm-up {i + 1}/{warmup}")
             step()
+            say(f"[{spec.label}] warm-up {i + 1}/{warmup}", advance=1)
         # the last warm-up call (or one extra call without warm-up) measures memory
-        peak, record.sdpa_backend = _measure_peak(workload, step, device_)
+        say(f"[{spec.label}] warm-up + peak memory")
+        peak, record.sdpa_backend = _measure_peak(workload, step, device)
+        say(f"[{spec.label}] warm-up + peak memory", advance=1)
         record.peak_mib = peak / MIB
         workloads.append((workload, step))
-    measurements = _time_round_robin([step for _, step in workloads], device_, iters, say, clock)
+    measurements = _time_round_robin([step for _, step in workloads], device, iters, say, clock)
     for record, (workload, _), measurement in zip(records, workloads, measurements, strict=True):
         median = measurement.median
         record.latency_ms = median * 1e3
@@ -959,21 +980,36 @@ def profile_vit(
     )
 
 
-def _progress_printer(progress: bool | Callable[[str], None]) -> Callable[[str], None]:
-    if callable(progress):
-        return progress
-    if not progress:
-        return lambda message: None
-    interactive = sys.stderr.isatty()
+class _Progress:
+    """Progress of a profile run: a :class:`fovit.training.ProgressBar` over all calls (on stderr),
+    the messages passed to a callable, or nothing."""
 
-    def say(message: str) -> None:
-        if interactive:
-            sys.stderr.write(f"\r\033[Kfovit.profile: {message}")
-        else:
-            sys.stderr.write(f"fovit.profile: {message}\n")
-        sys.stderr.flush()
+    def __init__(self, progress: bool | Callable[[str], None], total: int) -> None:
+        self._callback = progress if callable(progress) else None
+        self._bar = None
+        if progress is True:
+            from fovit.training import ProgressBar
 
-    return say
+            self._bar = ProgressBar(total, desc="fovit.profile", unit="call", enabled=True)
+
+    def __call__(self, message: str, advance: int = 0) -> None:
+        """Show ``message`` as the current stage; ``advance`` calls are done."""
+        if self._callback is not None:
+            self._callback(message)
+        if self._bar is not None:
+            self._bar.update(advance, at=message)
+
+    def note(self, message: str) -> bool:
+        """A line of its own (a warning) above the bar; False if nobody is shown progress."""
+        if self._callback is not None:
+            self._callback(message)
+        if self._bar is not None:
+            self._bar.write(f"fovit.profile: {message}")
+        return self._callback is not None or self._bar is not None
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -1246,8 +1282,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     except (ValueError, TypeError, WorkloadUnavailableError) as error:
         parser.exit(2, f"{parser.prog}: error: {error}\n")
-    if not args.quiet and sys.stderr.isatty():
-        sys.stderr.write("\r\033[K")
     settings["dtype"] = _parse_dtype(args.dtype)
     header = make_header(records, settings, args.flops_only)
     text = format_records(records, header, args.format, flops_only=args.flops_only)
