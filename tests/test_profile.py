@@ -161,10 +161,18 @@ def test_tensor_bytes_counts_parameters_gradients_and_optimizer_state_once() -> 
 
 
 def test_profile_vit_measures_every_pattern() -> None:
+    messages: list[str] = []
     records = fp.profile_vit(
-        ["foveated", "fine"], model="vit_tiny", batch=2, device="cpu", iters=2, warmup=1
+        ["foveated", "fine"],
+        model="vit_tiny",
+        batch=2,
+        device="cpu",
+        iters=2,
+        warmup=1,
+        progress=messages.append,
     )
     assert [r.pattern for r in records] == ["foveated", "fine"]
+    assert "[fine] counting FLOPs" in messages and "timing 2/2" in messages
     vit = fovit.create_vit("vit_tiny", pattern="foveated")
     weights_mib = sum(p.numel() * 4 for p in vit.parameters()) / fp.MIB
     for record in records:
