@@ -484,6 +484,8 @@ def _token_inputs(spec: WorkloadSpec) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def _build_vit_forward(spec: WorkloadSpec) -> Workload:
+    """Table II: patch embedding + blocks on pre-cut tokens, with the key-padding mask the policy
+    encoder passes (here every token valid, as for a centred gaze)."""
     vit = _make_vit(spec).eval()
     patches, key_valid = _token_inputs(spec)
 
@@ -501,6 +503,7 @@ def _build_vit_forward(spec: WorkloadSpec) -> Workload:
 
 
 def _build_vit_train(spec: WorkloadSpec) -> Workload:
+    """One training step of the encoder: forward, mean-square loss, backward, AdamW step."""
     vit = _make_vit(spec).train()
     patches, key_valid = _token_inputs(spec)
     counting = spec.device.type == "meta"
@@ -527,6 +530,7 @@ def _build_vit_train(spec: WorkloadSpec) -> Workload:
 
 
 def _build_foveate(spec: WorkloadSpec) -> Workload:
+    """The tokenizer: a batch of images and per-sample gaze in [-0.5, 0.5] -> Tokens."""
     import fovit
 
     pattern = spec.pattern
