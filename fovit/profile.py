@@ -1301,6 +1301,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    # OpenMP reads OMP_WAIT_POLICY once, when torch loads it, so the CLI restarts itself with the
+    # policy set: spin-waiting threads (the default) make small workloads look up to 4x slower
+    # than they are whenever anything else uses the CPU (see _busy_cpu_warning). A policy the user
+    # set wins.
+    if os.name == "posix" and "OMP_WAIT_POLICY" not in os.environ:
+        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+        os.execv(sys.executable, [sys.executable, "-m", "fovit.profile", *sys.argv[1:]])
     # Run the importable module's main: providers (fovit_robot.policy) register their workloads in
     # ``fovit.profile``'s registry, not in this ``__main__`` copy's.
     from fovit import profile as _importable
