@@ -10,8 +10,9 @@ from __future__ import annotations
 import math
 
 import torch
-from fovit.layers import Attention, CrossAttention, Mlp
 from torch import nn
+
+from fovit.layers import Attention, CrossAttention, Mlp
 
 
 def modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
