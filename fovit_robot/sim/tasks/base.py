@@ -24,7 +24,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from fovit_robot.sim.distractors import Footprint
-from fovit_robot.sim.workcell import GRIPPER_BODIES, TABLE_GEOM
+from fovit_robot.sim.workcell import GRIPPER_BODIES, TABLE_GEOM, sub
 
 Pose = tuple[np.ndarray, np.ndarray]  # position (3,), quaternion (4,) w x y z
 IDENTITY_QUAT = np.array([1.0, 0.0, 0.0, 0.0])
@@ -181,3 +181,56 @@ def uniform_position(
 ) -> np.ndarray:
     """Position (3,) with x, y uniform in the given ranges and fixed z."""
     return np.array([rng.uniform(*x), rng.uniform(*y), z])
+
+
+def add_free_body(worldbody: Any, name: str, pos: tuple[float, ...]) -> Any:
+    """Append a free-floating body with a ``freejoint`` named ``f"{name}_joint"``.
+
+    Args:
+        worldbody: the MJCF ``<worldbody>`` element.
+        name: body name.
+        pos: initial body position (x, y, z).
+
+    Returns:
+        The new ``<body>`` element.
+    """
+    body = sub(worldbody, "body", name=name, pos=pos)
+    sub(body, "freejoint", name=f"{name}_joint")
+    return body
+
+
+def add_object_geom(
+    parent: Any,
+    name: str,
+    size: tuple[float, ...],
+    rgba: tuple[float, ...],
+    *,
+    mass: float | None = None,
+    pos: tuple[float, ...] | None = None,
+    type: str = "box",
+) -> Any:
+    """Append a collidable geom of class ``"object"`` (attributes in a fixed order).
+
+    Args:
+        parent: the element the geom is added to (a body or the worldbody).
+        name: geom name.
+        size: MJCF geom size.
+        rgba: colour.
+        mass: geom mass, or None for MuJoCo's density default.
+        pos: position in the parent frame, or None for the origin.
+        type: MJCF geom type.
+
+    Returns:
+        The new ``<geom>`` element.
+    """
+    return sub(
+        parent,
+        "geom",
+        name=name,
+        class_="object",
+        type=type,
+        pos=pos,
+        size=size,
+        rgba=rgba,
+        mass=mass,
+    )

@@ -12,9 +12,10 @@ from fovit_robot.sim.tasks.base import (
     ObjectSpec,
     Pose,
     Task,
+    add_free_body,
+    add_object_geom,
     uniform_position,
 )
-from fovit_robot.sim.workcell import sub
 
 CUBE_HALF = 0.015  # 3 cm cube
 
@@ -34,18 +35,8 @@ class CubeTransfer(Task):
     description = "pick up the red cube with the right arm and hand it over to the left arm"
 
     def add_objects(self, worldbody: Any) -> None:
-        body = sub(worldbody, "body", name="cube", pos=(0, 0, CUBE_HALF))
-        sub(body, "freejoint", name="cube_joint")
-        sub(
-            body,
-            "geom",
-            name="cube",
-            class_="object",
-            type="box",
-            size=(CUBE_HALF,) * 3,
-            rgba=(0.85, 0.1, 0.1, 1),
-            mass=0.03,
-        )
+        body = add_free_body(worldbody, "cube", (0, 0, CUBE_HALF))
+        add_object_geom(body, "cube", (CUBE_HALF,) * 3, (0.85, 0.1, 0.1, 1), mass=0.03)
 
     def sample_layout(self, rng: np.random.Generator) -> dict[str, Pose]:
         position = uniform_position(rng, (-0.05, 0.05), (0.05, 0.15), CUBE_HALF)

@@ -13,6 +13,8 @@ from fovit_robot.sim.tasks.base import (
     ObjectSpec,
     Pose,
     Task,
+    add_free_body,
+    add_object_geom,
     uniform_position,
 )
 from fovit_robot.sim.workcell import sub
@@ -53,26 +55,14 @@ class HookPackage(Task):
     description = "lift the package with both arms and hang its loop on the hook"
 
     def add_objects(self, worldbody: Any) -> None:
-        sub(
-            worldbody,
-            "geom",
-            name="hook_wall",
-            class_="object",
-            type="box",
-            pos=(0, WALL_Y + 0.01, 0.3),
-            size=(0.4, 0.01, 0.3),
-            rgba=(0.78, 0.74, 0.66, 1),
-        )
+        wall_rgba = (0.78, 0.74, 0.66, 1)
+        wall_pos = (0, WALL_Y + 0.01, 0.3)
+        add_object_geom(worldbody, "hook_wall", (0.4, 0.01, 0.3), wall_rgba, pos=wall_pos)
         hook = sub(worldbody, "body", name="hook", mocap=True, pos=(0, HOOK_Y, 0.25))
-        sub(
-            hook,
-            "geom",
-            name="hook_mount",
-            class_="object",
-            type="box",
-            pos=(0, (WALL_Y - HOOK_Y) / 2, 0),
-            size=(0.02, (WALL_Y - HOOK_Y) / 2, 0.02),
-            rgba=(0.3, 0.3, 0.32, 1),
+        mount_half = (WALL_Y - HOOK_Y) / 2
+        mount_rgba = (0.3, 0.3, 0.32, 1)
+        add_object_geom(
+            hook, "hook_mount", (0.02, mount_half, 0.02), mount_rgba, pos=(0, mount_half, 0)
         )
         axis = _rod_axis()
         quat = (math.cos(HOOK_TILT / 2), math.sin(HOOK_TILT / 2), 0, 0)
@@ -98,44 +88,23 @@ class HookPackage(Task):
             size=(2 * HOOK_RADIUS, HOOK_PIN_HALF_LENGTH),
         )
 
-        package = sub(worldbody, "body", name="package", pos=(0, 0.07, PACKAGE_HALF[2]))
-        sub(package, "freejoint", name="package_joint")
-        sub(
-            package,
-            "geom",
-            name="package",
-            class_="object",
-            type="box",
-            size=PACKAGE_HALF,
-            rgba=(0.72, 0.55, 0.35, 1),
-            mass=0.2,
-        )
+        package = add_free_body(worldbody, "package", (0, 0.07, PACKAGE_HALF[2]))
+        add_object_geom(package, "package", PACKAGE_HALF, (0.72, 0.55, 0.35, 1), mass=0.2)
         top = PACKAGE_HALF[2]
         post_half_height = (LOOP_OPENING + 2 * LOOP_BAR) / 2
         post_x = LOOP_OPENING / 2 + LOOP_BAR
         loop_rgba = (0.25, 0.2, 0.15, 1)
         for name, x in (("package_loop_left", -post_x), ("package_loop_right", post_x)):
-            sub(
-                package,
-                "geom",
-                name=name,
-                class_="object",
-                type="box",
-                pos=(x, 0, top + post_half_height),
-                size=(LOOP_BAR, LOOP_HALF_DEPTH, post_half_height),
-                rgba=loop_rgba,
-                mass=0.005,
-            )
-        sub(
+            post_half = (LOOP_BAR, LOOP_HALF_DEPTH, post_half_height)
+            post_pos = (x, 0, top + post_half_height)
+            add_object_geom(package, name, post_half, loop_rgba, mass=0.005, pos=post_pos)
+        add_object_geom(
             package,
-            "geom",
-            name="package_loop_top",
-            class_="object",
-            type="box",
-            pos=(0, 0, top + LOOP_OPENING + LOOP_BAR),
-            size=(post_x + LOOP_BAR, LOOP_HALF_DEPTH, LOOP_BAR),
-            rgba=loop_rgba,
+            "package_loop_top",
+            (post_x + LOOP_BAR, LOOP_HALF_DEPTH, LOOP_BAR),
+            loop_rgba,
             mass=0.005,
+            pos=(0, 0, top + LOOP_OPENING + LOOP_BAR),
         )
         sub(
             package,

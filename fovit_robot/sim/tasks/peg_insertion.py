@@ -12,6 +12,8 @@ from fovit_robot.sim.tasks.base import (
     ObjectSpec,
     Pose,
     Task,
+    add_free_body,
+    add_object_geom,
     uniform_position,
 )
 from fovit_robot.sim.workcell import sub
@@ -44,21 +46,10 @@ class PegInsertion(Task):
     description = "lift the peg (right) and the socket (left) and insert the peg into the socket"
 
     def add_objects(self, worldbody: Any) -> None:
-        peg = sub(worldbody, "body", name="peg", pos=(0.15, 0, PEG_HALF[2]))
-        sub(peg, "freejoint", name="peg_joint")
-        sub(
-            peg,
-            "geom",
-            name="peg",
-            class_="object",
-            type="box",
-            size=PEG_HALF,
-            rgba=(0.9, 0.25, 0.15, 1),
-            mass=0.05,
-        )
+        peg = add_free_body(worldbody, "peg", (0.15, 0, PEG_HALF[2]))
+        add_object_geom(peg, "peg", PEG_HALF, (0.9, 0.25, 0.15, 1), mass=0.05)
 
-        socket = sub(worldbody, "body", name="socket", pos=(-0.15, 0, SOCKET_OUTER_HALF))
-        sub(socket, "freejoint", name="socket_joint")
+        socket = add_free_body(worldbody, "socket", (-0.15, 0, SOCKET_OUTER_HALF))
         offset = BORE_HALF + PLATE_HALF_THICKNESS
         horizontal = (SOCKET_HALF_LENGTH, SOCKET_OUTER_HALF, PLATE_HALF_THICKNESS)
         vertical = (SOCKET_HALF_LENGTH, PLATE_HALF_THICKNESS, BORE_HALF)
@@ -69,17 +60,7 @@ class PegInsertion(Task):
             ("socket_right", (0, -offset, 0), vertical),
         )
         for name, pos, size in plates:
-            sub(
-                socket,
-                "geom",
-                name=name,
-                class_="object",
-                type="box",
-                pos=pos,
-                size=size,
-                rgba=(0.2, 0.45, 0.85, 1),
-                mass=0.025,
-            )
+            add_object_geom(socket, name, size, (0.2, 0.45, 0.85, 1), mass=0.025, pos=pos)
         sub(socket, "geom", name="socket_pin", class_="sensor", type="box", size=PIN_HALF)
 
     def sample_layout(self, rng: np.random.Generator) -> dict[str, Pose]:

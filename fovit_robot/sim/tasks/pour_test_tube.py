@@ -12,6 +12,8 @@ from fovit_robot.sim.tasks.base import (
     ObjectSpec,
     Pose,
     Task,
+    add_free_body,
+    add_object_geom,
     uniform_position,
 )
 from fovit_robot.sim.workcell import sub
@@ -26,8 +28,7 @@ FLOOR_TOP = -TUBE_HALF_HEIGHT + 2 * TUBE_FLOOR_HALF  # in the tube frame
 
 
 def _add_tube(worldbody: Any, name: str, rgba: tuple[float, ...], x: float) -> Any:
-    tube = sub(worldbody, "body", name=name, pos=(x, 0, TUBE_HALF_HEIGHT))
-    sub(tube, "freejoint", name=f"{name}_joint")
+    tube = add_free_body(worldbody, name, (x, 0, TUBE_HALF_HEIGHT))
     # The walls stand on the floor plate, so only the plate touches the table (fewer contacts).
     offset = TUBE_INNER_HALF + TUBE_WALL_HALF
     wall_half_height = TUBE_HALF_HEIGHT - TUBE_FLOOR_HALF
@@ -39,28 +40,10 @@ def _add_tube(worldbody: Any, name: str, rgba: tuple[float, ...], x: float) -> A
         (f"{name}_wall_nx", (-offset, 0, z), (TUBE_WALL_HALF, TUBE_INNER_HALF, wall_half_height)),
     )
     for geom, pos, size in walls:
-        sub(
-            tube,
-            "geom",
-            name=geom,
-            class_="object",
-            type="box",
-            pos=pos,
-            size=size,
-            rgba=rgba,
-            mass=0.01,
-        )
-    sub(
-        tube,
-        "geom",
-        name=f"{name}_floor",
-        class_="object",
-        type="box",
-        pos=(0, 0, -TUBE_HALF_HEIGHT + TUBE_FLOOR_HALF),
-        size=(TUBE_OUTER_HALF, TUBE_OUTER_HALF, TUBE_FLOOR_HALF),
-        rgba=rgba,
-        mass=0.01,
-    )
+        add_object_geom(tube, geom, size, rgba, mass=0.01, pos=pos)
+    floor_half = (TUBE_OUTER_HALF, TUBE_OUTER_HALF, TUBE_FLOOR_HALF)
+    floor_pos = (0, 0, -TUBE_HALF_HEIGHT + TUBE_FLOOR_HALF)
+    add_object_geom(tube, f"{name}_floor", floor_half, rgba, mass=0.01, pos=floor_pos)
     return tube
 
 
@@ -97,20 +80,9 @@ class PourTestTube(Task):
             pos=(0, 0, FLOOR_TOP + pin_half_height),
             size=(TUBE_INNER_HALF - 0.0005, TUBE_INNER_HALF - 0.0005, pin_half_height),
         )
-        ball = sub(
-            worldbody, "body", name="ball", pos=(0.075, 0, 2 * TUBE_FLOOR_HALF + BALL_RADIUS)
-        )
-        sub(ball, "freejoint", name="ball_joint")
-        sub(
-            ball,
-            "geom",
-            name="ball",
-            class_="object",
-            type="sphere",
-            size=(BALL_RADIUS,),
-            rgba=(0.9, 0.15, 0.1, 1),
-            mass=0.005,
-        )
+        ball = add_free_body(worldbody, "ball", (0.075, 0, 2 * TUBE_FLOOR_HALF + BALL_RADIUS))
+        ball_rgba = (0.9, 0.15, 0.1, 1)
+        add_object_geom(ball, "ball", (BALL_RADIUS,), ball_rgba, mass=0.005, type="sphere")
 
     def sample_layout(self, rng: np.random.Generator) -> dict[str, Pose]:
         tube1 = uniform_position(rng, (0.05, 0.1), (-0.05, 0.05), TUBE_HALF_HEIGHT)

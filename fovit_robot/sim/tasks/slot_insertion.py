@@ -12,6 +12,8 @@ from fovit_robot.sim.tasks.base import (
     ObjectSpec,
     Pose,
     Task,
+    add_free_body,
+    add_object_geom,
     uniform_position,
 )
 from fovit_robot.sim.workcell import sub
@@ -47,18 +49,8 @@ class SlotInsertion(Task):
     description = "lift the stick with both arms and insert it into the slot"
 
     def add_objects(self, worldbody: Any) -> None:
-        stick = sub(worldbody, "body", name="stick", pos=(0, -0.05, STICK_HALF[2]))
-        sub(stick, "freejoint", name="stick_joint")
-        sub(
-            stick,
-            "geom",
-            name="stick",
-            class_="object",
-            type="box",
-            size=STICK_HALF,
-            rgba=(0.95, 0.55, 0.1, 1),
-            mass=0.1,
-        )
+        stick = add_free_body(worldbody, "stick", (0, -0.05, STICK_HALF[2]))
+        add_object_geom(stick, "stick", STICK_HALF, (0.95, 0.55, 0.1, 1), mass=0.1)
         sub(
             stick,
             "geom",
@@ -69,21 +61,10 @@ class SlotInsertion(Task):
             pos=(0, 0, -STICK_HALF[2] + STICK_PIN_HALF[2]),
         )
 
-        slot = sub(worldbody, "body", name="slot", pos=(0, 0.12, BLOCK_HALF[2]))
-        sub(slot, "freejoint", name="slot_joint")
+        slot = add_free_body(worldbody, "slot", (0, 0.12, BLOCK_HALF[2]))
         offset = SLOT_HALF_WIDTH + BLOCK_HALF[1]
         for name, y in (("slot_block_near", -offset), ("slot_block_far", offset)):
-            sub(
-                slot,
-                "geom",
-                name=name,
-                class_="object",
-                type="box",
-                pos=(0, y, 0),
-                size=BLOCK_HALF,
-                rgba=(0.3, 0.6, 0.35, 1),
-                mass=0.3,
-            )
+            add_object_geom(slot, name, BLOCK_HALF, (0.3, 0.6, 0.35, 1), mass=0.3, pos=(0, y, 0))
         sub(
             slot,
             "geom",

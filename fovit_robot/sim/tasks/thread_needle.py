@@ -12,6 +12,8 @@ from fovit_robot.sim.tasks.base import (
     ObjectSpec,
     Pose,
     Task,
+    add_free_body,
+    add_object_geom,
     uniform_position,
 )
 from fovit_robot.sim.workcell import sub
@@ -46,18 +48,8 @@ class ThreadNeedle(Task):
     description = "thread the needle through the hole in the wall and take it with the left arm"
 
     def add_objects(self, worldbody: Any) -> None:
-        needle = sub(worldbody, "body", name="needle", pos=(0.175, 0, NEEDLE_HALF[2]))
-        sub(needle, "freejoint", name="needle_joint")
-        sub(
-            needle,
-            "geom",
-            name="needle",
-            class_="object",
-            type="box",
-            size=NEEDLE_HALF,
-            rgba=(0.85, 0.85, 0.2, 1),
-            mass=0.03,
-        )
+        needle = add_free_body(worldbody, "needle", (0.175, 0, NEEDLE_HALF[2]))
+        add_object_geom(needle, "needle", NEEDLE_HALF, (0.85, 0.85, 0.2, 1), mass=0.03)
         sub(
             needle,
             "geom",
@@ -68,8 +60,7 @@ class ThreadNeedle(Task):
             pos=(-NEEDLE_HALF[0] + NEEDLE_PIN_HALF[0], 0, 0),
         )
 
-        wall = sub(worldbody, "body", name="wall", pos=(0, 0.03, WALL_HALF[2]))
-        sub(wall, "freejoint", name="wall_joint")
+        wall = add_free_body(worldbody, "wall", (0, 0.03, WALL_HALF[2]))
         bottom = -WALL_HALF[2]  # table level in the wall frame
         low, high = HOLE_Z[0] + bottom, HOLE_Z[1] + bottom
         top = WALL_HALF[2]
@@ -93,17 +84,8 @@ class ThreadNeedle(Task):
             ),
         )
         for name, pos, size in pieces:
-            sub(
-                wall,
-                "geom",
-                name=name,
-                class_="object",
-                type="box",
-                pos=pos,
-                size=size,
-                rgba=(0.45, 0.3, 0.7, 1),
-                mass=WALL_MASS / len(pieces),
-            )
+            mass = WALL_MASS / len(pieces)
+            add_object_geom(wall, name, size, (0.45, 0.3, 0.7, 1), mass=mass, pos=pos)
         sub(
             wall,
             "geom",
