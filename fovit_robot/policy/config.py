@@ -62,7 +62,8 @@ class PolicyConfig:
         timestep_scale: t in [0, 1] is multiplied by this before the sinusoid (so it varies with t).
         flow_steps: Euler steps at inference.
         gaze_loss_weight: weight of the gaze dims in the flow loss (fov-act).
-        gaze_noise_std: std of the Gaussian noise added to the UNet gaze in training (fov-unet).
+        gaze_noise_std: std of the Gaussian noise added in training to the input gaze (foveation
+            centre and proprio input): the UNet's (fov-unet) or the recorded one (fov-act).
         gaze_unet: GazeUNet constructor arguments (fov-unet); weights live in the policy checkpoint.
         replan_every: environment steps between two plans (2 upstream).
         temporal_ensemble: average overlapping chunks ACT-style at inference.
