@@ -31,10 +31,15 @@ __all__ = [
     "demo_image",
     "read_image",
     "save_png",
+    "line_chart",
 ]
 
 # one colour per ring level (RGB), cycled for deeper patterns
 LEVEL_COLOURS = [(255, 60, 60), (255, 200, 0), (60, 220, 60), (60, 160, 255), (220, 80, 255)]
+
+
+# line chart colours (RGB): blue, orange, green, red, purple
+SERIES_COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189)]
 
 
 def _cv2() -> Any:
@@ -374,3 +379,90 @@ def save_png(picture: np.ndarray, path: str | os.PathLike) -> Path:
     if not ok:  # pragma: no cover - opencv failure
         raise RuntimeError(f"opencv could not encode a PNG of shape {picture.shape}")
     return atomic_write_bytes(encoded.tobytes(), path)
+
+
+def _nice_ticks(low: float, high: float, count: int = 5) -> np.ndarray:
+    """About ``count`` round tick values covering [low, high]."""
+    if high <= low:
+        high = low + 1.0
+    raw = (high - low) / max(1, count)
+    magnitude = 10 ** np.floor(np.log10(raw))
+    step = min((m * magnitude for m in (1, 2, 2.5, 5, 10) if m * magnitude >= raw), default=raw)
+    return np.arange(np.ceil(low / step) * step, high + step * 1e-6, step)
+
+
+def line_chart(
+    series: dict[str, tuple[Sequence[float], Sequence[float]]],
+    title: str = "",
+    x_label: str = "",
+    y_label: str = "",
+    y_range: tuple[float, float] | None = None,
+    size: tuple[int, int] = (360, 560),
+) -> np.ndarray:
+    """A line chart with markers, axes, ticks and a legend, drawn with opencv.
+
+    Args:
+        series: ``{name: (xs, ys)}``; each series is drawn in its own colour, in order.
+        title, x_label, y_label: captions.
+        y_range: fixed (low, high) for the y axis; default: the data's range.
+        size: (height, width) of the picture in pixels.
+
+    Returns:
+        (height, width, 3) uint8 RGB.
+
+    Raises:
+        ValueError: no series, or a series whose xs and ys differ in length or are empty.
+    """
+    cv2 = _cv2()
+    if not series:
+        raise ValueError("line_chart needs at least one series")
+    for name, (xs, ys) in series.items():
+        if len(xs) != len(ys) or len(xs) == 0:
+            raise ValueError(
+                f"line_chart: series {name!r} needs as many xs as ys (>= 1), "
+                f"got {len(xs)} and {len(ys)}"
+            )
+    height, width = size
+    font, ink, grey = cv2.FONT_HERSHEY_SIMPLEX, (0, 0, 0), (215, 215, 215)
+    picture = np.full((height, width, 3), 255, np.uint8)
+    left, right, top, bottom = 58, width - 16, 42, height - 46
+    all_x = np.concatenate([np.asarray(xs, float) for xs, _ in series.values()])
+    all_y = np.concatenate([np.asarray(ys, float) for _, ys in series.values()])
+    x_ticks = _nice_ticks(min(0.0, all_x.min()), all_x.max())
+    y_low, y_high = y_range if y_range is not None else (all_y.min(), all_y.max())
+    y_ticks = _nice_ticks(y_low, y_high)
+    x0, x1 = x_ticks[0], max(x_ticks[-1], all_x.max())
+    y0, y1 = (y_low, y_high) if y_range is not None else (y_ticks[0], max(y_ticks[-1], y_high))
+    x1, y1 = (x1 if x1 > x0 else x0 + 1), (y1 if y1 > y0 else y0 + 1)
+
+    def to_pixel(x: float, y: float) -> tuple[int, int]:
+        u = left + (x - x0) / (x1 - x0) * (right - left)
+        v = bottom - (y - y0) / (y1 - y0) * (bottom - top)
+        return int(round(u)), int(round(v))
+
+    for y in y_ticks:
+        if y0 - 1e-9 <= y <= y1 + 1e-9:
+            _, v = to_pixel(x0, y)
+            cv2.line(picture, (left, v), (right, v), grey, 1)
+            cv2.putText(picture, f"{y:g}", (4, v + 4), font, 0.4, ink, 1, cv2.LINE_AA)
+    for x in x_ticks:
+        u, _ = to_pixel(x, y0)
+        cv2.line(picture, (u, bottom), (u, bottom + 4), ink, 1)
+        text = f"{x:g}"
+        cv2.putText(picture, text, (u - 4 * len(text), bottom + 17), font, 0.4, ink, 1, cv2.LINE_AA)
+    cv2.rectangle(picture, (left, top), (right, bottom), ink, 1)
+    cv2.putText(picture, title, (left, 18), font, 0.5, ink, 1, cv2.LINE_AA)
+    cv2.putText(picture, x_label, ((left + right) // 2 - 4 * len(x_label), height - 10), font,
+                0.45, ink, 1, cv2.LINE_AA)  # fmt: skip
+    cv2.putText(picture, y_label, (4, top - 6), font, 0.4, ink, 1, cv2.LINE_AA)
+    for index, (name, (xs, ys)) in enumerate(series.items()):
+        colour = SERIES_COLOURS[index % len(SERIES_COLOURS)]
+        points = [to_pixel(float(x), float(y)) for x, y in zip(xs, ys, strict=True)]
+        for a, b in zip(points[:-1], points[1:], strict=True):
+            cv2.line(picture, a, b, colour, 2, cv2.LINE_AA)
+        for point in points:
+            cv2.circle(picture, point, 4, colour, -1, cv2.LINE_AA)
+        legend_y = top + 16 + 16 * index
+        cv2.line(picture, (left + 10, legend_y - 4), (left + 30, legend_y - 4), colour, 2)
+        cv2.putText(picture, name, (left + 36, legend_y), font, 0.42, ink, 1, cv2.LINE_AA)
+    return picture
