@@ -29,7 +29,7 @@ GAZE_ARGS=()
 if [ "$POLICY" = "fov-unet" ]; then
   if [ ! -e "$RUNS/gaze/gaze.pt" ]; then
     python -m fovit_robot.gaze train --data "$DATA" --steps "$GAZE_STEPS" --batch 16 --lr 6e-4 \
-      --decoder-channels 64,32,16,16,8 --checkpoint-every 50 --out "$RUNS/gaze" \
+      --decoder-channels 64,32,16,16,8 --heatmap-loss 1e-3 --checkpoint-every 50 --out "$RUNS/gaze" \
       $(resume_if_exists "$RUNS/gaze/run.json")
   fi
   python -m fovit_robot.gaze eval "$RUNS/gaze"

@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from fovit_robot.gaze import GazeUNet, load_gaze_model, save_gaze_model, spatial_softmax
+from fovit_robot.gaze.unet import heatmap_cross_entropy
 
 
 def torchvision_resnet18_shapes() -> dict[str, tuple[int, ...]]:
@@ -50,6 +51,31 @@ def test_spatial_softmax_peak_lands_on_pixel_centre():
     torch.testing.assert_close(
         spatial_softmax(torch.zeros(1, 1, 12, 16)), torch.zeros(1, 2), atol=1e-6, rtol=0
     )
+
+
+def test_heatmap_cross_entropy_is_lowest_at_the_gaze_and_pulls_the_peak_there():
+    gaze = torch.tensor([[0.25, -0.5]])
+    xs = (2 * torch.arange(16) + 1) / 16 - 1
+    ys = (2 * torch.arange(12) + 1) / 12 - 1
+
+    def bump(at: torch.Tensor) -> torch.Tensor:
+        d2 = ((xs.view(1, 16) - at[0]) * 8) ** 2 + ((ys.view(12, 1) - at[1]) * 6) ** 2
+        return (-d2 / 8).view(1, 1, 12, 16)  # log of a sigma-2 Gaussian, unnormalised
+
+    on_target = heatmap_cross_entropy(bump(gaze[0]), gaze)
+    shifted = heatmap_cross_entropy(bump(gaze[0] + torch.tensor([0.3, 0.2])), gaze)
+    flat = heatmap_cross_entropy(torch.zeros(1, 1, 12, 16), gaze)
+    assert on_target < shifted < flat
+    # From a flat heatmap, the cross-entropy alone moves the peak onto the target pixel.
+    logits = torch.zeros(1, 1, 12, 16, requires_grad=True)
+    optimizer = torch.optim.Adam([logits], lr=0.1)
+    for _ in range(60):
+        optimizer.zero_grad()
+        heatmap_cross_entropy(logits, gaze).backward()
+        optimizer.step()
+    row, col = divmod(int(logits.detach().flatten().argmax()), 16)
+    assert (row, col) in {(2, 9), (2, 10), (3, 9), (3, 10)}  # pixel centres around (0.25, -0.5)
+    torch.testing.assert_close(spatial_softmax(logits.detach()), gaze, atol=0.1, rtol=0)  # < 1 px
 
 
 def test_gaze_unet_any_frame_size_to_valid_gaze():

@@ -80,6 +80,7 @@ def test_fov_unet_training_needs_a_gaze_model_and_others_refuse_one(data, tmp_pa
     gaze_args = [
         "train", "--data", str(data), "--steps", "2", "--out", str(gaze_run), "--batch", "4",
         "--input-size", "48", "64", "--decoder-channels", "8,8,8,8,8", "--checkpoint-every", "1",
+        "--heatmap-loss", "1e-3",
     ]  # fmt: skip
     assert gaze_main(gaze_args) == 0
     with pytest.raises(FileExistsError):

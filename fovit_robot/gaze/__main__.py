@@ -43,6 +43,14 @@ def main(argv: list[str] | None = None) -> int:
         "--val-fraction", type=float, default=0.1, help="episodes held out (default 0.1)"
     )
     train.add_argument(
+        "--heatmap-loss", type=float, default=0.0, metavar="W",
+        help="weight of the auxiliary heatmap cross-entropy against a Gaussian at the gaze "
+        "(default 0: MSE on the gaze only; 1e-3 finds small objects much sooner)",
+    )  # fmt: skip
+    train.add_argument(
+        "--heatmap-sigma", type=float, default=2.0, help="its Gaussian's width in UNet pixels"
+    )
+    train.add_argument(
         "--checkpoint-every", type=int, default=500, help="steps between checkpoints"
     )
     train.add_argument("--seed", type=int, default=0)
@@ -65,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
             args.data, args.out, args.steps, batch_size=args.batch, lr=args.lr,
             pretrained=args.pretrained, decoder_channels=args.decoder_channels,
             input_size=tuple(args.input_size), val_fraction=args.val_fraction,
+            heatmap_loss=args.heatmap_loss, heatmap_sigma=args.heatmap_sigma,
             checkpoint_every=args.checkpoint_every, seed=args.seed, num_workers=args.workers,
             device=args.device, resume=args.resume,
         )  # fmt: skip

@@ -21,6 +21,7 @@ from fovit_robot.gaze.unet import (
     DEFAULT_DECODER_CHANNELS,
     DEFAULT_INPUT_SIZE,
     GazeUNet,
+    heatmap_cross_entropy,
     load_gaze_model,
     save_gaze_model,
 )
@@ -105,6 +106,8 @@ def train_gaze(
     decoder_channels: tuple[int, ...] = DEFAULT_DECODER_CHANNELS,
     input_size: tuple[int, int] = DEFAULT_INPUT_SIZE,
     val_fraction: float = 0.1,
+    heatmap_loss: float = 0.0,
+    heatmap_sigma: float = 2.0,
     checkpoint_every: int = 500,
     log_every: int = 10,
     seed: int = 0,
@@ -113,6 +116,9 @@ def train_gaze(
     resume: bool = False,
 ) -> Path:
     """Train a GazeUNet; returns the path of the exported ``gaze.pt``.
+
+    The loss is the MSE on the gaze plus ``heatmap_loss`` times the heatmap cross-entropy against
+    a Gaussian of ``heatmap_sigma`` pixels at the gaze (see ``heatmap_cross_entropy``).
 
     Raises:
         FileExistsError: ``out`` already holds a run and ``resume`` is False.
@@ -126,6 +132,10 @@ def train_gaze(
         raise ValueError(f"train_gaze: lr must be > 0, got {lr}")
     if not 0.0 <= val_fraction < 1.0:
         raise ValueError(f"train_gaze: val_fraction must be in [0, 1), got {val_fraction}")
+    if not heatmap_loss >= 0:
+        raise ValueError(f"train_gaze: heatmap_loss must be >= 0, got {heatmap_loss}")
+    if not heatmap_sigma > 0:
+        raise ValueError(f"train_gaze: heatmap_sigma must be > 0, got {heatmap_sigma}")
     out = Path(out)
     run_file = out / "run.json"
     manager_dir = out / "checkpoints"
@@ -143,6 +153,8 @@ def train_gaze(
         "steps": steps,
         "batch_size": batch_size,
         "lr": lr,
+        "heatmap_loss": heatmap_loss,
+        "heatmap_sigma": heatmap_sigma,
         "pretrained": pretrained,
         "decoder_channels": list(decoder_channels),
         "input_size": list(input_size),
@@ -185,8 +197,10 @@ def train_gaze(
     for step in range(start + 1, steps + 1):
         images, gaze = _batch_to(next(batches), info.device)
         with training.autocast(info.device):
-            predicted = ddp_model(images)
+            predicted, heatmap = ddp_model(images, return_heatmap=True)
         loss = F.mse_loss(predicted.float(), gaze)
+        if heatmap_loss > 0:
+            loss = loss + heatmap_loss * heatmap_cross_entropy(heatmap, gaze, heatmap_sigma)
         if not math.isfinite(loss.item()):
             raise FloatingPointError(f"gaze training: loss is {loss.item()} at step {step}")
         training.optimizer_step(loss, optimizer, scaler)

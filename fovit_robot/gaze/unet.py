@@ -111,6 +111,34 @@ class DecoderBlock(nn.Module):
         return self.conv2(self.conv1(x))
 
 
+def heatmap_cross_entropy(
+    heatmap: torch.Tensor, gaze: torch.Tensor, sigma: float = 2.0
+) -> torch.Tensor:
+    """Cross-entropy between softmax(heatmap) and a Gaussian bump at the target gaze.
+
+    An auxiliary loss: the MSE on the spatial-softmax gaze alone teaches a from-scratch UNet to
+    find a small object slowly, because at first the softmax is nearly uniform and only the few
+    pixels on the object carry that signal; this term pushes those pixels' logits up directly.
+
+    Args:
+        heatmap: (B, 1, h, w) logits.
+        gaze: (B, 2) target (x, y) in [-1, 1].
+        sigma: bump width in heatmap pixels.
+
+    Returns:
+        scalar, mean over the batch.
+    """
+    batch, _, height, width = heatmap.shape
+    xs = (2 * torch.arange(width, device=heatmap.device, dtype=torch.float32) + 1) / width - 1
+    ys = (2 * torch.arange(height, device=heatmap.device, dtype=torch.float32) + 1) / height - 1
+    dx = (xs.view(1, 1, width) - gaze[:, 0].float().view(batch, 1, 1)) * (width / 2)
+    dy = (ys.view(1, height, 1) - gaze[:, 1].float().view(batch, 1, 1)) * (height / 2)
+    target = torch.exp(-(dx.square() + dy.square()) / (2 * sigma**2)).reshape(batch, -1)
+    target = target / target.sum(dim=-1, keepdim=True).clamp_min(1e-12)
+    log_probs = heatmap.float().reshape(batch, -1).log_softmax(dim=-1)
+    return -(target * log_probs).sum(dim=-1).mean()
+
+
 def spatial_softmax(heatmap: torch.Tensor) -> torch.Tensor:
     """Expected (x, y) of a softmax over all pixels (no temperature).
 
@@ -262,9 +290,17 @@ class GazeUNet(nn.Module):
             x = block(x, size, skip)
         return self.head(x)
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
-        """Args: images (B, 3, H, W) RGB, uint8 or float in [0, 1]. Returns (B, 2) gaze, [-1, 1]."""
-        return spatial_softmax(self.heatmap(images))
+    def forward(
+        self, images: torch.Tensor, return_heatmap: bool = False
+    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        """Args: images (B, 3, H, W) RGB, uint8 or float in [0, 1].
+
+        Returns:
+            (B, 2) gaze in [-1, 1]; with ``return_heatmap`` also the (B, 1, h, w) logits.
+        """
+        heatmap = self.heatmap(images)
+        gaze = spatial_softmax(heatmap)
+        return (gaze, heatmap) if return_heatmap else gaze
 
 
 def save_gaze_model(model: GazeUNet, path: str | os.PathLike, extra: dict | None = None) -> None:
