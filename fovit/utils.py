@@ -11,6 +11,12 @@ from typing import Any
 __all__ = ["atomic_save", "atomic_write_bytes", "atomic_write_text"]
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _atomic_write(path: str | os.PathLike, write: Any) -> Path:
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
@@ -22,6 +28,7 @@ def _atomic_write(path: str | os.PathLike, write: Any) -> Path:
             write(stream)
             stream.flush()
             os.fsync(stream.fileno())
+        os.chmod(temporary, 0o666 & ~_umask())  # mkstemp makes 0600; give a normal file's mode
         os.replace(temporary, target)
     except BaseException:
         if os.path.exists(temporary):

@@ -344,3 +344,19 @@ def test_init_distributed_single_process_and_bad_env(monkeypatch):
     with pytest.raises(ValueError, match="integer"):
         training.init_distributed("cpu")
     assert math.isfinite(training.WarmupCosine(1, 2)(1))
+
+
+def test_atomic_writes_get_the_umask_mode_and_leave_no_temporary(tmp_path):
+    import os
+    import stat
+
+    from fovit.utils import atomic_write_text
+
+    old = os.umask(0o022)
+    try:
+        path = atomic_write_text("hello", tmp_path / "sub" / "a.txt")
+    finally:
+        os.umask(old)
+    assert path.read_text() == "hello"
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644  # not mkstemp's 0600
+    assert sorted(p.name for p in path.parent.iterdir()) == ["a.txt"]
