@@ -358,3 +358,16 @@ def test_scripted_grasp_lifts_carries_and_drops_the_cube(
     assert reward == 2 and np.linalg.norm(offset) < 0.02
     reward, _ = move(np.array([0.12, -0.02, 0.25]), 1.0, 8)
     assert reward == 0 and env.object_pose("cube")[0][2] == pytest.approx(0.015, abs=2e-3)
+
+
+def test_bimanual_stage_ladder_later_rungs_win():
+    from fovit_robot.sim.tasks.base import bimanual_stage
+
+    assert bimanual_stage(False, False, False, False, False) == 0
+    assert bimanual_stage(True, False, True, False, False) == 0  # one hand is not enough
+    assert bimanual_stage(True, True, False, False, False) == 1
+    assert bimanual_stage(True, True, True, False, False) == 2
+    assert bimanual_stage(True, True, False, True, False) == 1  # target contact counts only lifted
+    assert bimanual_stage(False, True, True, True, False) == 3
+    assert bimanual_stage(False, False, False, False, True) == 4
+    assert bimanual_stage(True, True, True, False, True, done_stage=3) == 3

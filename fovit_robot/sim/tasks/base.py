@@ -176,6 +176,34 @@ class Task(abc.ABC):
         return np.array(centers, dtype=float).reshape(-1, 2)
 
 
+def bimanual_stage(
+    left: bool, right: bool, lifted: bool, meets_target: bool, done: bool, done_stage: int = 4
+) -> int:
+    """The stage ladder the two-handed tasks share; a later rung wins over an earlier one.
+
+    Args:
+        left, right: each gripper touches its object.
+        lifted: the held objects are off the table.
+        meets_target: the carried object touches its target while lifted (stage 3; pass False for
+            tasks without that rung).
+        done: the task's final contact (pin overlap) holds.
+        done_stage: the stage ``done`` gives (4, or 3 for tasks with three stages).
+
+    Returns:
+        0 none; 1 both grippers touch; 2 both touch and lifted; 3 ``meets_target``; ``done_stage``.
+    """
+    stage = 0
+    if left and right:
+        stage = 1
+    if left and right and lifted:
+        stage = 2
+    if meets_target and lifted:
+        stage = 3
+    if done:
+        stage = done_stage
+    return stage
+
+
 def uniform_position(
     rng: np.random.Generator, x: tuple[float, float], y: tuple[float, float], z: float
 ) -> np.ndarray:

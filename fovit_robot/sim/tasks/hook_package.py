@@ -15,6 +15,7 @@ from fovit_robot.sim.tasks.base import (
     Task,
     add_free_body,
     add_object_geom,
+    bimanual_stage,
     uniform_position,
 )
 from fovit_robot.sim.workcell import sub
@@ -125,13 +126,10 @@ class HookPackage(Task):
         left = contacts.touching("package", "left_gripper")
         right = contacts.touching("package", "right_gripper")
         lifted = not contacts.on_table("package")
-        stage = 0
-        if left and right:
-            stage = 1
-        if left and right and lifted:
-            stage = 2
-        if contacts.touching("package", "hook") and lifted:
-            stage = 3
-        if contacts.overlap("package_pin", "hook_pin"):
-            stage = 4
-        return stage
+        return bimanual_stage(
+            left,
+            right,
+            lifted,
+            meets_target=contacts.touching("package", "hook"),
+            done=contacts.overlap("package_pin", "hook_pin"),
+        )

@@ -14,6 +14,7 @@ from fovit_robot.sim.tasks.base import (
     Task,
     add_free_body,
     add_object_geom,
+    bimanual_stage,
     uniform_position,
 )
 from fovit_robot.sim.workcell import sub
@@ -72,13 +73,10 @@ class PegInsertion(Task):
         left = contacts.touching("socket", "left_gripper")
         right = contacts.touching("peg", "right_gripper")
         lifted = not contacts.on_table("peg") and not contacts.on_table("socket")
-        stage = 0
-        if left and right:
-            stage = 1
-        if left and right and lifted:
-            stage = 2
-        if contacts.touching("peg", "socket") and lifted:
-            stage = 3
-        if contacts.overlap("peg", "socket_pin"):
-            stage = 4
-        return stage
+        return bimanual_stage(
+            left,
+            right,
+            lifted,
+            meets_target=contacts.touching("peg", "socket"),
+            done=contacts.overlap("peg", "socket_pin"),
+        )

@@ -14,6 +14,7 @@ from fovit_robot.sim.tasks.base import (
     Task,
     add_free_body,
     add_object_geom,
+    bimanual_stage,
     uniform_position,
 )
 from fovit_robot.sim.workcell import sub
@@ -99,11 +100,11 @@ class PourTestTube(Task):
         right = contacts.touching("tube1", "right_gripper")
         left = contacts.touching("tube2", "left_gripper")
         lifted = not contacts.on_table("tube1") and not contacts.on_table("tube2")
-        stage = 0
-        if left and right:
-            stage = 1
-        if left and right and lifted:
-            stage = 2
-        if contacts.overlap("ball", "tube2_pin"):
-            stage = 3
-        return stage
+        return bimanual_stage(
+            left,
+            right,
+            lifted,
+            meets_target=False,
+            done=contacts.overlap("ball", "tube2_pin"),
+            done_stage=3,
+        )

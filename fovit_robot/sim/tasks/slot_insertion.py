@@ -14,6 +14,7 @@ from fovit_robot.sim.tasks.base import (
     Task,
     add_free_body,
     add_object_geom,
+    bimanual_stage,
     uniform_position,
 )
 from fovit_robot.sim.workcell import sub
@@ -84,13 +85,10 @@ class SlotInsertion(Task):
         left = contacts.touching("stick", "left_gripper")
         right = contacts.touching("stick", "right_gripper")
         lifted = not contacts.on_table("stick")
-        stage = 0
-        if left and right:
-            stage = 1
-        if left and right and lifted:
-            stage = 2
-        if contacts.touching("stick", "slot") and lifted:
-            stage = 3
-        if contacts.overlap("stick_pin", "slot_pin"):
-            stage = 4
-        return stage
+        return bimanual_stage(
+            left,
+            right,
+            lifted,
+            meets_target=contacts.touching("stick", "slot"),
+            done=contacts.overlap("stick_pin", "slot_pin"),
+        )
