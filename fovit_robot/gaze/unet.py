@@ -111,6 +111,13 @@ class DecoderBlock(nn.Module):
         return self.conv2(self.conv1(x))
 
 
+def pixel_centres(
+    size: int, device: torch.device, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
+    """(size,) normalised coordinates of pixel centres along one axis: (2 j + 1) / size - 1."""
+    return (2 * torch.arange(size, device=device, dtype=dtype) + 1) / size - 1
+
+
 def heatmap_cross_entropy(
     heatmap: torch.Tensor, gaze: torch.Tensor, sigma: float = 2.0
 ) -> torch.Tensor:
@@ -129,8 +136,8 @@ def heatmap_cross_entropy(
         scalar, mean over the batch.
     """
     batch, _, height, width = heatmap.shape
-    xs = (2 * torch.arange(width, device=heatmap.device, dtype=torch.float32) + 1) / width - 1
-    ys = (2 * torch.arange(height, device=heatmap.device, dtype=torch.float32) + 1) / height - 1
+    xs = pixel_centres(width, heatmap.device)
+    ys = pixel_centres(height, heatmap.device)
     dx = (xs.view(1, 1, width) - gaze[:, 0].float().view(batch, 1, 1)) * (width / 2)
     dy = (ys.view(1, height, 1) - gaze[:, 1].float().view(batch, 1, 1)) * (height / 2)
     target = torch.exp(-(dx.square() + dy.square()) / (2 * sigma**2)).reshape(batch, -1)
@@ -158,8 +165,8 @@ def spatial_softmax(heatmap: torch.Tensor) -> torch.Tensor:
         raise ValueError(f"spatial_softmax: expected (B, 1, H, W), got {tuple(heatmap.shape)}")
     batch, height, width = heatmap.shape
     probs = heatmap.float().reshape(batch, -1).softmax(dim=-1).reshape(batch, height, width)
-    xs = (2 * torch.arange(width, device=heatmap.device, dtype=probs.dtype) + 1) / width - 1
-    ys = (2 * torch.arange(height, device=heatmap.device, dtype=probs.dtype) + 1) / height - 1
+    xs = pixel_centres(width, heatmap.device, probs.dtype)
+    ys = pixel_centres(height, heatmap.device, probs.dtype)
     x = (probs.sum(dim=1) * xs).sum(dim=-1)
     y = (probs.sum(dim=2) * ys).sum(dim=-1)
     return torch.stack([x, y], dim=-1)
