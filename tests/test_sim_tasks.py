@@ -14,7 +14,7 @@ import pytest
 
 import fovit_robot
 from fovit_robot.sim.env import AlohaEnv
-from fovit_robot.sim.tasks import hook_package
+from fovit_robot.sim.tasks import ContactQuery, hook_package
 from fovit_robot.sim.workcell import (
     ACTION_SLICES,
     FINGER_CLOSED,
@@ -371,3 +371,19 @@ def test_bimanual_stage_ladder_later_rungs_win():
     assert bimanual_stage(False, True, True, True, False) == 3
     assert bimanual_stage(False, False, False, False, True) == 4
     assert bimanual_stage(True, True, True, False, True, done_stage=3) == 3
+
+
+@pytest.mark.parametrize("task, body", [("CubeTransfer", "cube"), ("HookPackage", "package")])
+def test_lifted_needs_clearance_not_only_no_contact(
+    envs: dict[str, AlohaEnv], task: str, body: str
+) -> None:
+    """Resting exactly at table height or hovering 2 mm above it (no contact) is not lifted."""
+    env = envs[task]
+    env.reset(seed=1)
+    rest = env.object_pose(body)[0]
+    query = ContactQuery(mujoco, env.model)
+    for dz, lifted in ((-0.0003, False), (0.0, False), (0.002, False), (0.01, True)):
+        env.set_object_pose(body, rest + [0, 0, dz])
+        query.update(env.data)
+        assert query.on_table(body) is (dz < 0), dz
+        assert query.lifted(body) is lifted, dz

@@ -7,7 +7,10 @@ that is built calls :func:`import_mujoco`.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import os
+import sys
+import warnings
 from types import ModuleType
 
 INSTALL_HINT = "pip install 'fovit[robot]'"
@@ -37,6 +40,31 @@ def import_mujoco() -> ModuleType:
         raise RuntimeError(
             gl_help(f"importing mujoco failed ({type(err).__name__}: {err})")
         ) from err
+
+
+def load_triton_before_gl() -> None:
+    """Load Triton's LLVM before the first offscreen GL context, when Triton is installed.
+
+    Why: Mesa's CPU renderer (llvmpipe, used by ``MUJOCO_GL=egl`` without a GPU) loads the system
+    libLLVM into the process's global symbol scope. If Triton (which PyTorch imports for
+    ``torch.compile``, dynamo and even ``torch.device("meta")`` contexts) is loaded after that, the
+    static initialisers of its own bundled LLVM bind to the system copy's symbols and the process
+    dies with a segmentation fault. Loaded first, Triton's LLVM resolves to itself and Mesa's
+    loads beside it. Costs about 0.1 s once; does nothing when Triton is absent or already loaded.
+    """
+    global _TRITON_CHECKED
+    if _TRITON_CHECKED:
+        return
+    _TRITON_CHECKED = True
+    if "triton" in sys.modules or importlib.util.find_spec("triton") is None:
+        return
+    try:
+        importlib.import_module("triton")
+    except Exception as err:  # a broken Triton must not stop rendering; compile will say more
+        warnings.warn(f"importing triton before the GL context failed: {err}", stacklevel=2)
+
+
+_TRITON_CHECKED = False
 
 
 def gl_help(what: str) -> str:

@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from fovit_robot.sim._deps import gl_help, import_gymnasium, import_mujoco
+from fovit_robot.sim._deps import gl_help, import_gymnasium, import_mujoco, load_triton_before_gl
 from fovit_robot.sim.distractors import DISTRACTORS, PARKED_POSITION, sample_distractors
 from fovit_robot.sim.tasks import TASKS, ContactQuery, Task
 from fovit_robot.sim.tasks.base import yaw_quat
@@ -545,6 +545,7 @@ class AlohaEnv(gym.Env):
     def _get_renderer(self) -> Any:
         if self._renderer is None:
             height, width = self.image_size
+            load_triton_before_gl()
             try:
                 self._renderer = self._mj.Renderer(self.model, height=height, width=width)
             except Exception as err:

@@ -10,6 +10,10 @@ How "touch" and "overlap" are detected:
 
 * touch: a MuJoCo contact between the two geom sets exists in ``data.contact`` (computed by the
   last ``mj_forward`` / ``mj_step``), i.e. the geoms interpenetrate by any amount;
+* lifted: no geom of the body touches the table and every one of its collidable geoms is at
+  least ``LIFT_MARGIN`` above it (signed distance from ``mj_geomDistance``). Contact alone is not
+  enough: an object placed exactly at its resting height, or squeezed by both grippers, may have
+  no table contact in one MuJoCo version and one in the next;
 * overlap: sensor pins have ``contype = conaffinity = 0``, so MuJoCo never makes contacts for them
   and they exert no force. ``ContactQuery.overlap`` instead runs MuJoCo's narrow-phase distance
   ``mj_geomDistance`` on the two geoms and reports overlap when the signed distance is < 0.
@@ -28,6 +32,7 @@ from fovit_robot.sim.workcell import GRIPPER_BODIES, TABLE_GEOM, sub
 
 Pose = tuple[np.ndarray, np.ndarray]  # position (3,), quaternion (4,) w x y z
 IDENTITY_QUAT = np.array([1.0, 0.0, 0.0, 0.0])
+LIFT_MARGIN = 0.005  # m between an object and the table before it counts as lifted
 
 
 def yaw_quat(yaw: float) -> np.ndarray:
@@ -67,6 +72,7 @@ class ContactQuery:
         for side, bodies in GRIPPER_BODIES.items():
             self._masks[f"{side}_gripper"] = self._body_mask(bodies)
         self._masks["table"] = self._geom_mask([TABLE_GEOM])
+        self._table_geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, TABLE_GEOM)
 
     def update(self, data: Any) -> None:
         """Read the contact list of ``data`` (call after mj_forward or mj_step)."""
@@ -97,6 +103,18 @@ class ContactQuery:
     def on_table(self, body: str) -> bool:
         """True when the body touches the table."""
         return self.touching(body, "table")
+
+    def lifted(self, body: str, margin: float = LIFT_MARGIN) -> bool:
+        """True when the body is off the table: no table contact and ``margin`` (m) of clearance."""
+        if self.on_table(body):
+            return False
+        mj = self._mujoco
+        table = self._table_geom
+        for geom in np.flatnonzero(self.mask(body)):
+            gap = mj.mj_geomDistance(self._model, self._data, int(geom), table, 2 * margin, None)
+            if gap < margin:
+                return False
+        return True
 
     def overlap(self, geom_a: str, geom_b: str) -> bool:
         """True when the two geoms interpenetrate (signed distance < 0), contacts or not."""

@@ -48,7 +48,7 @@ class CubeTransfer(Task):
     def stage(self, contacts: ContactQuery) -> int:
         right = contacts.touching("cube", "right_gripper")
         left = contacts.touching("cube", "left_gripper")
-        lifted = not contacts.on_table("cube")
+        lifted = contacts.lifted("cube")
         stage = 0
         if right:
             stage = 1

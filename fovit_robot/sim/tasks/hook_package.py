@@ -125,7 +125,7 @@ class HookPackage(Task):
     def stage(self, contacts: ContactQuery) -> int:
         left = contacts.touching("package", "left_gripper")
         right = contacts.touching("package", "right_gripper")
-        lifted = not contacts.on_table("package")
+        lifted = contacts.lifted("package")
         return bimanual_stage(
             left,
             right,

@@ -72,7 +72,7 @@ class PegInsertion(Task):
     def stage(self, contacts: ContactQuery) -> int:
         left = contacts.touching("socket", "left_gripper")
         right = contacts.touching("peg", "right_gripper")
-        lifted = not contacts.on_table("peg") and not contacts.on_table("socket")
+        lifted = contacts.lifted("peg") and contacts.lifted("socket")
         return bimanual_stage(
             left,
             right,

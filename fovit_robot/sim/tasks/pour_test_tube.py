@@ -99,7 +99,7 @@ class PourTestTube(Task):
     def stage(self, contacts: ContactQuery) -> int:
         right = contacts.touching("tube1", "right_gripper")
         left = contacts.touching("tube2", "left_gripper")
-        lifted = not contacts.on_table("tube1") and not contacts.on_table("tube2")
+        lifted = contacts.lifted("tube1") and contacts.lifted("tube2")
         return bimanual_stage(
             left,
             right,

@@ -84,7 +84,7 @@ class SlotInsertion(Task):
     def stage(self, contacts: ContactQuery) -> int:
         left = contacts.touching("stick", "left_gripper")
         right = contacts.touching("stick", "right_gripper")
-        lifted = not contacts.on_table("stick")
+        lifted = contacts.lifted("stick")
         return bimanual_stage(
             left,
             right,

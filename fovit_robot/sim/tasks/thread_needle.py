@@ -107,7 +107,7 @@ class ThreadNeedle(Task):
     def stage(self, contacts: ContactQuery) -> int:
         right = contacts.touching("needle", "right_gripper")
         left = contacts.touching("needle", "left_gripper")
-        lifted = not contacts.on_table("needle")
+        lifted = contacts.lifted("needle")
         if contacts.overlap("needle_pin", "wall_pin"):
             self.flags["threaded"] = True
         in_hole = contacts.overlap("needle", "wall_pin")
