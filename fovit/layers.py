@@ -19,6 +19,7 @@ __all__ = [
     "CrossAttention",
     "Mlp",
     "DropPath",
+    "LayerScale",
     "Block",
     "attention_mask",
     "trunc_normal_",
@@ -221,8 +222,34 @@ class DropPath(nn.Module):
         return f"p={self.p}"
 
 
+class LayerScale(nn.Module):
+    """Learned per-channel scale of a residual branch (CaiT; DINOv2 uses it): ``x * gamma``.
+
+    Args:
+        dim: channels D.
+        init_value: initial value of every entry of ``gamma`` (e.g. 1e-5).
+
+    Forward:
+        x: (..., D) -> (..., D).
+    """
+
+    def __init__(self, dim: int, init_value: float = 1e-5) -> None:
+        super().__init__()
+        self.init_value = float(init_value)
+        self.gamma = nn.Parameter(torch.full((dim,), self.init_value))
+
+    def reset_parameters(self) -> None:
+        nn.init.constant_(self.gamma, self.init_value)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return x * self.gamma
+
+    def extra_repr(self) -> str:
+        return f"init_value={self.init_value}"
+
+
 class Block(nn.Module):
-    """Pre-norm transformer block: ``x + drop_path(attn(norm(x)))``, then the same with an MLP.
+    """Pre-norm transformer block: ``x + drop_path(ls(attn(norm(x))))``, then the same with an MLP.
 
     Args:
         dim: token width D.
@@ -234,6 +261,8 @@ class Block(nn.Module):
         proj_drop: dropout after projections and in the MLP.
         act: MLP activation class.
         norm_eps: LayerNorm epsilon.
+        layer_scale: initial value of a :class:`LayerScale` on both residual branches; None (the
+            default) scales nothing and adds no parameters.
 
     Forward:
         x: (B, M, D); key_mask: (B, M) bool or None. Returns (B, M, D).
@@ -250,15 +279,18 @@ class Block(nn.Module):
         proj_drop: float = 0.0,
         act: type[nn.Module] = nn.GELU,
         norm_eps: float = 1e-6,
+        layer_scale: float | None = None,
     ) -> None:
         super().__init__()
         self.norm1 = nn.LayerNorm(dim, eps=norm_eps)
         self.attn = Attention(dim, num_heads, qkv_bias, attn_drop, proj_drop)
+        self.ls1 = nn.Identity() if layer_scale is None else LayerScale(dim, layer_scale)
         self.drop_path1 = DropPath(drop_path)
         self.norm2 = nn.LayerNorm(dim, eps=norm_eps)
         self.mlp = Mlp(dim, int(dim * mlp_ratio), act=act, drop=proj_drop)
+        self.ls2 = nn.Identity() if layer_scale is None else LayerScale(dim, layer_scale)
         self.drop_path2 = DropPath(drop_path)
 
     def forward(self, x: Tensor, key_mask: Tensor | None = None) -> Tensor:
-        x = x + self.drop_path1(self.attn(self.norm1(x), key_mask))
-        return x + self.drop_path2(self.mlp(self.norm2(x)))
+        x = x + self.drop_path1(self.ls1(self.attn(self.norm1(x), key_mask)))
+        return x + self.drop_path2(self.ls2(self.mlp(self.norm2(x))))

@@ -29,6 +29,7 @@ __all__ = [
     "grid",
     "rings",
     "from_boxes",
+    "grid_shape",
     "register_pattern",
     "get_pattern",
     "list_patterns",
@@ -329,6 +330,21 @@ def grid(
     )
     boxes = np.stack([ys.ravel(), xs.ravel(), np.full(ys.size, patch_size)], 1)
     return Pattern((height, width), token_size, boxes, name=name)
+
+
+def grid_shape(pattern: Pattern) -> tuple[int, int] | None:
+    """``(rows, cols)`` if ``pattern`` is a uniform grid over its whole canvas, else None.
+
+    A uniform grid is what :func:`grid` builds: equal boxes tiling the canvas in row-major order
+    (any token size), so token ``i`` is cell ``(i // cols, i % cols)`` as in a standard ViT.
+    """
+    boxes = pattern.numpy_boxes()
+    size = int(boxes[0, 2])
+    height, width = pattern.canvas
+    if height % size or width % size or len(boxes) != (height // size) * (width // size):
+        return None
+    expected = grid(pattern.canvas, size, pattern.token_size).numpy_boxes()
+    return (height // size, width // size) if np.array_equal(boxes, expected) else None
 
 
 def rings(

@@ -2,8 +2,13 @@
 
 ``FoveatedViT`` = :class:`~fovit.foveate.Foveator` + a linear patch embedding on ``C * p * p`` + a
 positional embedding per token slot + register tokens + pre-norm blocks (SDPA with a key mask from
-token validity) + an optional final LayerNorm. Uniform patterns (``fine``, ``coarse``) are patterns
-too, so the same class serves every tokenization.
+token validity, optional LayerScale) + an optional final LayerNorm. Uniform patterns (``fine``,
+``coarse``) are patterns too, so the same class serves every tokenization.
+
+Register tokens are learned vectors prepended to the sequence; their outputs are not features. A
+timm class token is one of them (the first, ``config.class_token``): :func:`fovit.from_timm` maps
+timm's ``num_prefix_tokens`` (class token, then registers) onto them, with any positional embedding
+timm adds to prefix tokens folded into their values (a constant plus a constant).
 
 Positional embedding:
 
@@ -32,8 +37,8 @@ import torch
 from torch import Tensor, nn
 
 from fovit.foveate import Foveator, Tokens
-from fovit.layers import Block, trunc_normal_
-from fovit.patterns import Pattern, get_pattern
+from fovit.layers import Block, LayerScale, trunc_normal_
+from fovit.patterns import Pattern, get_pattern, grid_shape
 from fovit.utils import atomic_save
 
 __all__ = [
@@ -45,9 +50,14 @@ __all__ = [
     "load_vit",
     "list_vit_sizes",
     "geometry_features",
+    "resample_pos_embed",
 ]
 
 CHECKPOINT_FORMAT = "fovit.vit/1"
+
+# Config fields that may differ between a checkpoint and the model it is loaded into.
+NON_STRUCTURAL_FIELDS = ("drop_path", "scale", "subpixel")
+POS_RESAMPLE_METHODS = ("area", "bilinear")
 
 VIT_SIZES: dict[str, dict[str, int]] = {
     "vit_tiny": {"embed_dim": 192, "depth": 12, "num_heads": 3},
@@ -78,6 +88,12 @@ class ViTConfig:
         qkv_bias: bias on the qkv projections.
         scale: foveator canvas pixels per image pixel.
         subpixel: foveator sub-pixel mode (differentiable in the gaze).
+        layer_scale: initial value of a LayerScale on every residual branch (CaiT, DINOv2: 1e-5);
+            None: no LayerScale.
+        norm_eps: epsilon of every LayerNorm (timm's ViTs 1e-6, CLIP 1e-5).
+        pre_norm: LayerNorm on the embedded sequence before the first block (CLIP).
+        class_token: the first register is a class token (timm's ``cls_token``); it is encoded
+            like any register, the flag tells :func:`fovit.to_timm` what to export it as.
     """
 
     embed_dim: int = 768
@@ -92,6 +108,10 @@ class ViTConfig:
     qkv_bias: bool = True
     scale: float = 1.0
     subpixel: bool = False
+    layer_scale: float | None = None
+    norm_eps: float = 1e-6
+    pre_norm: bool = False
+    class_token: bool = False
 
     def __post_init__(self) -> None:
         for name in ("embed_dim", "depth", "num_heads", "in_chans"):
@@ -115,6 +135,19 @@ class ViTConfig:
             raise ValueError(f"ViTConfig.drop_path must be in [0, 1), got {self.drop_path!r}")
         if self.mlp_ratio <= 0:
             raise ValueError(f"ViTConfig.mlp_ratio must be positive, got {self.mlp_ratio!r}")
+        if self.layer_scale is not None and (
+            isinstance(self.layer_scale, bool) or not isinstance(self.layer_scale, (int, float))
+        ):
+            raise ValueError(
+                f"ViTConfig.layer_scale must be None or a float, got {self.layer_scale!r}"
+            )
+        if not (isinstance(self.norm_eps, (int, float)) and self.norm_eps > 0):
+            raise ValueError(f"ViTConfig.norm_eps must be a positive float, got {self.norm_eps!r}")
+        if self.class_token and self.num_registers < 1:
+            raise ValueError(
+                "ViTConfig.class_token needs a register to be the class token, got "
+                f"num_registers={self.num_registers}"
+            )
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ViTConfig:
@@ -131,7 +164,8 @@ class ViTOutput(NamedTuple):
     Attributes:
         features: (B, N, D) token features (registers dropped).
         valid: (B, N) bool, the key mask used (True = token inside the image).
-        registers: (B, R, D) register token outputs.
+        registers: (B, R, D) register token outputs (``registers[:, 0]`` is the class token's when
+            ``config.class_token``).
     """
 
     features: Tensor
@@ -166,6 +200,76 @@ def geometry_features(pattern: Pattern, num_frequencies: int = 16) -> Tensor:
     )
     # torch.tensor (not from_numpy) follows a torch.device(...) context, e.g. meta
     return torch.tensor(np.concatenate([np.sin(angles), np.cos(angles)], 1), dtype=torch.float32)
+
+
+def _window_weights(
+    start: np.ndarray, stop: np.ndarray, cells: int, method: str
+) -> np.ndarray:
+    """(N, cells) weight of each pretrained cell in each box's window, along one axis.
+
+    ``start``/``stop`` are the box edges in cell units. The window is centred on the box and
+    ``max(box extent, 1)`` cells wide for "area", one cell wide for "bilinear", clipped to the
+    grid; a cell's weight is its overlap with the window over the window's length.
+    """
+    centre = (start + stop) / 2
+    width = np.maximum(stop - start, 1.0) if method == "area" else np.ones_like(start)
+    low = np.clip(centre - width / 2, 0, cells)
+    high = np.clip(centre + width / 2, 0, cells)
+    edges = np.arange(cells, dtype=np.float64)
+    overlap = np.minimum(high[:, None], edges + 1) - np.maximum(low[:, None], edges)
+    overlap = np.clip(overlap, 0.0, None)
+    return overlap / overlap.sum(1, keepdims=True)
+
+
+def resample_pos_embed(grid_embed: Tensor, pattern: Pattern, method: str = "area") -> Tensor:
+    """Positional embedding of every box of ``pattern`` from a pretrained uniform grid.
+
+    The pretrained grid spans the pattern's canvas (as timm stretches it over a new image size):
+    grid cell ``(i, j)`` covers canvas rows ``[i, i + 1) * H / rows`` and columns
+    ``[j, j + 1) * W / cols`` and its embedding is taken as constant there. A box's embedding is
+    the average of that piecewise-constant map over a window centred on the box:
+
+    * ``"area"`` (default): the window is the box itself, or one cell wide where the box is smaller
+      than a cell. A large peripheral box averages every cell it covers.
+    * ``"bilinear"``: the window is always one cell wide, which is exactly bilinear interpolation
+      between cell centres at the box centre (border cells clamp), whatever the box's size.
+
+    The two agree for boxes up to one cell and both return the grid itself for the grid's own
+    boxes (weights exactly 0 or 1). "area" is the default because it transferred better: see the
+    README section "Pretrained ViTs (timm)" for the measurement (held-out masked-token loss of an
+    MAE moved from the ``fine`` grid to ``foveated``).
+
+    Args:
+        grid_embed: (rows, cols, D) pretrained embedding of each grid cell, row-major.
+        pattern: the target pattern.
+        method: ``"area"`` or ``"bilinear"``.
+
+    Returns:
+        (N, D) in ``grid_embed``'s dtype (computed in float64).
+    """
+    if method not in POS_RESAMPLE_METHODS:
+        raise ValueError(
+            f"pos-embed resampling method must be one of {POS_RESAMPLE_METHODS}, got {method!r}"
+        )
+    if grid_embed.ndim != 3:
+        raise ValueError(
+            f"grid_embed must have shape (rows, cols, D), got {tuple(grid_embed.shape)}"
+        )
+    rows, cols = grid_embed.shape[:2]
+    boxes = pattern.numpy_boxes().astype(np.float64)
+    height, width = pattern.canvas
+    y0, x0, size = boxes[:, 0], boxes[:, 1], boxes[:, 2]
+    # multiply before dividing: a box on the grid's own lines lands on whole cell numbers exactly
+    weight_y = _window_weights(y0 * rows / height, (y0 + size) * rows / height, rows, method)
+    weight_x = _window_weights(x0 * cols / width, (x0 + size) * cols / width, cols, method)
+    embed = grid_embed.detach().to(torch.float64)
+    resampled = torch.einsum(
+        "ni,nj,ijd->nd",
+        torch.tensor(weight_y, device=embed.device),
+        torch.tensor(weight_x, device=embed.device),
+        embed,
+    )
+    return resampled.to(grid_embed.dtype)
 
 
 class FoveatedViT(nn.Module):
@@ -205,14 +309,19 @@ class FoveatedViT(nn.Module):
                 mlp_ratio=config.mlp_ratio,
                 drop_path=rate,
                 qkv_bias=config.qkv_bias,
+                norm_eps=config.norm_eps,
+                layer_scale=config.layer_scale,
             )
             for rate in rates
         )
-        self.norm = nn.LayerNorm(config.embed_dim, eps=1e-6) if config.final_norm else nn.Identity()
+        dim, eps = config.embed_dim, config.norm_eps
+        self.norm_pre = nn.LayerNorm(dim, eps=eps) if config.pre_norm else nn.Identity()
+        self.norm = nn.LayerNorm(dim, eps=eps) if config.final_norm else nn.Identity()
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
-        """Trunc-normal(0.02) linears, positional embedding and registers; LayerNorm at 1/0."""
+        """Trunc-normal(0.02) linears, positional embedding and registers; LayerNorm at 1/0;
+        LayerScale at its initial value."""
         for module in self.modules():
             if isinstance(module, nn.Linear):
                 trunc_normal_(module.weight, std=0.02)
@@ -221,6 +330,8 @@ class FoveatedViT(nn.Module):
             elif isinstance(module, nn.LayerNorm):
                 nn.init.ones_(module.weight)
                 nn.init.zeros_(module.bias)
+            elif isinstance(module, LayerScale):
+                module.reset_parameters()
         if self.config.pos_embed == "slot":
             trunc_normal_(self.pos_embed, std=0.02)
         trunc_normal_(self.registers, std=0.02)
@@ -275,6 +386,7 @@ class FoveatedViT(nn.Module):
                 )
             always = key_valid.new_ones(batch, self.num_registers)
             key_mask = torch.cat([always, key_valid], 1)
+        x = self.norm_pre(x)
         for block in self.blocks:
             x = block(x, key_mask)
         x = self.norm(x)
@@ -327,28 +439,23 @@ class FoveatedViT(nn.Module):
     def load_checkpoint(self, checkpoint: dict[str, Any], source: str = "checkpoint") -> None:
         """Load a :meth:`checkpoint` dict into this model, checking architecture and pattern.
 
+        A checkpoint of a uniform grid (:func:`fovit.patterns.grid`) with per-slot positional
+        embeddings loads into any other pattern: its embedding is resampled with
+        :func:`resample_pos_embed` ("area").
+
         Raises:
-            ValueError: if the architecture differs, or the pattern differs and the positional
-                embedding is per slot.
+            ValueError: if the architecture differs, or the pattern differs, the positional
+                embedding is per slot and the saved pattern is not a uniform grid.
         """
         _check_checkpoint(checkpoint, source)
         saved_config = ViTConfig.from_dict(checkpoint["config"])
         saved_pattern = Pattern.from_dict(checkpoint["pattern"])
-        structural = (
-            "embed_dim",
-            "depth",
-            "num_heads",
-            "mlp_ratio",
-            "in_chans",
-            "num_registers",
-            "pos_embed",
-            "qkv_bias",
-            "final_norm",
-        )
         mismatched = [
-            f"{name}: {getattr(saved_config, name)!r} saved vs {getattr(self.config, name)!r} here"
-            for name in structural
-            if getattr(saved_config, name) != getattr(self.config, name)
+            f"{f.name}: {getattr(saved_config, f.name)!r} saved vs "
+            f"{getattr(self.config, f.name)!r} here"
+            for f in fields(ViTConfig)
+            if f.name not in NON_STRUCTURAL_FIELDS
+            and getattr(saved_config, f.name) != getattr(self.config, f.name)
         ]
         if mismatched:
             raise ValueError(f"{source} has a different architecture: {'; '.join(mismatched)}")
@@ -357,13 +464,19 @@ class FoveatedViT(nn.Module):
                 f"{source} was trained with token size {saved_pattern.token_size}, this model uses "
                 f"{self.pattern.token_size}; the patch embedding cannot be reused"
             )
+        state_dict = checkpoint["state_dict"]
         if saved_pattern != self.pattern and self.config.pos_embed == "slot":
-            raise ValueError(
-                f"{source} was trained with pattern {saved_pattern!r} but this model uses "
-                f"{self.pattern!r}; per-slot positional embeddings do not transfer between "
-                "patterns (load it with its own pattern, or train with pos_embed='geometry')"
-            )
-        self.load_state_dict(checkpoint["state_dict"])
+            saved_grid = grid_shape(saved_pattern)
+            if saved_grid is None:
+                raise ValueError(
+                    f"{source} was trained with pattern {saved_pattern!r} but this model uses "
+                    f"{self.pattern!r}; per-slot positional embeddings do not transfer between "
+                    "patterns (load it with its own pattern, train with pos_embed='geometry', or "
+                    "pretrain on a uniform grid, whose embedding is resampled)"
+                )
+            grid_embed = state_dict["pos_embed"][0].reshape(*saved_grid, -1)
+            state_dict = {**state_dict, "pos_embed": resample_pos_embed(grid_embed, self.pattern)[None]}
+        self.load_state_dict(state_dict)
 
 
 def _check_checkpoint(checkpoint: Any, source: str) -> None:
@@ -373,6 +486,12 @@ def _check_checkpoint(checkpoint: Any, source: str) -> None:
             f"{source} is not a fovit ViT checkpoint (format {CHECKPOINT_FORMAT!r}), "
             f"found {found!r}"
         )
+
+
+def _is_timm_file(path: str | os.PathLike) -> bool:
+    from fovit.timm import is_timm_checkpoint
+
+    return os.path.isfile(path) and is_timm_checkpoint(path)
 
 
 def _read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
@@ -394,7 +513,10 @@ def create_vit(
     Args:
         size: ``"vit_tiny"`` (192/12/3), ``"vit_small"`` (384/12/6) or ``"vit_base"`` (768/12/12).
         pattern: pattern or registered name.
-        weights: optional checkpoint path written by :meth:`FoveatedViT.save`.
+        weights: optional checkpoint path written by :meth:`FoveatedViT.save`, or a timm
+            VisionTransformer checkpoint (``.safetensors``, ``.pth``; see :func:`fovit.from_timm`,
+            which then builds the model: the size and overrides must agree with the checkpoint,
+            what they leave unsaid comes from it).
         **overrides: :class:`ViTConfig` fields, e.g. ``num_registers=1, pos_embed="geometry",
             drop_path=0.1, final_norm=False``.
 
@@ -407,6 +529,10 @@ def create_vit(
     unknown = set(overrides) - known
     if unknown:
         raise TypeError(f"create_vit got unknown options {sorted(unknown)}; known: {sorted(known)}")
+    if weights is not None and _is_timm_file(weights):
+        from fovit.timm import from_timm
+
+        return from_timm(weights, pattern, **{**VIT_SIZES[size], **overrides})
     config = ViTConfig(**{**VIT_SIZES[size], **overrides})
     model = FoveatedViT(pattern, config)
     if weights is not None:
@@ -420,13 +546,20 @@ def load_vit(
     """Rebuild a saved ViT from its checkpoint.
 
     Args:
-        path: file written by :meth:`FoveatedViT.save`.
-        pattern: use another pattern than the saved one (only with ``pos_embed="geometry"``).
+        path: file written by :meth:`FoveatedViT.save`, or a timm checkpoint (then the same as
+            ``fovit.from_timm(path, pattern, **overrides)``).
+        pattern: use another pattern than the saved one (with ``pos_embed="geometry"``, or from a
+            uniform grid, whose per-slot embedding is resampled).
         **overrides: non-structural config changes, e.g. ``drop_path``, ``scale``, ``subpixel``.
 
     Raises:
-        ValueError: if ``pattern`` differs from the saved one and the embedding is per slot.
+        ValueError: if ``pattern`` differs from the saved one and the embedding is per slot and
+            not on a uniform grid.
     """
+    if _is_timm_file(path):
+        from fovit.timm import from_timm
+
+        return from_timm(path, pattern, **overrides)
     checkpoint = _read_checkpoint(path)
     config = ViTConfig.from_dict({**checkpoint["config"], **overrides})
     model = FoveatedViT(
