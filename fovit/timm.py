@@ -412,7 +412,10 @@ def _normalisation(mean: Sequence[float] | None, std: Sequence[float] | None, ch
     from fovit.images import IMAGENET_MEAN, IMAGENET_STD
 
     values = []
-    for name, given, default in (("pixel_mean", mean, IMAGENET_MEAN), ("pixel_std", std, IMAGENET_STD)):  # fmt: skip
+    for name, given, default in (
+        ("pixel_mean", mean, IMAGENET_MEAN),
+        ("pixel_std", std, IMAGENET_STD),
+    ):
         chosen = torch.tensor(default if given is None else list(given), dtype=torch.float64)
         if chosen.shape != (channels,):
             raise ValueError(f"{name} must have {channels} values, got {given!r}")
@@ -559,8 +562,9 @@ def _fovit_state(
         "registers": registers[None],
     }
     for name in ("norm_pre", "norm"):
-        if f"{name}.weight" in state:
-            out[f"{name}.weight"], out[f"{name}.bias"] = state[f"{name}.weight"], state[f"{name}.bias"]
+        for leaf in ("weight", "bias"):
+            if f"{name}.{leaf}" in state:
+                out[f"{name}.{leaf}"] = state[f"{name}.{leaf}"]
     for index in range(layout.depth):
         for leaf in _BLOCK_LEAVES:
             key = f"blocks.{index}.{leaf}"

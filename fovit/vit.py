@@ -202,9 +202,7 @@ def geometry_features(pattern: Pattern, num_frequencies: int = 16) -> Tensor:
     return torch.tensor(np.concatenate([np.sin(angles), np.cos(angles)], 1), dtype=torch.float32)
 
 
-def _window_weights(
-    start: np.ndarray, stop: np.ndarray, cells: int, method: str
-) -> np.ndarray:
+def _window_weights(start: np.ndarray, stop: np.ndarray, cells: int, method: str) -> np.ndarray:
     """(N, cells) weight of each pretrained cell in each box's window, along one axis.
 
     ``start``/``stop`` are the box edges in cell units. The window is centred on the box and
@@ -475,7 +473,10 @@ class FoveatedViT(nn.Module):
                     "pretrain on a uniform grid, whose embedding is resampled)"
                 )
             grid_embed = state_dict["pos_embed"][0].reshape(*saved_grid, -1)
-            state_dict = {**state_dict, "pos_embed": resample_pos_embed(grid_embed, self.pattern)[None]}
+            state_dict = {
+                **state_dict,
+                "pos_embed": resample_pos_embed(grid_embed, self.pattern)[None],
+            }
         self.load_state_dict(state_dict)
 
 

@@ -69,6 +69,49 @@ def test_geometry_embedding_transfers(tmp_path):
     assert out.features.shape == (1, 172, 192)
 
 
+def test_uniform_grid_checkpoint_loads_into_any_pattern(tmp_path):
+    from fovit.vit import resample_pos_embed
+
+    fine = small_vit(pattern="fine")
+    path = tmp_path / "fine.pt"
+    fine.save(path)
+    foveated = fovit.create_vit("vit_tiny", pattern="foveated", depth=2, weights=path)
+    grid_embed = fine.pos_embed.detach()[0].reshape(18, 18, 192)
+    torch.testing.assert_close(
+        foveated.pos_embed.detach()[0], resample_pos_embed(grid_embed, foveated.pattern)
+    )
+    torch.testing.assert_close(foveated.blocks[1].mlp.fc2.weight, fine.blocks[1].mlp.fc2.weight)
+    assert fovit.load_vit(path, pattern="stt").num_tokens == 172
+
+
+def test_checkpoints_without_the_timm_fields_still_load(tmp_path):
+    vit = small_vit().eval()
+    checkpoint = vit.checkpoint()
+    for name in ("layer_scale", "norm_eps", "pre_norm", "class_token"):
+        del checkpoint["config"][name]  # as written before these fields existed
+    path = tmp_path / "old.pt"
+    torch.save(checkpoint, path)
+    loaded = fovit.load_vit(path).eval()
+    assert set(loaded.state_dict()) == set(vit.state_dict())
+    images = torch.randn(1, 3, 64, 64)
+    torch.testing.assert_close(loaded(images).features, vit(images).features)
+
+
+def test_layer_scale_pre_norm_and_class_token_options(tmp_path):
+    vit = small_vit(layer_scale=1e-5, pre_norm=True, norm_eps=1e-5, class_token=True)
+    assert vit.blocks[0].ls1.gamma.detach().eq(1e-5).all()
+    assert vit.norm_pre.eps == 1e-5 and vit.blocks[1].norm2.eps == 1e-5
+    path = tmp_path / "ls.pt"
+    vit.save(path)
+    loaded = fovit.load_vit(path)
+    assert loaded.config == vit.config
+    with pytest.raises(ValueError, match="layer_scale: 1e-05 saved vs None here"):
+        fovit.create_vit("vit_tiny", depth=2, pre_norm=True, norm_eps=1e-5, class_token=True,
+                         weights=path)  # fmt: skip
+    with pytest.raises(ValueError, match="class_token needs a register"):
+        ViTConfig(num_registers=0, class_token=True)
+
+
 def test_bad_config():
     with pytest.raises(ValueError, match="unknown ViT size 'vit_huge'; known sizes: vit_tiny"):
         fovit.create_vit("vit_huge")
