@@ -55,6 +55,7 @@ __all__ = [
     "evaluate",
     "load_mae",
     "export_encoder",
+    "transfer_mae",
     "reconstruction_figure",
     "resolve_pattern",
     "main",
@@ -522,13 +523,138 @@ def load_mae(
     return mae.eval()
 
 
-def export_encoder(run_or_file: str | os.PathLike, out: str | os.PathLike) -> Path:
+def transfer_mae(
+    mae: MAE,
+    pattern: str | Pattern | Mapping[str, Any],
+    resample: str = "area",
+    **changes: Any,
+) -> MAE:
+    """The MAE moved from its uniform grid onto another pattern, as :func:`fovit.from_timm` moves a
+    timm ViT: the encoder's and the decoder's per-slot positional embeddings are resampled
+    (:func:`fovit.vit.resample_pos_embed`), every other weight is kept. On its own pattern the MAE
+    is copied (with ``changes``).
+
+    Args:
+        mae: an MAE on a uniform grid (:func:`fovit.patterns.grid`), or on ``pattern`` itself.
+        pattern: the new pattern (same token size).
+        resample: ``"area"`` or ``"bilinear"``.
+        **changes: other values of ``mask_ratio``, ``gaze_std`` or the encoder's ``drop_path``.
+
+    Returns:
+        The new MAE (in the mode ``mae`` was in).
+
+    Raises:
+        ValueError: ``mae`` is not on a uniform grid, or the token size differs.
+    """
+    from fovit.patterns import grid_shape
+    from fovit.vit import resample_pos_embed
+
+    target = resolve_pattern(pattern)
+    rows_cols = grid_shape(mae.pattern)
+    if rows_cols is None and target != mae.pattern:
+        raise ValueError(
+            f"transfer_mae needs an MAE on a uniform grid (patterns.grid), got pattern "
+            f"{mae.pattern.name or mae.pattern!r}"
+        )
+    if target.token_size != mae.pattern.token_size:
+        raise ValueError(
+            f"pattern {target.name or 'custom'!r} has token size {target.token_size}, the MAE "
+            f"{mae.pattern.token_size}: the patch embedding and the pixel head cannot be reused"
+        )
+    allowed = {"mask_ratio", "gaze_std", "drop_path"}
+    if set(changes) - allowed:
+        raise TypeError(f"transfer_mae can change {sorted(allowed)}, got {sorted(changes)}")
+    config = mae.config()
+    encoder = dict(config.pop("encoder"))
+    encoder["config"] = {
+        **encoder["config"],
+        **{k: v for k, v in changes.items() if k == "drop_path"},
+    }
+    encoder["pattern"] = target.to_dict()
+    config.update({k: v for k, v in changes.items() if k != "drop_path"})
+    moved = MAE(encoder, **config)
+    state = mae.state_dict()
+    for key in ("encoder.pos_embed", "decoder_pos"):
+        if key in state and target != mae.pattern:
+            grid_embed = state[key][0].reshape(*rows_cols, -1)
+            state[key] = resample_pos_embed(grid_embed, target, resample)[None]
+    moved.load_state_dict(state)
+    return moved.train(mae.training)
+
+
+def export_encoder(
+    run_or_file: str | os.PathLike,
+    out: str | os.PathLike,
+    pattern: str | Pattern | None = None,
+) -> Path:
     """Write the encoder alone, loadable with ``fovit.create_vit(..., weights=out)`` /
-    ``load_vit``."""
+    ``load_vit``; with ``pattern``, an MAE on a uniform grid is first moved onto it
+    (:func:`transfer_mae`)."""
     mae = load_mae(run_or_file)
+    if pattern is not None and resolve_pattern(pattern) != mae.pattern:
+        mae = transfer_mae(mae, pattern)
     out = Path(out)
     mae.encoder.save(out)
     return out
+
+
+def initial_mae(cfg: TrainConfig, pattern: Pattern) -> MAE:
+    """The MAE a run starts from: fresh, or from ``cfg.init``.
+
+    ``cfg.init`` may be an MAE run folder or training checkpoint (encoder and decoder; moved onto
+    ``pattern`` with :func:`transfer_mae` when that differs), a fovit ViT checkpoint
+    (``python -m fovit.mae export``) or a timm ViT checkpoint (``.safetensors`` / ``.pth`` in
+    timm's key names): then only the encoder starts pretrained, resampled onto ``pattern`` where
+    needed. The architecture must agree with ``cfg`` (``--size``, ``--depth``, decoder options).
+    """
+    settings = dict(
+        mask_ratio=cfg.mask_ratio,
+        decoder_width=cfg.decoder_width,
+        decoder_depth=cfg.decoder_depth,
+        decoder_heads=cfg.decoder_heads,
+        norm_pix_loss=cfg.norm_pix_loss,
+        gaze_std=cfg.gaze_std,
+    )
+    depth = {} if cfg.depth is None else {"depth": cfg.depth}
+    if cfg.init is None:
+        return MAE(cfg.size, pattern, drop_path=cfg.drop_path, **depth, **settings)
+    from fovit.vit import VIT_SIZES, create_vit
+
+    init = Path(cfg.init)
+    if not init.exists():
+        raise FileNotFoundError(f"--init {str(init)!r} does not exist")
+    saved_mae = _read_mae(init)
+    if saved_mae is None:  # an encoder: fovit or timm
+        encoder = create_vit(cfg.size, pattern, weights=init, drop_path=cfg.drop_path, **depth)
+        return MAE(encoder, **settings)
+    wanted = {**VIT_SIZES[cfg.size], **depth}
+    differing = [
+        f"{name} {getattr(saved_mae.encoder.config, name)} in --init vs {value} asked"
+        for name, value in wanted.items()
+        if getattr(saved_mae.encoder.config, name) != value
+    ]
+    differing += [
+        f"{name} {getattr(saved_mae, name)!r} in --init vs {settings[name]!r} asked"
+        for name in ("decoder_width", "decoder_depth", "decoder_heads", "norm_pix_loss")
+        if getattr(saved_mae, name) != settings[name]
+    ]
+    if differing:
+        raise ValueError(f"--init {str(init)!r} has another architecture: {'; '.join(differing)}")
+    changes = dict(mask_ratio=cfg.mask_ratio, gaze_std=cfg.gaze_std, drop_path=cfg.drop_path)
+    return transfer_mae(saved_mae, pattern, **changes).train()
+
+
+def _read_mae(path: Path) -> MAE | None:
+    """The MAE in a run folder or training checkpoint, None for any other (encoder) file."""
+    if path.is_dir():
+        return load_mae(path)
+    try:
+        checkpoint = training.load_checkpoint(path)
+    except ValueError:  # not a training checkpoint: an encoder file
+        return None
+    if checkpoint["extra"].get("mae") is None:
+        raise ValueError(f"--init {str(path)!r} is a training checkpoint but not an MAE one")
+    return load_mae(path)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -577,6 +703,7 @@ class TrainConfig:
     threads: int | None = None
     amp: bool = True
     resume: bool = False
+    init: str | None = None
 
     def __post_init__(self) -> None:
         positive = {
@@ -767,18 +894,7 @@ def _train(
     out_dir = Path(cfg.out)
     pattern = resolve_pattern(cfg.pattern)
     training.seed_everything(cfg.seed)  # identical initial weights for any world size
-    mae = MAE(
-        cfg.size,
-        pattern,
-        mask_ratio=cfg.mask_ratio,
-        decoder_width=cfg.decoder_width,
-        decoder_depth=cfg.decoder_depth,
-        decoder_heads=cfg.decoder_heads,
-        norm_pix_loss=cfg.norm_pix_loss,
-        gaze_std=cfg.gaze_std,
-        drop_path=cfg.drop_path,
-        **({} if cfg.depth is None else {"depth": cfg.depth}),
-    ).to(info.device)
+    mae = initial_mae(cfg, pattern).to(info.device)
     training.seed_everything(cfg.seed + info.rank)  # but a different random stream per rank
 
     dataset = build_dataset(cfg, pattern)
@@ -1062,6 +1178,14 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--threads", type=int, default=None, help="torch CPU threads per process")
     t.add_argument("--amp", action=argparse.BooleanOptionalAction, default=defaults.amp)
     t.add_argument("--resume", action="store_true", help="continue the run's newest checkpoint")
+    t.add_argument(
+        "--init",
+        default=None,
+        metavar="PATH",
+        help="start from pretrained weights: an MAE run or checkpoint (encoder and decoder), an "
+        "encoder (fovit.mae export) or a timm ViT checkpoint (.safetensors/.pth); weights on a "
+        "uniform grid are resampled onto --pattern",
+    )
 
     v = commands.add_parser(
         "eval", help="masked-token loss vs context-free baselines on held-out images"
@@ -1074,6 +1198,11 @@ def _parser() -> argparse.ArgumentParser:
     e = commands.add_parser("export", help="write the encoder alone (for create_vit(weights=...))")
     e.add_argument("run", help="run folder or checkpoint file")
     e.add_argument("--out", required=True, help="encoder file, e.g. encoder.pt")
+    e.add_argument(
+        "--pattern",
+        default=None,
+        help="move an MAE trained on a uniform grid onto this pattern first (name or .json)",
+    )
 
     s = commands.add_parser("show", help="PNG: input | visible tokens | reconstruction | tokens")
     s.add_argument("run", help="run folder or checkpoint file")
@@ -1107,7 +1236,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps(result))
         return 0
     if args.command == "export":
-        path = export_encoder(args.run, args.out)
+        path = export_encoder(args.run, args.out, pattern=args.pattern)
         print(f"wrote encoder {path}")
         return 0
     # show
