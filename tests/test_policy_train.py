@@ -102,6 +102,46 @@ def test_fov_unet_training_needs_a_gaze_model_and_others_refuse_one(data, tmp_pa
         torch.testing.assert_close(policy.gaze_model.state_dict()[key], value, rtol=0, atol=0)
 
 
+@pytest.mark.parametrize("source", ["timm", "fovit_mae_export"])
+def test_pretrained_vit_weights_train_at_their_own_lr_and_reload(data, tmp_path, source):
+    import fovit
+    from fovit_robot.policy import GazePolicy
+    from fovit_robot.train import main
+
+    if source == "timm":
+        timm = pytest.importorskip("timm")
+        from safetensors.torch import save_file
+
+        model = timm.create_model("vit_tiny_patch16_224", pretrained=False, depth=1)
+        weights = tmp_path / "vit_tiny.safetensors"  # a 14 x 14 grid, resampled onto foveated
+        save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(weights))
+        expected = fovit.from_timm(weights, "foveated")
+    else:  # an MAE encoder has a final norm, the policy's own ViT has none
+        from fovit.mae import MAE
+
+        encoder = MAE("vit_tiny", "foveated", decoder_width=32, decoder_depth=1,
+                      decoder_heads=2, depth=1).encoder  # fmt: skip
+        weights = tmp_path / "encoder.pt"
+        encoder.save(weights)
+        expected = encoder
+    out = tmp_path / "run"
+    extra = ("--vit-weights", str(weights), "--vit-lr", "1e-5")
+    assert main(train_args(data, out, steps=2, extra=extra)) == 0
+    run = json.loads((out / "run.json").read_text())
+    assert run["vit_lr"] == 1e-5 and run["lr"] == 1e-3
+    assert run["config"]["vit_options"]["final_norm"] is True
+    logged = [r for r in read_jsonl(out / "log.jsonl") if "loss" in r]
+    assert any(r["lr"] > 0 for r in logged)
+    assert all(r["vit_lr"] == pytest.approx(r["lr"] * 1e-2) for r in logged)
+    policy = GazePolicy.load(out)  # rebuilt from its own file, the weights file is not read
+    weights.unlink()
+    again = GazePolicy.load(out)
+    assert again.vit.config == policy.vit.config and policy.vit.config.final_norm
+    assert policy.vit.config.class_token == (source == "timm")
+    # two steps at 1e-5 (EMA of them) leave the pretrained weights close to where they started
+    torch.testing.assert_close(policy.vit.pos_embed, expected.pos_embed, atol=1e-3, rtol=0)
+
+
 @pytest.mark.sim
 def test_evaluation_is_seeded_and_writes_video(tmp_path):
     pytest.importorskip("mujoco")

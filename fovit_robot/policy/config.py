@@ -28,6 +28,11 @@ DEFAULT_PATTERNS = {
     "fov-act": "foveated",
 }
 VIT_SIZES = ("vit_tiny", "vit_small", "vit_base")
+# fovit ViTConfig fields without a PolicyConfig field of their own; see PolicyConfig.vit_options.
+VIT_OPTION_FIELDS = (
+    "mlp_ratio", "in_chans", "qkv_bias", "final_norm", "layer_scale", "norm_eps", "pre_norm",
+    "class_token",
+)  # fmt: skip
 
 
 @dataclass
@@ -39,8 +44,14 @@ class PolicyConfig:
         pattern: a registered fovit pattern name; None picks the variant's default.
         vit: fovit ViT size name (``vit_tiny``, ``vit_small``, ``vit_base``).
         vit_depth: number of ViT blocks if not the size's own (12); None keeps it.
-        vit_weights: optional encoder file (e.g. from ``python -m fovit.mae export``); read only
-            when the policy is first built, the weights then live in the policy checkpoint.
+        vit_weights: optional encoder file: a fovit ViT (``python -m fovit.mae export``) or a timm
+            ViT checkpoint (``.safetensors`` / ``.pth``); one on a uniform grid is resampled onto
+            ``pattern``. Read only when the policy is first built, the weights then live in the
+            policy checkpoint.
+        vit_options: further fovit ``ViTConfig`` fields (:data:`VIT_OPTION_FIELDS`, e.g.
+            ``final_norm``, ``layer_scale``). Without ``vit_weights`` the ViT has no final norm
+            unless this says so; with them, what this leaves out comes from the checkpoint and
+            the policy records the result here, so a saved policy rebuilds the same ViT.
         vit_drop_path: stochastic depth rate of the ViT during policy training.
         vit_pos_embed: ``slot`` or ``geometry`` positional embedding of the ViT.
         num_registers: ViT register tokens (their output is discarded).
@@ -75,6 +86,7 @@ class PolicyConfig:
     vit: str = "vit_base"
     vit_depth: int | None = None
     vit_weights: str | None = None
+    vit_options: dict[str, Any] = field(default_factory=dict)
     vit_drop_path: float = 0.1
     vit_pos_embed: str = "slot"
     num_registers: int = 1
@@ -163,6 +175,11 @@ class PolicyConfig:
         for name in ("gaze_loss_weight", "gaze_noise_std", "ensemble_decay"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"PolicyConfig: {name} must be >= 0, got {getattr(self, name)}")
+        if not isinstance(self.vit_options, dict) or set(self.vit_options) - set(VIT_OPTION_FIELDS):
+            raise ValueError(
+                f"PolicyConfig: vit_options must be a dict with keys from {VIT_OPTION_FIELDS}, "
+                f"got {self.vit_options!r}"
+            )
         if not isinstance(self.gaze_unet, dict):
             raise TypeError(f"PolicyConfig: gaze_unet must be a dict, got {type(self.gaze_unet)}")
 

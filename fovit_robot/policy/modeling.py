@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from fovit_robot.policy.config import PolicyConfig
+from fovit_robot.policy.config import VIT_OPTION_FIELDS, PolicyConfig
 from fovit_robot.policy.ensemble import TemporalEnsembler
 from fovit_robot.policy.flow import FlowTransformer, euler_sample, flow_matching_loss
 from fovit_robot.policy.qformer import QFormer
@@ -114,16 +114,24 @@ class GazePolicy(nn.Module):
 
         self.config = config
         vit_options = {} if config.vit_depth is None else {"depth": config.vit_depth}
+        weights = config.vit_weights if load_vit_weights else None
+        if weights is None:
+            vit_options = {"final_norm": False, **vit_options, **config.vit_options}
+        else:  # the checkpoint fills in what the config leaves out
+            vit_options.update(config.vit_options)
         self.vit = fovit.create_vit(
             config.vit,
             pattern=config.pattern,
             num_registers=config.num_registers,
             pos_embed=config.vit_pos_embed,
             drop_path=config.vit_drop_path,
-            final_norm=False,
-            weights=config.vit_weights if load_vit_weights else None,
+            weights=weights,
             **vit_options,
         )
+        if weights is not None:
+            config.vit_options = {
+                name: getattr(self.vit.config, name) for name in VIT_OPTION_FIELDS
+            }
         num_tokens = self.vit.pattern.num_tokens
         self.qformer = QFormer(
             self.vit.embed_dim,
