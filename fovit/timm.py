@@ -473,8 +473,9 @@ def from_timm(
             takes the checkpoint's own grid (``patterns.grid((rows * p, cols * p), p)``), on which
             the model computes timm's ``forward_features``.
         resample: ``"area"`` or ``"bilinear"``, see :func:`fovit.vit.resample_pos_embed`.
-        pixel_mean, pixel_std: the normalisation the checkpoint was trained with; default the
-            model's ``pretrained_cfg`` mean/std, else ImageNet's (fovit's own, nothing to fold).
+        pixel_mean, pixel_std: the normalisation the checkpoint was trained with; each defaults
+            to the model's ``pretrained_cfg`` value, else ImageNet's (fovit's own: nothing to
+            fold).
         grid_size: (rows, cols) of the pos-embed grid when a state dict's is not square.
         **config: :class:`~fovit.vit.ViTConfig` fields. Architecture fields must agree with the
             checkpoint (a ValueError lists what differs); ``num_heads`` and ``norm_eps`` say what
@@ -523,9 +524,11 @@ def from_timm(
             f"checkpoint's patches are {p} px; use a pattern with token_size={p} (e.g. "
             f"fovit.patterns.rings({p}, ...) or patterns.grid(canvas, {p}))"
         )
-    if pixel_mean is None and pixel_std is None and "mean" in pretrained_cfg:
-        pixel_mean, pixel_std = pretrained_cfg.get("mean"), pretrained_cfg.get("std")
-    mean, std = _normalisation(pixel_mean, pixel_std, layout.in_chans)
+    mean, std = _normalisation(
+        pretrained_cfg.get("mean") if pixel_mean is None else pixel_mean,
+        pretrained_cfg.get("std") if pixel_std is None else pixel_std,
+        layout.in_chans,
+    )
     vit = FoveatedViT(target, vit_config)
     vit.load_state_dict(_fovit_state(state, layout, target, resample, _pixel_map(mean, std)))
     return vit
@@ -724,8 +727,8 @@ def to_timm(
             ]
             raise ValueError(f"the timm model does not match the ViT: {'; '.join(differing)}")
         cfg = dict(getattr(model, "pretrained_cfg", {}) or {})
-        if pixel_mean is None and pixel_std is None and "mean" in cfg:
-            pixel_mean, pixel_std = cfg.get("mean"), cfg.get("std")
+        pixel_mean = cfg.get("mean") if pixel_mean is None else pixel_mean
+        pixel_std = cfg.get("std") if pixel_std is None else pixel_std
     state = to_timm_state_dict(
         vit, no_embed_class=model.no_embed_class, pixel_mean=pixel_mean, pixel_std=pixel_std
     )
