@@ -164,6 +164,7 @@ def train_policy(
     resume: bool = False,
     time_limit_min: float | None = None,
     time_clock: str = "wall",
+    schedule: str = "steps",
 ) -> Path:
     """Train a policy; returns the path of the exported EMA policy (``OUT/policy.pt``).
 
@@ -189,6 +190,9 @@ def train_policy(
             (evaluations excluded) have passed, even before ``steps``.
         time_clock: ``wall`` (seconds waited) or ``cpu`` (this process's CPU seconds, all threads:
             on a machine shared with other jobs, the compute the run actually got).
+        schedule: ``steps`` (warm-up + cosine over ``steps``) or ``time`` (the cosine spans
+            ``time_limit_min`` on ``time_clock``: runs of different cost per step all finish
+            their schedule at the same budget; ``steps`` is then only an upper bound).
 
     Raises:
         FileExistsError: ``out`` holds a run and ``resume`` is False.
@@ -212,6 +216,10 @@ def train_policy(
             f"train_policy: time_clock must be one of {sorted(CLOCKS)}, got {time_clock!r}"
         )
     clock = CLOCKS[time_clock]
+    if schedule not in ("steps", "time"):
+        raise ValueError(f"train_policy: schedule must be 'steps' or 'time', got {schedule!r}")
+    if schedule == "time" and not time_limit_min:
+        raise ValueError("train_policy: schedule 'time' needs a time limit (--time-limit MIN)")
     if eval_every < 0 or checkpoint_every < 0:
         raise ValueError("train_policy: eval_every and checkpoint_every must be >= 0")
     warmup = min(DEFAULT_WARMUP, steps // 10) if warmup is None else warmup
@@ -240,7 +248,14 @@ def train_policy(
     loader = training.ResumableLoader(dataset, batch_size, seed=seed, num_workers=num_workers)
 
     optimizer = build_optimizer(policy, lr, vit_lr, weight_decay)
-    scheduler = training.cosine_schedule(optimizer, warmup, steps)
+    time_limit_s = 60.0 * time_limit_min if time_limit_min else 0.0
+    elapsed = {"train_s": 0.0}  # read by the time schedule; restored on resume
+    if schedule == "time":
+        scheduler = training.BudgetCosine(
+            optimizer, warmup, time_limit_s, elapsed=lambda: elapsed["train_s"]
+        )
+    else:
+        scheduler = training.cosine_schedule(optimizer, warmup, steps)
     scaler = training.grad_scaler(info.device, enabled=amp)
     ema = training.EMA(policy, ema_decay)
     model = training.wrap_ddp(policy, info)
@@ -267,6 +282,9 @@ def train_policy(
         "vit_lr": vit_lr,
         "weight_decay": weight_decay,
         "warmup": warmup,
+        "schedule": schedule,
+        "time_limit_min": time_limit_min,
+        "time_clock": time_clock,
         "grad_clip": grad_clip,
         "ema_decay": ema_decay,
         "seed": seed,
@@ -279,7 +297,6 @@ def train_policy(
     start = 0
     train_seconds = 0.0  # optimisation time on ``time_clock``, evaluations excluded
     wall_seconds = 0.0
-    time_limit_s = 60.0 * time_limit_min if time_limit_min else 0.0
     best = {"success_rate": -1.0, "step": None}
     if resume:
         restored = manager.restore(map_location=info.device)
@@ -287,6 +304,7 @@ def train_policy(
             start = restored["step"]
             best = restored["extra"].get("best", best)
             train_seconds = float(restored["extra"].get("train_seconds", 0.0))
+            elapsed["train_s"] = train_seconds
             wall_seconds = float(restored["extra"].get("wall_seconds", 0.0))
             log.truncate_after(start)
             evals_log.truncate_after(start)
@@ -302,6 +320,8 @@ def train_policy(
     last = start
     tic, wall_tic = clock(), time.monotonic()
     for step in range(start + 1, steps + 1):
+        if time_limit_s and train_seconds >= time_limit_s:
+            break  # resumed after the budget was spent: export, no further step
         batch = _to_device(next(batches), info.device)
         with training.autocast(info.device, enabled=amp):
             loss, metrics = model(batch)
@@ -313,6 +333,7 @@ def train_policy(
         )  # fmt: skip
         ema.update(policy)
         train_seconds += clock() - tic
+        elapsed["train_s"] = train_seconds
         wall_seconds += time.monotonic() - wall_tic
         last = step
         stop = bool(time_limit_s) and train_seconds >= time_limit_s
@@ -461,6 +482,12 @@ def main(argv: list[str] | None = None) -> int:
         help="clock of --time-limit: wall time, or this process's CPU time",
     )
     parser.add_argument(
+        "--schedule",
+        default="steps",
+        choices=("steps", "time"),
+        help="cosine over --steps, or over --time-limit on --time-clock (compute-matched runs)",
+    )
+    parser.add_argument(
         "--set",
         nargs="*",
         default=[],
@@ -479,7 +506,7 @@ def main(argv: list[str] | None = None) -> int:
         eval_workers=args.eval_workers,
         eval_task=args.eval_task, checkpoint_every=args.checkpoint_every, log_every=args.log_every,
         seed=args.seed, num_workers=args.workers, device=args.device, resume=args.resume,
-        time_limit_min=args.time_limit, time_clock=args.time_clock,
+        time_limit_min=args.time_limit, time_clock=args.time_clock, schedule=args.schedule,
     )  # fmt: skip
     return 0
 

@@ -45,7 +45,6 @@ def test_render_then_compile_and_meta_device() -> None:
     result = subprocess.run(
         [sys.executable, "-c", SCRIPT], capture_output=True, text=True, timeout=600, env=env
     )
-    assert result.returncode == 0, (
-        f"exit {result.returncode}\nstdout:\n{result.stdout[-2000:]}\nstderr:\n{result.stderr[-4000:]}"
-    )
+    output = f"stdout:\n{result.stdout[-2000:]}\nstderr:\n{result.stderr[-4000:]}"
+    assert result.returncode == 0, f"exit {result.returncode}\n{output}"
     assert result.stdout.strip().endswith("ok")

@@ -1,0 +1,96 @@
+"""python -m fovit_robot.experiment end to end on a tiny budget: every stage, results, resume."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from fovit_robot.experiment import CONDITIONS, ExperimentConfig, format_markdown, plan_stages
+
+pytestmark = [pytest.mark.sim, pytest.mark.slow]
+
+TINY = [
+    "--tasks", "cube_transfer", "--variants", "coarse", "fov-unet", "--budget-cpu-min", "0.01",
+    "--demos", "2", "--image-size", "48", "64", "--gaze-steps", "1", "--eval-episodes", "1",
+    "--eval-max-steps", "2", "--set", "depth=1", "qformer_layers=1", "--batch", "2",
+    "--warmup", "1", "--checkpoint-every", "2",
+]  # fmt: skip
+
+
+def _run(out: Path, *extra: str) -> subprocess.CompletedProcess:
+    command = [sys.executable, "-m", "fovit_robot.experiment", "--out", str(out), *TINY, *extra]
+    return subprocess.run(command, capture_output=True, text=True, timeout=900)
+
+
+def test_plan_orders_dependencies_first() -> None:
+    stages = plan_stages(["CubeTransfer"], ["fine", "fov-unet"])
+    ids = [s.id for s in stages]
+    assert ids[:2] == ["record.CubeTransfer", "gaze.CubeTransfer"]
+    for stage in stages:
+        assert all(ids.index(dep) < ids.index(stage.id) for dep in stage.deps)
+    unet = next(s for s in stages if s.id == "train.CubeTransfer.fov-unet")
+    assert "gaze.CubeTransfer" in unet.deps
+    fine = next(s for s in stages if s.id == "train.CubeTransfer.fine")
+    assert "gaze.CubeTransfer" not in fine.deps
+    assert len(stages) == 2 + 2 * (1 + len(CONDITIONS))
+
+
+def test_config_validates() -> None:
+    with pytest.raises(ValueError, match="budget_cpu_min"):
+        ExperimentConfig(budget_cpu_min=0)
+    with pytest.raises(ValueError, match="eval_episodes"):
+        ExperimentConfig(eval_episodes=0)
+
+
+def test_markdown_shows_paper_beside_missing_cells() -> None:
+    text = format_markdown([], ["CubeTransfer"], ["fine", "fov-unet"], ExperimentConfig())
+    assert "| CubeTransfer | standard | - (72%) | - (100%) |" in text
+    assert "| CubeTransfer | distractors | - (46%) | - (66%) |" in text
+
+
+def test_tiny_grid_end_to_end_and_resume(tmp_path: Path) -> None:
+    out = tmp_path / "grid"
+    first = _run(out, "--results", str(tmp_path / "docs"))
+    assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
+    blob = json.loads((out / "results" / "table3.json").read_text())
+    rows = blob["rows"]
+    assert {(r["variant"], r["condition"]) for r in rows} == {
+        (v, c) for v in ("coarse", "fov-unet") for c in CONDITIONS
+    }
+    for row in rows:
+        assert row["task"] == "CubeTransfer" and row["episodes"] == 1
+        assert 0 <= row["successes"] <= row["episodes"]
+        assert row["steps"] >= 1
+        # The budget ends training: at most one step past it.
+        assert row["cpu_minutes"] <= 0.01 + row["ms_per_step"] / 60000 * 1.5
+        assert row["paper_success_rate"] in (0.98, 0.76, 1.0, 0.66)
+    unet = [r for r in rows if r["variant"] == "fov-unet"]
+    assert all(r["gaze_unet_cpu_minutes"] > 0 for r in unet)
+    for name in ("table3.json", "table3.md", "table3.png"):
+        assert (tmp_path / "docs" / name).stat().st_size > 0
+    assert (out / "results" / "table3.png").read_bytes()[:4] == b"\x89PNG"
+
+    stage_files = {p.name: p.stat().st_mtime_ns for p in (out / "stages").iterdir()}
+    assert len(stage_files) == 8
+    again = _run(out)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "8/8 stages done; 0 to run" in again.stdout
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "stages").iterdir()} == stage_files
+
+    # A stage killed before it wrote its record runs again; the finished training it finds is
+    # kept, not restarted or stepped further.
+    train_log = out / "CubeTransfer" / "coarse" / "train" / "log.jsonl"
+    logged = train_log.read_text()
+    (out / "stages" / "train.CubeTransfer.coarse.json").unlink()
+    third = _run(out)
+    assert third.returncode == 0, third.stdout[-3000:] + third.stderr[-3000:]
+    assert "7/8 stages done; 1 to run" in third.stdout
+    assert train_log.read_text() == logged
+
+    changed = _run(out, "--lr", "0.001")
+    assert changed.returncode == 2
+    assert "lr: 0.0003 -> 0.001" in changed.stderr
