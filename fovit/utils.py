@@ -1,14 +1,17 @@
-"""Small shared helpers: files are written to a temporary name in the target folder, then
-renamed."""
+"""Small shared helpers: files (and whole folders) are written to a temporary name in the target
+folder, then renamed."""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import shutil
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_save", "atomic_write_bytes", "atomic_write_text"]
+__all__ = ["atomic_directory", "atomic_save", "atomic_write_bytes", "atomic_write_text"]
 
 
 def _umask() -> int:
@@ -62,3 +65,31 @@ def atomic_write_text(text: str, path: str | os.PathLike, encoding: str = "utf-8
     if not isinstance(text, str):
         raise TypeError(f"atomic_write_text expects str, got {type(text).__name__}")
     return atomic_write_bytes(text.encode(encoding), path)
+
+
+@contextlib.contextmanager
+def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
+    """Build a folder under a temporary name beside ``path``; rename it to ``path`` on success.
+
+    Yields the temporary folder to write into. When the block raises, the temporary folder is
+    removed and ``path`` is left as it was, so a reader never sees a half-written folder.
+
+    Raises:
+        FileExistsError: ``path`` exists and is not an empty folder (it is never overwritten).
+    """
+    target = Path(path)
+    if target.exists() and (not target.is_dir() or any(target.iterdir())):
+        raise FileExistsError(f"{target} already exists and is not an empty folder")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    temporary = Path(
+        tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".partial", dir=target.parent)
+    )
+    try:
+        yield temporary
+        os.chmod(temporary, 0o777 & ~_umask())  # mkdtemp makes 0700; give a normal folder's mode
+        if target.is_dir():
+            target.rmdir()  # empty (checked above); os.replace cannot replace a folder
+        os.replace(temporary, target)
+    except BaseException:
+        shutil.rmtree(temporary, ignore_errors=True)
+        raise
