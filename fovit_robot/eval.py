@@ -334,9 +334,12 @@ def _task_of_run(run: str) -> str:
     run_file = (path if path.is_dir() else path.parent) / "run.json"
     if not run_file.exists():
         raise ValueError(f"--task is needed: {run_file} not found")
-    from fovit_robot.data import read_meta
+    run_info = json.loads(run_file.read_text())
+    if "task" in run_info:
+        return run_info["task"]
+    from fovit_robot.data import read_dataset_meta  # runs written before "task" was recorded
 
-    return read_meta(json.loads(run_file.read_text())["data"]).task
+    return read_dataset_meta(run_info["data"]).task
 
 
 if __name__ == "__main__":

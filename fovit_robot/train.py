@@ -121,10 +121,12 @@ def build_optimizer(policy, lr: float, vit_lr: float, weight_decay: float) -> to
     )
 
 
-def _make_dataset(data: str | os.PathLike, episodes: list[int] | None, chunk_size: int):
+def _make_dataset(
+    data: str | os.PathLike, episodes: list[int] | None, chunk_size: int, keys: Any = None
+):
     from fovit_robot.data import EpisodeDataset
 
-    return EpisodeDataset(data, chunk_size, episodes=episodes, image_dtype="uint8")
+    return EpisodeDataset(data, chunk_size, episodes=episodes, image_dtype="uint8", keys=keys)
 
 
 def _to_device(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]:
@@ -164,11 +166,12 @@ def train_policy(
     resume: bool = False,
     time_limit_min: float | None = None,
     time_clock: str = "wall",
+    data_keys: Any = None,
 ) -> Path:
     """Train a policy; returns the path of the exported EMA policy (``OUT/policy.pt``).
 
     Args:
-        data: dataset folder.
+        data: dataset folder: a fovit dataset, or a LeRobot root (v3.0 or v2.1, read directly).
         out: run directory.
         steps: optimizer steps.
         policy_variant: ``fine``, ``coarse``, ``fov-unet`` or ``fov-act``.
@@ -189,6 +192,8 @@ def train_policy(
             (evaluations excluded) have passed, even before ``steps``.
         time_clock: ``wall`` (seconds waited) or ``cpu`` (this process's CPU seconds, all threads:
             on a machine shared with other jobs, the compute the run actually got).
+        data_keys: for a LeRobot root, a :class:`fovit_robot.data.lerobot.KeyMap` naming its
+            image, state, action, gaze and stage features (default: fovit's key names).
 
     Raises:
         FileExistsError: ``out`` holds a run and ``resume`` is False.
@@ -231,7 +236,8 @@ def train_policy(
         from fovit_robot.gaze import load_gaze_model
 
         unet = load_gaze_model(gaze_model)
-    dataset = _make_dataset(data, None, config.chunk_size)
+    dataset = _make_dataset(data, None, config.chunk_size, data_keys)
+    eval_task = eval_task or dataset.task
     policy = GazePolicy(config, stats=dataset.stats, gaze_model=unet).to(info.device)
     training.seed_everything(seed + info.rank)
     if config.gaze_source == "unet" and gaze_cache:
@@ -257,6 +263,8 @@ def train_policy(
     run = {
         "kind": "policy_run",
         "data": str(Path(data).resolve()),
+        "data_keys": None if data_keys is None else data_keys.to_dict(),
+        "task": dataset.task,
         "policy": policy_variant,
         "preset": preset,
         "config": config.to_dict(),
@@ -332,7 +340,7 @@ def train_policy(
             )
         if eval_every and (step % eval_every == 0 or final):
             result = _evaluate_during_training(
-                policy, ema, out, step, eval_task, eval_episodes, eval_workers, info, data
+                policy, ema, out, step, eval_task, eval_episodes, eval_workers, info
             )
             if result is not None:
                 evals_log.log(step=step, train_s=train_seconds, **result)
@@ -373,17 +381,13 @@ def train_policy(
 
 
 def _evaluate_during_training(
-    policy, ema, out: Path, step: int, task: str | None, episodes: int, workers: int, info, data
+    policy, ema, out: Path, step: int, task: str, episodes: int, workers: int, info
 ) -> dict[str, Any] | None:
     """Evaluate the EMA weights on rank 0 (others wait); None when the simulator is unavailable."""
     result = None
     if info.is_main:
         from fovit_robot.eval import evaluate_policy
 
-        if task is None:
-            from fovit_robot.data import read_meta
-
-            task = read_meta(data).task
         snapshot = out / "eval_snapshot.pt"
         with ema.swapped_in(policy):
             policy.save(snapshot, extra={"step": step})
@@ -412,7 +416,9 @@ def main(argv: list[str] | None = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument(
-        "--data", required=True, help="dataset folder (python -m fovit_robot.record)"
+        "--data",
+        required=True,
+        help="dataset folder (python -m fovit_robot.record) or a LeRobot dataset root",
     )
     parser.add_argument(
         "--policy", default="fov-unet", choices=("fine", "coarse", "fov-unet", "fov-act")
@@ -467,6 +473,9 @@ def main(argv: list[str] | None = None) -> int:
         metavar="KEY=VALUE",
         help="override PolicyConfig fields, e.g. --set depth=2 flow_steps=4",
     )
+    from fovit_robot.data.lerobot import add_key_arguments, keys_from_args
+
+    add_key_arguments(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     train_policy(
@@ -480,6 +489,7 @@ def main(argv: list[str] | None = None) -> int:
         eval_task=args.eval_task, checkpoint_every=args.checkpoint_every, log_every=args.log_every,
         seed=args.seed, num_workers=args.workers, device=args.device, resume=args.resume,
         time_limit_min=args.time_limit, time_clock=args.time_clock,
+        data_keys=keys_from_args(args),
     )  # fmt: skip
     return 0
 

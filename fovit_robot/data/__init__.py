@@ -10,6 +10,8 @@ is only imported by :mod:`fovit_robot.data.dataset`).
 - :mod:`~fovit_robot.data.dataset`: :class:`EpisodeDataset` (chunked training samples).
 - :mod:`~fovit_robot.data.synthetic`: :func:`make_synthetic_dataset` for tests.
 - :mod:`~fovit_robot.data.export`: :func:`export_frames` (left-eye frames as PNG files).
+- :mod:`~fovit_robot.data.lerobot`: LeRobotDataset v3.0 export, v3.0 / v2.1 import and reading
+  (``python -m fovit_robot.data.lerobot``; needs ``fovit[lerobot]``).
 """
 
 from __future__ import annotations
@@ -29,6 +31,12 @@ _EXPORTS = {
     "verify_dataset": "format",
     "EpisodeDataset": "dataset",
     "split_episodes": "dataset",
+    "read_dataset_meta": "dataset",
+    "export_lerobot": "lerobot",
+    "import_lerobot": "lerobot",
+    "LeRobotReader": "lerobot",
+    "LeRobotFormatError": "lerobot",
+    "KeyMap": "lerobot",
     "make_synthetic_dataset": "synthetic",
     "export_frames": "export",
 }

@@ -62,6 +62,7 @@ from fovit_robot.data.format import (
 __all__ = [
     "EpisodeDataset",
     "SampleBatch",
+    "read_dataset_meta",
     "split_episodes",
     "ACTION_GAZE_KEY",
     "ACTION_IS_PAD_KEY",
@@ -91,6 +92,35 @@ class SampleBatch(Sequence):
         return {key: value[i] for key, value in self.batch.items()}
 
 
+def read_dataset_meta(root: str | os.PathLike, keys: Any = None) -> fmt.DatasetMeta:
+    """The index of a fovit dataset, or a fovit description of a LeRobot dataset.
+
+    Args:
+        root: a fovit dataset (``meta.json``) or a LeRobot root (``meta/info.json``).
+        keys: a :class:`fovit_robot.data.lerobot.KeyMap` (LeRobot roots only).
+
+    Raises:
+        FileNotFoundError: ``root`` is neither.
+        ValueError: ``keys`` given for a fovit dataset; see also
+            :func:`fovit_robot.data.format.read_meta`
+            and :class:`fovit_robot.data.lerobot.LeRobotReader`.
+    """
+    from fovit_robot.data import lerobot
+
+    if lerobot.is_lerobot_dataset(root):
+        return lerobot.LeRobotReader(root, keys).fovit_meta()
+    if keys is not None:
+        raise ValueError(
+            f"LeRobot keys were given, but {root} is a fovit dataset, not a LeRobot one"
+        )
+    if not (Path(root) / fmt.META_FILE).is_file():
+        raise FileNotFoundError(
+            f"no dataset at {Path(root)}: neither a fovit dataset ({fmt.META_FILE}) nor a LeRobot "
+            f"dataset ({lerobot.INFO_PATH})"
+        )
+    return fmt.read_meta(root)
+
+
 def split_episodes(
     root_or_count: str | os.PathLike | int, held_out: float = 0.1, seed: int = 0
 ) -> tuple[list[int], list[int]]:
@@ -108,7 +138,7 @@ def split_episodes(
     if isinstance(root_or_count, int) and not isinstance(root_or_count, bool):
         count = root_or_count
     else:
-        count = fmt.read_meta(root_or_count).num_episodes
+        count = read_dataset_meta(root_or_count).num_episodes
     if not 0.0 <= held_out < 1.0:
         raise ValueError(f"held_out must be a fraction in [0, 1), got {held_out!r}")
     if count < 1:
@@ -133,10 +163,12 @@ def _resize(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 
 class EpisodeDataset(Dataset):
-    """Training samples (image, state, gaze, action chunk) from a dataset written by DatasetWriter.
+    """Training samples (image, state, gaze, action chunk) from a dataset written by DatasetWriter,
+    or from a LeRobot dataset (v3.0 or v2.1, read by :class:`fovit_robot.data.lerobot.LeRobotReader`
+    and decoded once into the same in-memory cache).
 
     Args:
-        root: dataset directory.
+        root: dataset directory (fovit's ``meta.json``, or a LeRobot root with ``meta/info.json``).
         chunk_size: K, the number of actions per sample (16 upstream).
         image_size: (H, W) to resize images to once at load (area filter when shrinking); None keeps
             the stored size (240x320).
@@ -144,11 +176,15 @@ class EpisodeDataset(Dataset):
             None uses all.
         image_dtype: "float32" for [0, 1] floats (default) or "uint8" for 0..255 (4x less memory
             traffic per batch; convert on the device).
-        verify: check each episode's SHA-256 against the index (corrupt episodes always raise).
+        verify: check each episode's SHA-256 against the index (corrupt episodes always raise;
+            LeRobot datasets have no checksums, their files are checked for consistency).
         progress: show a progress bar while decoding.
+        keys: for a LeRobot root, which of its features are the image, state, action, gazes and
+            stage (a :class:`fovit_robot.data.lerobot.KeyMap`; default: fovit's own key names).
 
     Raises:
         CorruptEpisodeError: a selected episode is missing, truncated, modified or malformed.
+        LeRobotFormatError: a LeRobot root that is malformed, or lacks a key of ``keys``.
         ValueError: bad arguments, or a dataset without episodes.
     """
 
@@ -162,6 +198,7 @@ class EpisodeDataset(Dataset):
         image_dtype: Literal["float32", "uint8"] = "float32",
         verify: bool = True,
         progress: bool = True,
+        keys: Any = None,
     ) -> None:
         if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
             raise ValueError(f"chunk_size must be a positive int, got {chunk_size!r}")
@@ -172,7 +209,14 @@ class EpisodeDataset(Dataset):
                 raise ValueError(f"image_size must be (H, W) positive ints, got {image_size!r}")
             image_size = (int(image_size[0]), int(image_size[1]))
         self.root = Path(root)
-        self.meta = fmt.read_meta(self.root)
+        from fovit_robot.data import lerobot
+
+        self._reader = (
+            lerobot.LeRobotReader(self.root, keys) if lerobot.is_lerobot_dataset(root) else None
+        )
+        self.meta = (
+            self._reader.fovit_meta() if self._reader else read_dataset_meta(self.root, keys)
+        )
         if self.meta.num_episodes == 0:
             raise ValueError(f"{self.root} holds no episodes")
         if episodes is None:
@@ -210,7 +254,10 @@ class EpisodeDataset(Dataset):
         )
         with bar:
             for episode, length in zip(self.episodes, lengths, strict=True):
-                frames = fmt.load_episode(self.root, episode, meta=self.meta, verify=verify)
+                if self._reader is not None:
+                    frames = self._reader.read_episode(episode)
+                else:
+                    frames = fmt.load_episode(self.root, episode, meta=self.meta, verify=verify)
                 images = frames[IMAGE_KEY]
                 if images.shape[1:3] != self.image_size:
                     images = np.stack([_resize(image, self.image_size) for image in images])

@@ -260,7 +260,9 @@ def _read_parquet(path: Path, columns: Sequence[str] | None = None) -> Any:
     try:
         return pq.read_table(path, columns=list(columns) if columns is not None else None)
     except Exception as error:  # pyarrow raises several types for unreadable or short files
-        raise LeRobotFormatError(path, f"unreadable parquet ({type(error).__name__}: {error})")
+        raise LeRobotFormatError(
+            path, f"unreadable parquet ({type(error).__name__}: {error})"
+        ) from error
 
 
 def _column_array(table: Any, name: str, path: Path) -> np.ndarray:
@@ -725,8 +727,9 @@ def _decode_video(
         raise LeRobotFormatError(
             path,
             f"episode {episode_index}: {int(found.sum())} of {len(times)} frames found between "
-            f"{times[0]:.4f} s and {times[-1]:.4f} s (frame {missing[0]} at {times[missing[0]]:.4f} "
-            f"s is not there within {tolerance_s} s): the video and the data do not match",
+            f"{times[0]:.4f} s and {times[-1]:.4f} s (frame {missing[0]} at "
+            f"{times[missing[0]]:.4f} s is not there within {tolerance_s} s): the video and the "
+            "data do not match",
         )
     return images
 
