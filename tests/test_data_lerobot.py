@@ -543,9 +543,13 @@ def test_train_on_a_lerobot_root_matches_training_on_the_source(tmp_path):
             "--data", str(data), "--policy", "fov-act", "--steps", "3", "--out", str(out),
             "--batch", "4", "--checkpoint-every", "0", "--log-every", "1", "--set", *tiny,
         ]  # fmt: skip
+        if name == "lerobot":  # the key options reach the dataset (here naming the defaults)
+            args += ["--image-key", IMAGE, "--gaze-key", fmt.GAZE_KEY]
         assert train_main(args) == 0
         losses[name] = [r["loss"] for r in read_jsonl(out / "log.jsonl") if "loss" in r]
-        assert json.loads((out / "run.json").read_text())["task"] == "synthetic"
+        run = json.loads((out / "run.json").read_text())
+        assert run["task"] == "synthetic"
+        assert (run["data_keys"] or {}).get("image") == (IMAGE if name == "lerobot" else None)
     assert len(losses["fovit"]) == 3 and losses["fovit"] == losses["lerobot"]
 
 
