@@ -237,7 +237,8 @@ def train_policy(
 
         unet = load_gaze_model(gaze_model)
     dataset = _make_dataset(data, None, config.chunk_size, data_keys)
-    eval_task = eval_task or dataset.task
+    data_task = dataset.task
+    eval_task = eval_task or data_task
     policy = GazePolicy(config, stats=dataset.stats, gaze_model=unet).to(info.device)
     training.seed_everything(seed + info.rank)
     if config.gaze_source == "unet" and gaze_cache:
@@ -264,7 +265,7 @@ def train_policy(
         "kind": "policy_run",
         "data": str(Path(data).resolve()),
         "data_keys": None if data_keys is None else data_keys.to_dict(),
-        "task": dataset.task,
+        "task": data_task,
         "policy": policy_variant,
         "preset": preset,
         "config": config.to_dict(),

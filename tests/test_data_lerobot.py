@@ -596,3 +596,29 @@ def test_lerobot_itself_loads_the_export(export, episodes, request):
         assert max(errors) == 0
     else:
         assert np.mean(errors) < 8
+
+
+def test_gaze_training_on_a_mapped_lerobot_root_matches_the_source(v21, source, tmp_path):
+    """``python -m fovit_robot.gaze train --data`` with the paper's key names: the same run as on
+    the fovit dataset it was written from; ``eval`` reuses the run's keys."""
+    from fovit.training import read_jsonl
+    from fovit_robot.gaze.__main__ import main as gaze_main
+
+    keys = [
+        "--image-key", "observation.images.zed_cam_left", "--gaze-key", "left_eye",
+        "--gaze-right-key", "right_eye",
+    ]  # fmt: skip
+    losses = {}
+    for name, data, extra in (("fovit", source, []), ("lerobot", v21, keys)):
+        out = tmp_path / name
+        args = [
+            "train", "--data", str(data), "--steps", "2", "--out", str(out), "--batch", "4",
+            "--input-size", "48", "64", "--decoder-channels", "8,8,8,8,8", "--checkpoint-every",
+            "0", "--val-fraction", "0.34", *extra,
+        ]  # fmt: skip
+        assert gaze_main(args) == 0
+        losses[name] = [r["loss"] for r in read_jsonl(out / "log.jsonl") if "loss" in r]
+        assert gaze_main(["eval", str(out)]) == 0
+    assert losses["fovit"] and losses["fovit"] == losses["lerobot"]
+    run = json.loads((tmp_path / "lerobot" / "run.json").read_text())
+    assert run["data_keys"]["gaze"] == "left_eye"

@@ -22,7 +22,9 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     train = sub.add_parser("train", help="train a GazeUNet on a recorded dataset")
     train.add_argument(
-        "--data", required=True, help="dataset folder (python -m fovit_robot.record)"
+        "--data",
+        required=True,
+        help="dataset folder (python -m fovit_robot.record) or a LeRobot dataset root",
     )
     train.add_argument("--steps", type=int, required=True, help="optimizer steps")
     train.add_argument("--out", required=True, help="run directory")
@@ -63,6 +65,10 @@ def main(argv: list[str] | None = None) -> int:
         "--data", default=None, help="dataset folder (default: the training data)"
     )
     evaluate.add_argument("--device", default="cpu")
+    from fovit_robot.data.lerobot import add_key_arguments, keys_from_args
+
+    add_key_arguments(train)
+    add_key_arguments(evaluate)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
 
@@ -75,10 +81,12 @@ def main(argv: list[str] | None = None) -> int:
             input_size=tuple(args.input_size), val_fraction=args.val_fraction,
             heatmap_loss=args.heatmap_loss, heatmap_sigma=args.heatmap_sigma,
             checkpoint_every=args.checkpoint_every, seed=args.seed, num_workers=args.workers,
-            device=args.device, resume=args.resume,
+            device=args.device, resume=args.resume, data_keys=keys_from_args(args),
         )  # fmt: skip
         return 0
-    result = evaluate_gaze_run(args.run, args.data, device=args.device)
+    result = evaluate_gaze_run(
+        args.run, args.data, device=args.device, data_keys=keys_from_args(args)
+    )
     height, width = result["image_hw"]
     print(
         f"mean gaze error: {result['mean_px']:.2f} px (median {result['median_px']:.2f} px) "

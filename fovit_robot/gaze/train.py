@@ -33,14 +33,31 @@ GAZE_KEY = "observation.gaze"
 
 
 def _frame_dataset(
-    data: str | os.PathLike, episodes: list[int] | None, image_size: tuple[int, int]
+    data: str | os.PathLike,
+    episodes: list[int] | None,
+    image_size: tuple[int, int],
+    keys: Any = None,
 ):
     """Per-frame samples (image, gaze) of the given episodes, resized once to the UNet's input."""
     from fovit_robot.data import EpisodeDataset
 
     return EpisodeDataset(
-        data, chunk_size=1, episodes=episodes, image_size=tuple(image_size), image_dtype="uint8"
+        data,
+        chunk_size=1,
+        episodes=episodes,
+        image_size=tuple(image_size),
+        image_dtype="uint8",
+        keys=keys,
     )
+
+
+def _keys_from_run(run: dict[str, Any]) -> Any:
+    """The LeRobot KeyMap a run was trained with (None for fovit datasets)."""
+    if not run.get("data_keys"):
+        return None
+    from fovit_robot.data.lerobot import KeyMap
+
+    return KeyMap(**run["data_keys"])
 
 
 def _frame_hw(dataset) -> tuple[int, int]:
@@ -114,8 +131,12 @@ def train_gaze(
     num_workers: int = 0,
     device: str | None = None,
     resume: bool = False,
+    data_keys: Any = None,
 ) -> Path:
     """Train a GazeUNet; returns the path of the exported ``gaze.pt``.
+
+    ``data`` is a fovit dataset or a LeRobot root; for the latter ``data_keys`` (a
+    :class:`fovit_robot.data.lerobot.KeyMap`) names its camera and gaze features.
 
     The loss is the MSE on the gaze plus ``heatmap_loss`` times the heatmap cross-entropy against
     a Gaussian of ``heatmap_sigma`` pixels at the gaze (see ``heatmap_cross_entropy``).
@@ -141,15 +162,17 @@ def train_gaze(
     manager_dir = out / "checkpoints"
     if not resume and (run_file.exists() or any(manager_dir.glob("step_*.pt"))):
         raise FileExistsError(f"train_gaze: {out} already holds a run; pass --resume to continue")
-    from fovit_robot.data import split_episodes
+    from fovit_robot.data import read_dataset_meta, split_episodes
 
     info = training.init_distributed(device)
     training.seed_everything(seed + info.rank)
 
-    train_episodes, val_episodes = split_episodes(data, held_out=val_fraction, seed=seed)
+    count = read_dataset_meta(data, data_keys).num_episodes
+    train_episodes, val_episodes = split_episodes(count, held_out=val_fraction, seed=seed)
     run = {
         "kind": "gaze_unet_run",
         "data": str(Path(data).resolve()),
+        "data_keys": None if data_keys is None else data_keys.to_dict(),
         "steps": steps,
         "batch_size": batch_size,
         "lr": lr,
@@ -171,7 +194,7 @@ def train_gaze(
     ddp_model = training.wrap_ddp(model, info)
     optimizer = torch.optim.Adam(model.parameters(), lr=lr)
     scaler = training.grad_scaler(info.device)
-    train_set = _frame_dataset(data, list(train_episodes), model.input_size)
+    train_set = _frame_dataset(data, list(train_episodes), model.input_size, data_keys)
     frame_hw = _frame_hw(train_set)
     loader = training.ResumableLoader(train_set, batch_size, seed=seed, num_workers=num_workers)
     manager = training.CheckpointManager(
@@ -216,7 +239,7 @@ def train_gaze(
     if info.is_main:
         extra: dict[str, Any] = {"steps": steps, "val_episodes": list(val_episodes)}
         if val_episodes:
-            val_set = _frame_dataset(data, list(val_episodes), model.input_size)
+            val_set = _frame_dataset(data, list(val_episodes), model.input_size, data_keys)
             errors = gaze_errors(model, val_set, frame_hw, device=info.device)
             extra["val"] = errors
             log.log(step=steps, **{f"val_{k}": v for k, v in errors.items() if k != "image_hw"})
@@ -234,13 +257,17 @@ def train_gaze(
 
 
 def evaluate_gaze_run(
-    run: str | os.PathLike, data: str | os.PathLike | None = None, device: str = "cpu"
+    run: str | os.PathLike,
+    data: str | os.PathLike | None = None,
+    device: str = "cpu",
+    data_keys: Any = None,
 ) -> dict:
     """Held-out gaze error of a run (its ``gaze.pt``) on the episodes held out in training.
 
     Args:
         run: run directory (or a gaze.pt file next to a run.json).
         data: dataset folder; default the one the run was trained on.
+        data_keys: LeRobot keys of ``data``; default the run's when it is the training data.
 
     Returns:
         ``gaze_errors`` output plus ``episodes``.
@@ -261,6 +288,8 @@ def evaluate_gaze_run(
             raise ValueError(f"evaluate_gaze_run: {run} held out no episodes (val_fraction 0)")
     else:
         episodes = None  # a different dataset: every episode is held out
-    dataset = _frame_dataset(data or meta["data"], episodes, model.input_size)
+    if data_keys is None and same_data:
+        data_keys = _keys_from_run(meta)
+    dataset = _frame_dataset(data or meta["data"], episodes, model.input_size, data_keys)
     errors = gaze_errors(model, dataset, _frame_hw(dataset), device=device)
     return {**errors, "episodes": list(dataset.episodes)}
