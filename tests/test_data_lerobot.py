@@ -564,8 +564,8 @@ def _reference_dataset_class():
             from ledataset.datasets.lerobot_dataset import LeRobotDataset
         except ImportError:
             pytest.skip(
-                "neither lerobot nor lerobot-dataset is importable (every lerobot release pins "
-                "torch below ours; see docs/lerobot.md for the scratch-venv check)"
+                "neither lerobot nor lerobot-dataset is importable (every lerobot release that "
+                "reads v3.0 pins torch below ours; see docs/lerobot.md for the scratch-venv check)"
             )
     try:
         import torchcodec  # noqa: F401
