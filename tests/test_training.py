@@ -88,6 +88,33 @@ def test_cosine_schedule_drives_lr_and_checks_args():
 # -- RNG -------------------------------------------------------------------------------------------
 
 
+def test_budget_cosine_spans_the_time_budget_not_steps():
+    param = nn.Parameter(torch.zeros(1))
+    optimizer = torch.optim.SGD([param], lr=0.2)
+    elapsed = {"s": 0.0}
+    schedule = training.BudgetCosine(optimizer, 4, budget_s=100.0, elapsed=lambda: elapsed["s"])
+    assert optimizer.param_groups[0]["lr"] == pytest.approx(0.2 / 4)  # warm-up step 1 of 4
+    lrs = []
+    for seconds in (1.0, 2.0, 3.0, 50.0, 99.0, 100.0, 150.0):
+        elapsed["s"] = seconds
+        schedule.step()
+        lrs.append(optimizer.param_groups[0]["lr"])
+    warm = [min(1.0, (n + 1) / 4) for n in range(1, 8)]
+    expected = [0.2 * w * 0.5 * (1 + math.cos(math.pi * min(1.0, t / 100))) for w, t in
+                zip(warm, (1.0, 2.0, 3.0, 50.0, 99.0, 100.0, 150.0), strict=True)]  # fmt: skip
+    assert lrs == pytest.approx(expected)
+    assert lrs[3] == pytest.approx(0.1) and lrs[-1] == 0.0  # half-way: half; past the end: 0
+    state = schedule.state_dict()
+    fresh = torch.optim.SGD([param], lr=0.2)
+    resumed = training.BudgetCosine(fresh, 4, budget_s=100.0, elapsed=lambda: 50.0)
+    resumed.load_state_dict(state)
+    assert resumed.steps == 7 and fresh.param_groups[0]["lr"] == pytest.approx(0.1)
+    for bad in (dict(warmup_steps=-1), dict(budget_s=0.0), dict(budget_s=float("inf"))):
+        args = {"warmup_steps": 1, "budget_s": 1.0, **bad}
+        with pytest.raises(ValueError, match="BudgetCosine"):
+            training.BudgetCosine(fresh, elapsed=lambda: 0.0, **args)
+
+
 def test_rng_state_round_trip_all_generators():
     seed_everything(3)
     state = get_rng_state()
