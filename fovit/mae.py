@@ -43,6 +43,7 @@ import torch
 from torch import Tensor, nn
 
 from fovit import training
+from fovit.checkpoint import CheckpointError
 from fovit.foveate import Tokens
 from fovit.layers import Block
 from fovit.patterns import Pattern, get_pattern
@@ -474,22 +475,28 @@ def _check_pattern(config: Mapping[str, Any], pattern: Pattern | None, source: s
         )
 
 
-def _find_checkpoint(run_or_file: str | os.PathLike) -> Path:
+def _load_run_checkpoint(
+    run_or_file: str | os.PathLike, map_location: Any = "cpu"
+) -> tuple[Path, dict[str, Any]]:
+    """A run folder's newest intact checkpoint (damaged newer ones skipped with a warning), or a
+    checkpoint file, loaded and verified."""
     path = Path(run_or_file)
     if path.is_file():
-        return path
+        return path, training.load_checkpoint(path, map_location=map_location)
     if not path.exists():
         raise FileNotFoundError(f"{str(path)!r} is neither a checkpoint file nor a run folder")
-    latest = training.CheckpointManager(path / "checkpoints").latest()
-    if latest is None:
-        raise FileNotFoundError(f"run folder {str(path)!r} holds no checkpoints/step_*.pt")
-    return latest
+    found = training.CheckpointManager(path / "checkpoints").load_latest(map_location)
+    if found is None:
+        raise FileNotFoundError(
+            f"run folder {str(path)!r} holds no checkpoints (checkpoints/step_*.safetensors)"
+        )
+    return found
 
 
 def _run_config(run_or_file: str | os.PathLike) -> TrainConfig:
     """The TrainConfig a run was trained with (from its checkpoint, else its config.json)."""
-    path = _find_checkpoint(run_or_file)
-    saved = training.load_checkpoint(path)["extra"].get("train")
+    path, checkpoint = _load_run_checkpoint(run_or_file)
+    saved = checkpoint["extra"].get("train")
     if saved is None:
         config_file = path.parent.parent / "config.json"
         if not config_file.is_file():
@@ -504,18 +511,22 @@ def load_mae(
     pattern: str | Pattern | None = None,
     map_location: Any = "cpu",
 ) -> MAE:
-    """An MAE from a run folder (its newest checkpoint) or a checkpoint file, in eval mode.
+    """An MAE from a run folder (its newest intact checkpoint) or a checkpoint file, in eval mode.
 
     Args:
-        run_or_file: ``RUN`` (as given to ``train --out``) or ``RUN/checkpoints/step_*.pt``.
+        run_or_file: ``RUN`` (as given to ``train --out``) or a checkpoint file in
+            ``RUN/checkpoints/``.
         pattern: when given, the checkpoint's pattern must equal it (a clear error otherwise).
         map_location: where to load the tensors.
+
+    Raises:
+        FileNotFoundError: no such file or no checkpoint in the folder.
+        fovit.checkpoint.CheckpointError: not an intact MAE training checkpoint.
     """
-    path = _find_checkpoint(run_or_file)
-    ckpt = training.load_checkpoint(path, map_location=map_location)
+    path, ckpt = _load_run_checkpoint(run_or_file, map_location)
     config = ckpt["extra"].get("mae")
     if config is None or "model" not in ckpt["state"]:
-        raise ValueError(f"{str(path)!r} is a training checkpoint but not an MAE one")
+        raise CheckpointError(f"{str(path)!r} is a training checkpoint but not an MAE one")
     _check_pattern(config, None if pattern is None else resolve_pattern(pattern), str(path))
     mae = MAE.from_config(config)
     mae.load_state_dict(ckpt["state"]["model"])
@@ -523,8 +534,8 @@ def load_mae(
 
 
 def export_encoder(run_or_file: str | os.PathLike, out: str | os.PathLike) -> Path:
-    """Write the encoder alone, loadable with ``fovit.create_vit(..., weights=out)`` /
-    ``load_vit``."""
+    """Write the encoder alone (a ViT file, see :meth:`fovit.vit.FoveatedViT.save`), loadable
+    with ``fovit.create_vit(..., weights=out)`` / ``load_vit``."""
     mae = load_mae(run_or_file)
     out = Path(out)
     mae.encoder.save(out)
@@ -734,14 +745,42 @@ def _describe_eval(result: Mapping[str, Mapping[str, float]], num_images: int) -
     return "\n".join(lines)
 
 
+# What may change when a run is resumed (python -m fovit.mae train ... --resume), by config.json
+# name: the total steps (from --steps or --epochs; the cosine is re-planned), the lr (from --lr or
+# --blr) and the options below; options that shape the model are compared through "mae" (the
+# MAE's config), everything else is fixed. See training.ResumeRules.
+RESUME_RULES = training.ResumeRules(
+    steps="total_steps",
+    lrs=("lr",),
+    free=(
+        *(
+            f"train.{name}"
+            for name in (
+                "out", "resume", "epochs", "steps", "blr", "lr", "warmup_epochs", "workers",
+                "save_every", "keep", "log_every", "eval_images", "device", "threads",
+                # these reach the model only through "mae", compared there:
+                "pattern", "size", "depth", "mask_ratio", "gaze_std", "norm_pix_loss",
+                "decoder_width", "decoder_depth", "decoder_heads", "drop_path",
+            )
+        ),
+        "world_size",  # CheckpointManager warns: random streams do not continue exactly
+        "steps_per_epoch",
+    ),
+    model=("mae.encoder", "mae.decoder_width", "mae.decoder_depth", "mae.decoder_heads",
+           "mae.mlp_ratio"),
+)  # fmt: skip
+
+
 def train(
     cfg: TrainConfig, callback: Callable[[int, MAEOutput], None] | None = None
 ) -> dict[str, Any]:
     """Pretrain an MAE as ``cfg`` says; single process, or one of torchrun's processes.
 
     Writes ``cfg.out/config.json``, ``cfg.out/log.jsonl`` (rank 0) and ``cfg.out/checkpoints/``.
-    With ``cfg.resume`` the newest checkpoint is continued exactly (weights, optimizer, schedule,
-    scaler, data position, every rank's RNG); without one, training starts fresh.
+    With ``cfg.resume`` the newest intact checkpoint is continued exactly (weights, optimizer,
+    schedule, scaler, data position, every rank's RNG); settings may change on resume only as
+    :data:`RESUME_RULES` says. Without it, a folder that holds a run is refused
+    (:class:`fovit.training.RunFolder`).
 
     Args:
         cfg: the run's settings.
@@ -764,8 +803,15 @@ def _train(
     info: training.DistInfo,
     callback: Callable[[int, MAEOutput], None] | None,
 ) -> dict[str, Any]:
-    out_dir = Path(cfg.out)
+    run = training.RunFolder(cfg.out, resume=cfg.resume, settings_file="config.json")
     pattern = resolve_pattern(cfg.pattern)
+    if run.checkpoint is not None:
+        try:
+            _check_pattern(
+                run.checkpoint["extra"].get("mae", {}), pattern, str(run.checkpoint_path)
+            )
+        except ValueError as error:
+            raise training.RunError(f"cannot resume {cfg.out!r}: {error}") from None
     training.seed_everything(cfg.seed)  # identical initial weights for any world size
     mae = MAE(
         cfg.size,
@@ -790,19 +836,32 @@ def _train(
         pin_memory=info.device.type == "cuda",
     )
     total_steps = cfg.steps if cfg.steps is not None else cfg.epochs * loader.steps_per_epoch
-    if cfg.warmup_epochs is None:
-        warmup_steps = max(1, round(0.05 * total_steps))  # MAE: 40 of 800 epochs
+    if cfg.warmup_epochs is None:  # MAE: 40 of 800 epochs; a resumed run keeps its warm-up
+        warmup_steps = run.saved("warmup_steps", max(1, round(0.05 * total_steps)))
     else:
         warmup_steps = round(cfg.warmup_epochs * loader.steps_per_epoch)
     warmup_steps = min(warmup_steps, total_steps)
     effective_batch = cfg.batch * info.world_size
     lr = cfg.lr if cfg.lr is not None else cfg.blr * effective_batch / 256
+    settings = {
+        "train": dataclasses.asdict(cfg),
+        "mae": mae.config(),
+        "world_size": info.world_size,
+        "effective_batch": effective_batch,
+        "lr": lr,
+        "total_steps": total_steps,
+        "warmup_steps": warmup_steps,
+        "steps_per_epoch": loader.steps_per_epoch,
+        "images": len(dataset),
+    }
+    run.check_settings(settings, RESUME_RULES)
+
     optimizer = torch.optim.AdamW(_param_groups(mae, cfg.weight_decay), lr=lr, betas=(0.9, 0.95))
     scheduler = training.cosine_schedule(optimizer, warmup_steps, total_steps, cfg.min_lr_ratio)
     scaler = training.grad_scaler(info.device, enabled=cfg.amp)
     model = training.wrap_ddp(mae, info)
     ckpt = training.CheckpointManager(
-        out_dir / "checkpoints",
+        run.checkpoint_dir,
         every=cfg.save_every,
         keep=cfg.keep,
         model=mae,
@@ -811,43 +870,11 @@ def _train(
         scaler=scaler,
         loader=loader,
     )
-    logger = training.JsonlLogger(out_dir / "log.jsonl")
-    step = 0
-    latest = ckpt.latest()
-    if latest is not None and not cfg.resume:
-        raise ValueError(
-            f"run folder {str(out_dir)!r} already holds checkpoints (newest {latest.name}); pass "
-            "--resume to continue it or choose another --out"
-        )
-    if cfg.resume and latest is not None:
-        saved = training.load_checkpoint(latest)["extra"]
-        _check_pattern(saved["mae"], pattern, str(latest))
-        if saved["mae"] != mae.config():
-            differing = sorted(
-                k for k in mae.config() if saved["mae"].get(k) != mae.config().get(k)
-            )
-            raise ValueError(
-                f"{str(latest)!r} was trained with different MAE settings ({differing}); resume "
-                "with the original options"
-            )
-        step = ckpt.restore(latest)["step"]
-        logger.truncate_after(step)
-    if info.is_main:
-        from fovit.utils import atomic_write_text
-
-        config = {
-            "train": dataclasses.asdict(cfg),
-            "mae": mae.config(),
-            "world_size": info.world_size,
-            "effective_batch": effective_batch,
-            "lr": lr,
-            "total_steps": total_steps,
-            "warmup_steps": warmup_steps,
-            "steps_per_epoch": loader.steps_per_epoch,
-        }
-        atomic_write_text(json.dumps(config, indent=2) + "\n", out_dir / "config.json")
-        if step == 0:
-            logger.log(event="start", **{k: v for k, v in config.items() if k != "train"})
+    step = run.restore(ckpt)
+    run.write_settings(settings)
+    logger = training.JsonlLogger(run.directory / "log.jsonl")
+    if step == 0:
+        logger.log(event="start", **{k: v for k, v in settings.items() if k != "train"})
 
     bar = training.ProgressBar(
         total_steps,
@@ -856,8 +883,6 @@ def _train(
         unit="step",
         item_unit="img",
     )
-    if step:
-        bar.write(f"resumed from {latest} at step {step}")
     batches = iter(loader)
     model.train()
     last_path = None
@@ -892,7 +917,11 @@ def _train(
             )
             window_start, window_images = now, 0
         path = ckpt.maybe_save(
-            step, final=step == total_steps, mae=mae.config(), train=dataclasses.asdict(cfg)
+            step,
+            final=step == total_steps,
+            mae=mae.config(),
+            train=dataclasses.asdict(cfg),
+            **run.checkpoint_extra(),
         )
         last_path = path or last_path
         if callback is not None:
@@ -1073,7 +1102,7 @@ def _parser() -> argparse.ArgumentParser:
 
     e = commands.add_parser("export", help="write the encoder alone (for create_vit(weights=...))")
     e.add_argument("run", help="run folder or checkpoint file")
-    e.add_argument("--out", required=True, help="encoder file, e.g. encoder.pt")
+    e.add_argument("--out", required=True, help="encoder file, e.g. encoder.safetensors")
 
     s = commands.add_parser("show", help="PNG: input | visible tokens | reconstruction | tokens")
     s.add_argument("run", help="run folder or checkpoint file")
@@ -1085,8 +1114,14 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``python -m fovit.mae``."""
+    """Entry point of ``python -m fovit.mae`` (bad files and run folders: one line, exit 2)."""
+    from fovit.cli import run_command
+
     args = _parser().parse_args(argv)
+    return run_command("python -m fovit.mae", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
     if args.command == "train":
         options = {k: v for k, v in vars(args).items() if k != "command"}
         result = train(TrainConfig(**options))

@@ -47,7 +47,8 @@ import torch.distributed as dist
 from torch import nn
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
-from fovit.utils import atomic_save, atomic_write_bytes
+from fovit import checkpoint as checkpoint_format
+from fovit.utils import atomic_write_bytes, atomic_write_text
 
 __all__ = [
     "DistInfo",
@@ -72,6 +73,9 @@ __all__ = [
     "ResumableLoader",
     "CheckpointManager",
     "load_checkpoint",
+    "RunError",
+    "ResumeRules",
+    "RunFolder",
     "JsonlLogger",
     "read_jsonl",
     "ProgressBar",
@@ -567,37 +571,98 @@ class ResumableLoader:
 # Checkpoints
 # --------------------------------------------------------------------------------------------------
 
+CHECKPOINT_KIND = "training"  # the kind of a training checkpoint in fovit's format
+_CHECKPOINT_EXPECTED = "a training checkpoint written by fovit.training.CheckpointManager"
+_CHECKPOINT_RECREATE = (
+    "Resume from an older intact checkpoint of the run (--resume takes the newest intact one) "
+    "or start the run again with this fovit."
+)
+_CHECKPOINT_PARTS = ("step", "state", "rng", "world_size", "extra")
+
+
+def _checkpoint_from_legacy(content: Any) -> tuple[str, dict[str, Any], dict[str, torch.Tensor]]:
+    """An old ``step_*.pt`` (read with weights_only=True) as (kind, meta tree, tensors)."""
+    if not isinstance(content, dict) or content.get("format") != CHECKPOINT_FORMAT:
+        found = content.get("format") if isinstance(content, dict) else type(content).__name__
+        raise ValueError(f"its format is {found!r}, not {CHECKPOINT_FORMAT!r}")
+    tree, tensors = checkpoint_format.flatten({key: content[key] for key in _CHECKPOINT_PARTS})
+    return CHECKPOINT_KIND, tree, tensors
+
 
 def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict[str, Any]:
-    """Read a training checkpoint written by :class:`CheckpointManager`, with clear errors.
+    """Read and verify a training checkpoint written by :class:`CheckpointManager`.
+
+    The file is fovit's checkpoint format (:mod:`fovit.checkpoint`): tensors in safetensors, the
+    rest (step, optimizer hyper-parameters, schedule, RNG states, data position, extra) as a JSON
+    tree, all under one SHA-256. Old ``step_*.pt`` files are read with ``weights_only=True``.
+    Nothing is ever unpickled with code.
 
     Returns:
         The checkpoint dict: "format", "step", "state" (name -> state dict), "rng" (one per rank),
         "world_size", "extra".
+
+    Raises:
+        FileNotFoundError: no such file.
+        fovit.checkpoint.CheckpointError: not a readable, intact training checkpoint (its
+            subclass CorruptCheckpointError for a truncated file or a checksum mismatch).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {str(path)!r} does not exist")
+    stored = checkpoint_format.load(
+        path,
+        CHECKPOINT_KIND,
+        expected=_CHECKPOINT_EXPECTED,
+        legacy=_checkpoint_from_legacy,
+        recreate=_CHECKPOINT_RECREATE,
+        map_location=map_location,
+    )
     try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as err:  # pickle/zip errors have many types; name the file either way
-        raise ValueError(f"{str(path)!r} is not a readable torch checkpoint: {err}") from err
-    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-        found = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
-        raise ValueError(
-            f"{str(path)!r} is not a fovit training checkpoint (format {found!r}, "
-            f"expected {CHECKPOINT_FORMAT!r})"
+        content = checkpoint_format.unflatten(stored.meta, stored.tensors)
+    except KeyError as error:
+        raise checkpoint_format.CorruptCheckpointError(
+            f"{os.fspath(path)!r} is damaged: tensor {error} named in its metadata is missing"
+        ) from None
+    missing = [key for key in _CHECKPOINT_PARTS if key not in content]
+    if missing:
+        raise checkpoint_format.CheckpointError(
+            f"{os.fspath(path)!r} is a fovit training checkpoint without {missing}"
         )
-    return ckpt
+    return {"format": CHECKPOINT_FORMAT, **{key: content[key] for key in _CHECKPOINT_PARTS}}
+
+
+def _check_module_state(
+    name: str, module: nn.Module, saved: Mapping[str, Any], source: str
+) -> None:
+    """Refuse, in words, a state dict of another architecture (before load_state_dict does)."""
+    current = module.state_dict()
+    missing = sorted(set(current) - set(saved))
+    unexpected = sorted(set(saved) - set(current))
+    reshaped = [
+        f"{key} {tuple(saved[key].shape)} saved vs {tuple(value.shape)} here"
+        for key, value in current.items()
+        if key in saved and isinstance(saved[key], torch.Tensor) and saved[key].shape != value.shape
+    ]
+    if not (missing or unexpected or reshaped):
+        return
+    details = []
+    if reshaped:
+        details.append(f"{len(reshaped)} tensors of another shape ({'; '.join(reshaped[:3])})")
+    if missing:
+        details.append(f"{len(missing)} tensors missing ({', '.join(missing[:3])})")
+    if unexpected:
+        details.append(f"{len(unexpected)} unknown tensors ({', '.join(unexpected[:3])})")
+    raise checkpoint_format.CheckpointError(
+        f"{source} holds a {name} of another architecture than the one built now: "
+        f"{', '.join(details)}"
+    )
 
 
 class CheckpointManager:
-    """Atomic, resumable training checkpoints in one directory.
+    """Atomic, verified, resumable training checkpoints in one directory.
 
     Tracks named objects that have ``state_dict()`` / ``load_state_dict()`` (model, optimizer,
     scheduler, GradScaler, EMA, ResumableLoader, ...; DDP wrappers are unwrapped). Every checkpoint
-    also stores each rank's RNG states. Files are ``step_00001234.pt``, written to a temporary name
-    and renamed; the newest ``keep`` are kept.
+    also stores each rank's RNG states. Files are ``step_00001234.safetensors`` in fovit's
+    checkpoint format (see :func:`load_checkpoint`), written to a temporary name and renamed; the
+    newest ``keep`` are kept. Old ``step_*.pt`` files in the directory are still found and read.
 
     ``save`` and ``maybe_save`` are collective in a distributed run (they gather RNG states): call
     them on every rank. Only rank 0 writes.
@@ -609,7 +674,7 @@ class CheckpointManager:
         **tracked: the objects to save and restore, by name.
     """
 
-    _name = re.compile(r"^step_(\d+)\.pt$")
+    _name = re.compile(r"^step_(\d+)(\.safetensors|\.pt)$")
 
     def __init__(
         self, directory: str | os.PathLike, *, every: int = 0, keep: int = 2, **tracked: Any
@@ -630,30 +695,75 @@ class CheckpointManager:
 
     def path_for(self, step: int) -> Path:
         """File name of the checkpoint at ``step``."""
-        return self.directory / f"step_{step:08d}.pt"
+        return self.directory / f"step_{step:08d}{checkpoint_format.SUFFIX}"
+
+    @classmethod
+    def step_of(cls, path: str | os.PathLike) -> int:
+        """The step in a checkpoint's file name."""
+        match = cls._name.match(Path(path).name)
+        if match is None:
+            raise ValueError(f"{os.fspath(path)!r} is not named like a checkpoint (step_N)")
+        return int(match.group(1))
 
     def checkpoints(self) -> list[Path]:
-        """Existing checkpoints, oldest first."""
+        """Existing checkpoint files, oldest first (at one step, an old .pt before the new file)."""
         if not self.directory.is_dir():
             return []
         found = []
         for path in self.directory.iterdir():
             match = self._name.match(path.name)
             if match:
-                found.append((int(match.group(1)), path))
-        return [path for _, path in sorted(found)]
+                current = match.group(2) == checkpoint_format.SUFFIX
+                found.append((int(match.group(1)), current, path))
+        return [path for *_, path in sorted(found)]
+
+    def load_latest(self, map_location: Any = "cpu") -> tuple[Path, dict[str, Any]] | None:
+        """The newest checkpoint that reads and verifies, loaded.
+
+        A newer one that is truncated, fails its checksum or cannot be read safely is skipped
+        with a warning naming it; older ones are tried in turn.
+
+        Returns:
+            ``(path, checkpoint)`` or None when the directory holds no checkpoint.
+
+        Raises:
+            fovit.checkpoint.CorruptCheckpointError: checkpoints exist but none is intact.
+        """
+        bad: list[str] = []
+        for path in reversed(self.checkpoints()):
+            try:
+                checkpoint = load_checkpoint(path, map_location=map_location)
+            except checkpoint_format.CheckpointError as error:
+                bad.append(str(error))
+                warnings.warn(f"skipping checkpoint {path.name}: {error}", stacklevel=2)
+                continue
+            if bad:
+                warnings.warn(
+                    f"using {str(path)!r}, the newest intact checkpoint ({len(bad)} newer one(s) "
+                    "skipped)",
+                    stacklevel=2,
+                )
+            return path, checkpoint
+        if bad:
+            raise checkpoint_format.CorruptCheckpointError(
+                f"no intact checkpoint in {str(self.directory)!r}: {' | '.join(bad)}"
+            )
+        return None
 
     def latest(self) -> Path | None:
-        """The newest checkpoint, or None."""
-        existing = self.checkpoints()
-        return existing[-1] if existing else None
+        """The newest intact checkpoint (read and verified, see :meth:`load_latest`), or None."""
+        found = self.load_latest()
+        return None if found is None else found[0]
 
     def save(self, step: int, **extra: Any) -> Path | None:
         """Write a checkpoint for ``step`` (after that optimizer step). Returns its path on rank 0.
 
+        Checkpoints of later steps (left by a run that was resumed from an earlier one) are
+        removed, then all but the newest ``keep``.
+
         Args:
             step: optimizer steps done.
-            **extra: small picklable values (configs as dicts, metrics) stored under "extra".
+            **extra: small JSON-able values (configs as dicts, metrics) stored under "extra".
         """
         rng_states = all_gather_objects(get_rng_state())
         if not is_main_process():
@@ -662,17 +772,20 @@ class CheckpointManager:
         for name, obj in self.tracked.items():
             target = unwrap_model(obj) if isinstance(obj, nn.Module) else obj
             state[name] = target.state_dict()
-        ckpt = {
-            "format": CHECKPOINT_FORMAT,
+        content = {
             "step": int(step),
             "state": state,
             "rng": rng_states,
             "world_size": get_world_size(),
             "extra": extra,
         }
+        tree, tensors = checkpoint_format.flatten(content)
         path = self.path_for(step)
-        self.directory.mkdir(parents=True, exist_ok=True)
-        atomic_save(ckpt, path)
+        checkpoint_format.save(path, CHECKPOINT_KIND, tensors, tree)
+        for other in self.checkpoints():
+            if other != path and self.step_of(other) >= step:  # an abandoned future, or an old .pt
+                with contextlib.suppress(FileNotFoundError):
+                    other.unlink()
         for old in self.checkpoints()[: -self.keep]:
             with contextlib.suppress(FileNotFoundError):
                 old.unlink()
@@ -685,41 +798,60 @@ class CheckpointManager:
         return None
 
     def restore(
-        self, path: str | os.PathLike | None = None, *, map_location: Any = "cpu"
+        self,
+        path: str | os.PathLike | None = None,
+        *,
+        map_location: Any = "cpu",
+        checkpoint: Mapping[str, Any] | None = None,
     ) -> dict[str, Any] | None:
         """Load a checkpoint into the tracked objects and the RNGs.
 
         Args:
-            path: a checkpoint file; None takes the newest in the directory.
+            path: a checkpoint file; None takes the newest intact one in the directory.
             map_location: where tensors are loaded (then moved by each load_state_dict).
+            checkpoint: an already loaded :func:`load_checkpoint` dict (``path`` names it).
 
         Returns:
             None when ``path`` is None and there is no checkpoint yet; otherwise a dict with "step",
             "extra" and "path".
+
+        Raises:
+            fovit.checkpoint.CheckpointError: unreadable, damaged, or the state of another
+                architecture or of other tracked objects.
         """
-        if path is None:
-            path = self.latest()
+        if checkpoint is None:
             if path is None:
-                return None
-        ckpt = load_checkpoint(path, map_location=map_location)
-        missing = sorted(set(self.tracked) - set(ckpt["state"]))
+                found = self.load_latest(map_location=map_location)
+                if found is None:
+                    return None
+                path, checkpoint = found
+            else:
+                checkpoint = load_checkpoint(path, map_location=map_location)
+        source = f"checkpoint {os.fspath(path)!r}" if path is not None else "the checkpoint"
+        missing = sorted(set(self.tracked) - set(checkpoint["state"]))
         if missing:
-            raise ValueError(
-                f"checkpoint {str(path)!r} has no state for {missing} "
-                f"(it holds {sorted(ckpt['state'])})"
+            raise checkpoint_format.CheckpointError(
+                f"{source} has no state for {missing} (it holds {sorted(checkpoint['state'])})"
             )
         for name, obj in self.tracked.items():
+            if isinstance(obj, nn.Module):
+                _check_module_state(name, unwrap_model(obj), checkpoint["state"][name], source)
+        for name, obj in self.tracked.items():
             target = unwrap_model(obj) if isinstance(obj, nn.Module) else obj
-            target.load_state_dict(ckpt["state"][name])
+            target.load_state_dict(checkpoint["state"][name])
         rank, world_size = get_rank(), get_world_size()
-        if ckpt["world_size"] != world_size:
+        if checkpoint["world_size"] != world_size:
             warnings.warn(
-                f"checkpoint was written by {ckpt['world_size']} processes, resuming with "
+                f"checkpoint was written by {checkpoint['world_size']} processes, resuming with "
                 f"{world_size}: random streams and data order are not continued exactly",
                 stacklevel=2,
             )
-        set_rng_state(ckpt["rng"][rank % len(ckpt["rng"])])
-        return {"step": ckpt["step"], "extra": ckpt["extra"], "path": Path(path)}
+        set_rng_state(checkpoint["rng"][rank % len(checkpoint["rng"])])
+        return {
+            "step": checkpoint["step"],
+            "extra": checkpoint["extra"],
+            "path": None if path is None else Path(path),
+        }
 
 
 # --------------------------------------------------------------------------------------------------
@@ -805,6 +937,415 @@ class JsonlLogger:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+# --------------------------------------------------------------------------------------------------
+# Run folders: start, resume, changed settings
+# --------------------------------------------------------------------------------------------------
+
+
+class RunError(ValueError):
+    """A run folder cannot be used as asked (the message says why and what to do).
+
+    Raised when the folder already holds a run and resuming was not asked for, when a resumed
+    run's settings changed in a way that cannot be applied, or when nothing intact is left to
+    resume.
+    """
+
+
+@dataclass(frozen=True)
+class ResumeRules:
+    """Which settings of a run may change when it is resumed; every setting not named is fixed.
+
+    Settings are compared as flat dotted names (``config.depth`` for ``{"config": {"depth": 1}}``);
+    a rule naming ``config`` covers every ``config.*``. Allowed changes take effect from the
+    resume step on:
+
+    - ``steps``: the total number of optimizer steps may be changed to any value >= the steps
+      already done. The warm-up + cosine schedule is re-planned to end at the new total, as if the
+      run had been started with it: from the resume step on the lr is
+      ``base_lr * WarmupCosine(warmup, new_total)(step)`` (the warm-up keeps its length). So
+      extending a finished run whose lr had decayed to ``min_ratio`` restarts from the lr that
+      the longer schedule has at that step.
+    - ``lrs``: base learning rates; the new value times the schedule's factor applies from the
+      resume step on.
+    - ``free``: settings that simply take the new value (logging and checkpoint cadence, data
+      loader workers, device, evaluation settings, ...).
+    - ``model``: settings that define the model's architecture; a change is refused as such (the
+      checkpoint's weights belong to the model they were trained with).
+
+    Attributes:
+        steps: name of the total-steps setting.
+        lrs: names of the base learning-rate settings.
+        free: names (or prefixes) that may change freely.
+        model: names (or prefixes) of the architecture.
+    """
+
+    steps: str = "steps"
+    lrs: tuple[str, ...] = ("lr",)
+    free: tuple[str, ...] = ()
+    model: tuple[str, ...] = ()
+
+    @staticmethod
+    def _matches(name: str, names: tuple[str, ...]) -> bool:
+        return any(name == n or name.startswith(n + ".") for n in names)
+
+    def category(self, name: str) -> str:
+        """``"steps"``, ``"lr"``, ``"free"``, ``"model"`` or ``"fixed"`` for a dotted name."""
+        if name == self.steps:
+            return "steps"
+        if name in self.lrs:
+            return "lr"
+        if self._matches(name, self.free):
+            return "free"
+        if self._matches(name, self.model):
+            return "model"
+        return "fixed"
+
+    def changeable(self) -> list[str]:
+        """The names that may change on resume (for messages)."""
+        return [self.steps, *self.lrs, *self.free]
+
+
+_MISSING = object()
+
+
+def _plain(value: Any) -> Any:
+    """``value`` as JSON would give it back (tuples -> lists, paths -> strings)."""
+    return json.loads(json.dumps(value, default=_jsonable))
+
+
+def _flat_settings(settings: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in settings.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping) and value:
+            flat.update(_flat_settings(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def _short(value: Any, width: int = 48) -> str:
+    text = "(not recorded)" if value is _MISSING else json.dumps(value)
+    return text if len(text) <= width else text[: width - 3] + "..."
+
+
+def _say(message: str) -> None:
+    if is_main_process():
+        print(message, file=sys.stderr, flush=True)
+
+
+class RunFolder:
+    """A training run's folder, and how a trainer starts in it: new, resumed or restarted.
+
+    The one run skeleton every fovit trainer uses (MAE, gaze, policy)::
+
+        run = RunFolder(out, resume=resume, exports=("policy.safetensors",))  # refuses a run
+        warmup = run.saved("warmup", default_warmup)     # a derived default keeps its old value
+        settings = {...}                                 # JSON-able, the values in force
+        run.check_settings(settings, rules)              # RunError naming refused changes
+        manager = CheckpointManager(run.checkpoint_dir, model=..., optimizer=..., ...)
+        start = run.restore(manager)                     # step to continue from (0 when new)
+        run.write_settings(settings, info={...})         # the settings file, updated
+        log = JsonlLogger(run.directory / "log.jsonl")   # opened after restore
+        manager.maybe_save(step, **run.checkpoint_extra(), ...)
+
+    What happens, by what the folder holds (any of the settings file, the logs, a non-empty
+    ``checkpoints/`` and the exports is a run artefact):
+
+    - nothing: a new run (with ``resume`` it says there was nothing to resume);
+    - artefacts, ``resume`` False: :class:`RunError` ("already holds a run ... --resume");
+    - an intact checkpoint, ``resume``: the newest intact one is continued (damaged newer ones are
+      skipped with a warning naming them); log rows after its step are dropped;
+    - artefacts but no checkpoint (killed before its first), ``resume``: the run starts again
+      from step 0 and its logs are cleared (it says so); refused if an export exists, since that
+      came from a run whose checkpoints are gone;
+    - checkpoints but none intact: :class:`RunError` naming each.
+
+    Construct it on every rank after :func:`init_distributed` (it ends with a barrier); only rank
+    0 writes.
+
+    Args:
+        directory: the run folder.
+        resume: continue the run there (``--resume``).
+        settings_file: the settings file's name in the folder.
+        logs: JSONL logs truncated on resume.
+        exports: final products (e.g. ``policy.safetensors``); they mark a run too.
+        scratch: other files that mark a run (e.g. an evaluation snapshot).
+    """
+
+    def __init__(
+        self,
+        directory: str | os.PathLike,
+        *,
+        resume: bool,
+        settings_file: str = "run.json",
+        logs: tuple[str, ...] = ("log.jsonl",),
+        exports: tuple[str, ...] = (),
+        scratch: tuple[str, ...] = (),
+    ) -> None:
+        self.directory = Path(directory)
+        self.checkpoint_dir = self.directory / "checkpoints"
+        self.settings_path = self.directory / settings_file
+        self.logs = tuple(logs)
+        self.exports = tuple(exports)
+        self.scratch = tuple(scratch)
+        self.resume = bool(resume)
+        self.mode = "new"  # or "resume", "restart"
+        self.checkpoint: dict[str, Any] | None = None
+        self.checkpoint_path: Path | None = None
+        self.changes: dict[str, tuple[Any, Any]] = {}
+        self.settings: dict[str, Any] | None = None
+        found = self.artefacts()
+        where = str(self.directory)
+        if found and not self.resume:
+            raise RunError(
+                f"{where!r} already holds a run ({', '.join(found)}): pass --resume to continue "
+                "it, or choose another --out"
+            )
+        if self.resume and not found:
+            _say(f"--resume: nothing to resume in {where!r} (no run there yet): starting a new run")
+        elif self.resume:
+            try:
+                located = CheckpointManager(self.checkpoint_dir).load_latest()
+            except checkpoint_format.CorruptCheckpointError as error:
+                raise RunError(f"cannot resume {where!r}: {error}") from None
+            if located is None:
+                exported = [name for name in self.exports if (self.directory / name).exists()]
+                if exported:
+                    raise RunError(
+                        f"cannot resume {where!r}: it holds {', '.join(exported)} but no "
+                        "checkpoint to continue from; move those files away to train it again "
+                        "from step 0, or choose another --out"
+                    )
+                self.mode = "restart"
+                _say(
+                    f"--resume: {where!r} has no checkpoint yet (the run stopped before its "
+                    "first one): starting it again from step 0, its logs cleared"
+                )
+            else:
+                self.mode = "resume"
+                self.checkpoint_path, self.checkpoint = located
+        barrier()
+
+    # -- what is there -----------------------------------------------------------------------------
+    def artefacts(self) -> list[str]:
+        """Names of the run artefacts in the folder (``checkpoints/`` when it holds anything)."""
+        if not self.directory.is_dir():
+            return []
+        names = [self.settings_path.name, *self.logs, *self.exports, *self.scratch]
+        found = [name for name in dict.fromkeys(names) if (self.directory / name).exists()]
+        if self.checkpoint_dir.is_dir() and any(self.checkpoint_dir.iterdir()):
+            found.append(self.checkpoint_dir.name + "/")
+        return found
+
+    @property
+    def step(self) -> int:
+        """Steps done by the checkpoint resumed (0 for a new or restarted run)."""
+        return int(self.checkpoint["step"]) if self.checkpoint is not None else 0
+
+    @property
+    def saved_settings(self) -> dict[str, Any] | None:
+        """The settings in force when the resumed checkpoint was written (None unless resuming).
+
+        Taken from the checkpoint itself; for a checkpoint of an older fovit, from the settings
+        file.
+        """
+        if self.checkpoint is None:
+            return None
+        recorded = self.checkpoint["extra"].get("run")
+        if isinstance(recorded, dict):
+            return recorded
+        if self.settings_path.is_file():
+            try:
+                return json.loads(self.settings_path.read_text(encoding="utf-8"))
+            except json.JSONDecodeError as error:
+                raise RunError(f"{str(self.settings_path)!r} is not valid JSON ({error})") from None
+        return {}
+
+    def saved(self, name: str, default: Any) -> Any:
+        """A saved setting when resuming (e.g. a derived default that must not move), else
+        ``default``."""
+        saved = self.saved_settings
+        return saved.get(name, default) if saved else default
+
+    # -- settings ----------------------------------------------------------------------------------
+    def check_settings(
+        self, settings: Mapping[str, Any], rules: ResumeRules
+    ) -> dict[str, tuple[Any, Any]]:
+        """Compare the settings now with the resumed checkpoint's; refuse what may not change.
+
+        Args:
+            settings: JSON-able settings in force (nested dicts compare as dotted names).
+            rules: what may change.
+
+        Returns:
+            The allowed changes, ``{name: (old, new)}`` (empty unless resuming).
+
+        Raises:
+            RunError: one message naming each refused change (old -> new).
+        """
+        self.settings = _plain(dict(settings))
+        self.rules = rules
+        if self.mode != "resume":
+            return {}
+        saved = _flat_settings(_plain(self.saved_settings or {}))
+        current = _flat_settings(self.settings)
+        changed = {
+            name: (saved.get(name, _MISSING), value)
+            for name, value in current.items()
+            if saved.get(name, _MISSING) != value
+        }
+        model, fixed, unrecorded, allowed = [], [], [], {}
+        for name, (old, new) in changed.items():
+            category = rules.category(name)
+            if category in ("free", "steps", "lr"):
+                allowed[name] = (old, new)
+            elif old is _MISSING:
+                unrecorded.append(name)
+            elif category == "model":
+                model.append(f"{name} {_short(old)} -> {_short(new)}")
+            else:
+                fixed.append(f"{name} {_short(old)} -> {_short(new)}")
+        total = current.get(rules.steps)
+        if isinstance(total, int) and total < self.step:
+            fixed.append(
+                f"{rules.steps} {_short(saved.get(rules.steps, _MISSING))} -> {total} is fewer "
+                f"than the {self.step} steps this run has done"
+            )
+            allowed.pop(rules.steps, None)
+        if unrecorded:
+            warnings.warn(
+                f"{str(self.checkpoint_path)!r} does not record {', '.join(unrecorded)} (written "
+                "by an older fovit): resuming without checking them",
+                stacklevel=2,
+            )
+        if model or fixed:
+            parts = []
+            if model:
+                parts.append(
+                    f"the model changed ({', '.join(model)}), and the checkpoint holds the weights "
+                    "of the model it was trained with"
+                )
+            if fixed:
+                parts.append(f"settings fixed for a run changed ({', '.join(fixed)})")
+            raise RunError(
+                f"cannot resume {str(self.directory)!r} from {self.checkpoint_path.name}: "
+                f"{'; '.join(parts)}. Resume with the original values or start a new run with "
+                f"another --out; these may change on resume: {', '.join(rules.changeable())}"
+            )
+        self.changes = allowed
+        if allowed:
+            described = ", ".join(
+                f"{n} {_short(o)} -> {_short(v)}" for n, (o, v) in allowed.items()
+            )
+            _say(f"resuming {str(self.directory)!r} at step {self.step} with {described}")
+        return allowed
+
+    # -- resume ------------------------------------------------------------------------------------
+    def restore(self, manager: CheckpointManager) -> int:
+        """Load the resumed checkpoint into ``manager``'s objects; returns the step to resume at.
+
+        Applies allowed changes of learning rates and total steps to the optimizer and schedule
+        (see :class:`ResumeRules`), drops log rows after the resumed step, and for a restarted run
+        clears the logs. Call :meth:`check_settings` first.
+        """
+        if self.settings is None:
+            raise RuntimeError("RunFolder.restore: call check_settings(settings, rules) first")
+        if self.mode == "restart" and is_main_process():
+            for name in self.logs:
+                with contextlib.suppress(FileNotFoundError):
+                    (self.directory / name).unlink()
+        if self.mode != "resume":
+            return 0
+        replan = any(self.rules.category(n) in ("steps", "lr") for n in self.changes)
+        planned = _schedule_settings(manager) if replan else None
+        manager.restore(self.checkpoint_path, checkpoint=self.checkpoint)
+        if planned is not None:
+            _apply_schedule_settings(manager, planned)
+        for name in self.logs:
+            JsonlLogger(self.directory / name).truncate_after(self.step)
+        _say(f"resumed {str(self.checkpoint_path)!r} at step {self.step}")
+        step = self.step
+        self.checkpoint = {"step": step, "extra": self.checkpoint["extra"]}  # free the tensors
+        return step
+
+    def write_settings(
+        self, settings: Mapping[str, Any], info: Mapping[str, Any] | None = None
+    ) -> None:
+        """Write the settings file (rank 0, atomically): the settings in force, ``info`` (facts
+        that are not settings, e.g. parameter counts) and, after resumes with changes, their
+        history under ``"resumed"``."""
+        if not is_main_process():
+            return
+        content = {**_plain(dict(settings)), **_plain(dict(info or {}))}
+        history: list[Any] = []
+        if self.mode == "resume" and self.settings_path.is_file():
+            with contextlib.suppress(json.JSONDecodeError, AttributeError):
+                history = list(json.loads(self.settings_path.read_text("utf-8")).get("resumed", []))
+        if self.changes:
+            history.append(
+                {
+                    "step": self.step,
+                    "changed": {
+                        n: [None if o is _MISSING else o, v] for n, (o, v) in self.changes.items()
+                    },
+                }
+            )
+        if history:
+            content["resumed"] = history
+        atomic_write_text(json.dumps(content, indent=2) + "\n", self.settings_path)
+
+    def checkpoint_extra(self) -> dict[str, Any]:
+        """What every checkpoint of the run stores besides state: ``{"run": settings}``."""
+        if self.settings is None:
+            raise RuntimeError("RunFolder.checkpoint_extra: call check_settings first")
+        return {"run": self.settings}
+
+
+def _schedule_settings(manager: CheckpointManager) -> list[tuple[Any, Any, Any]]:
+    """Learning rates and schedule shapes of the freshly built optimizers and schedulers."""
+    planned = []
+    schedulers = [
+        obj
+        for obj in manager.tracked.values()
+        if isinstance(obj, torch.optim.lr_scheduler.LRScheduler)
+    ]
+    for optimizer in (o for o in manager.tracked.values() if isinstance(o, torch.optim.Optimizer)):
+        scheduler = next((s for s in schedulers if s.optimizer is optimizer), None)
+        lrs = [group["lr"] for group in optimizer.param_groups]
+        shape = None
+        if scheduler is not None:
+            if not isinstance(scheduler, torch.optim.lr_scheduler.LambdaLR):
+                raise RunError(
+                    f"cannot re-plan a {type(scheduler).__name__} schedule on resume (only "
+                    "LambdaLR schedules such as cosine_schedule): keep steps and lr unchanged"
+                )
+            shape = (list(scheduler.base_lrs), [dict(vars(f)) for f in scheduler.lr_lambdas])
+        planned.append((optimizer, scheduler, (lrs, shape)))
+    return planned
+
+
+def _apply_schedule_settings(
+    manager: CheckpointManager, planned: list[tuple[Any, Any, Any]]
+) -> None:
+    """After a restore: the new base lrs and schedule length, at the restored step."""
+    for optimizer, scheduler, (lrs, shape) in planned:
+        if scheduler is None:
+            for group, lr in zip(optimizer.param_groups, lrs, strict=True):
+                group["lr"] = lr
+            continue
+        base_lrs, lambdas = shape
+        scheduler.base_lrs = list(base_lrs)
+        for function, settings in zip(scheduler.lr_lambdas, lambdas, strict=True):
+            function.__dict__.update(settings)
+        for group, base, function in zip(
+            optimizer.param_groups, scheduler.base_lrs, scheduler.lr_lambdas, strict=True
+        ):
+            group["initial_lr"] = base
+            group["lr"] = base * function(scheduler.last_epoch)
+        scheduler._last_lr = [group["lr"] for group in optimizer.param_groups]
 
 
 # --------------------------------------------------------------------------------------------------

@@ -8,7 +8,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_save", "atomic_write_bytes", "atomic_write_text"]
+__all__ = ["atomic_write_bytes", "atomic_write_text"]
 
 
 def _umask() -> int:
@@ -35,19 +35,6 @@ def _atomic_write(path: str | os.PathLike, write: Any) -> Path:
             os.unlink(temporary)
         raise
     return target
-
-
-def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
-    """``torch.save(obj)`` to a temporary file beside ``path``, then rename it over ``path``.
-
-    A crash mid-write never leaves a truncated checkpoint behind. Parent folders are created.
-
-    Returns:
-        The written path.
-    """
-    import torch
-
-    return _atomic_write(path, lambda stream: torch.save(obj, stream))
 
 
 def atomic_write_bytes(data: bytes, path: str | os.PathLike) -> Path:

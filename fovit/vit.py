@@ -31,10 +31,10 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from fovit import checkpoint as checkpoint_format
 from fovit.foveate import Foveator, Tokens
 from fovit.layers import Block, trunc_normal_
 from fovit.patterns import Pattern, get_pattern
-from fovit.utils import atomic_save
 
 __all__ = [
     "VIT_SIZES",
@@ -47,7 +47,15 @@ __all__ = [
     "geometry_features",
 ]
 
-CHECKPOINT_FORMAT = "fovit.vit/1"
+CHECKPOINT_FORMAT = (
+    "fovit.vit/1"  # the in-memory dict of FoveatedViT.checkpoint() (and old .pt files)
+)
+FILE_KIND = "vit"  # the kind of a ViT file in fovit's checkpoint format (fovit.checkpoint)
+_EXPECTED = "a ViT written by FoveatedViT.save() or `python -m fovit.mae export`"
+_RECREATE = (
+    "Re-create it with this fovit: FoveatedViT.save(path) or `python -m fovit.mae export RUN "
+    "--out encoder.safetensors` write the current format."
+)
 
 VIT_SIZES: dict[str, dict[str, int]] = {
     "vit_tiny": {"embed_dim": 192, "depth": 12, "num_heads": 3},
@@ -321,8 +329,14 @@ class FoveatedViT(nn.Module):
         }
 
     def save(self, path: str | os.PathLike) -> None:
-        """Write weights with config and pattern (atomically)."""
-        atomic_save(self.checkpoint(), path)
+        """Write weights with config and pattern, atomically, in fovit's checkpoint format.
+
+        A safetensors file (``.safetensors`` is the usual suffix) with the state dict's tensors
+        under their own names and the config and pattern as JSON metadata, checksummed (see
+        :mod:`fovit.checkpoint`).
+        """
+        meta = {"config": asdict(self.config), "pattern": self.pattern.to_dict()}
+        checkpoint_format.save(path, FILE_KIND, self.state_dict(), meta)
 
     def load_checkpoint(self, checkpoint: dict[str, Any], source: str = "checkpoint") -> None:
         """Load a :meth:`checkpoint` dict into this model, checking architecture and pattern.
@@ -375,12 +389,29 @@ def _check_checkpoint(checkpoint: Any, source: str) -> None:
         )
 
 
+def _from_legacy(content: Any) -> tuple[str, dict[str, Any], dict[str, Tensor]]:
+    """An old ``.pt`` ViT file (read with weights_only=True) as (kind, meta, tensors)."""
+    _check_checkpoint(content, "the file")
+    meta = {"config": content["config"], "pattern": content["pattern"]}
+    return FILE_KIND, meta, content["state_dict"]
+
+
 def _read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"no ViT checkpoint at {os.fspath(path)!r}")
-    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    _check_checkpoint(checkpoint, os.fspath(path))
-    return checkpoint
+    """The :meth:`FoveatedViT.checkpoint` dict stored in a ViT file (never runs code from it)."""
+    stored = checkpoint_format.load(
+        path, FILE_KIND, expected=_EXPECTED, legacy=_from_legacy, recreate=_RECREATE
+    )
+    for key in ("config", "pattern"):
+        if not isinstance(stored.meta.get(key), dict):
+            raise checkpoint_format.CheckpointError(
+                f"{os.fspath(path)!r} is a fovit ViT file without its {key!r} metadata"
+            )
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "config": stored.meta["config"],
+        "pattern": stored.meta["pattern"],
+        "state_dict": stored.tensors,
+    }
 
 
 def create_vit(
@@ -394,7 +425,8 @@ def create_vit(
     Args:
         size: ``"vit_tiny"`` (192/12/3), ``"vit_small"`` (384/12/6) or ``"vit_base"`` (768/12/12).
         pattern: pattern or registered name.
-        weights: optional checkpoint path written by :meth:`FoveatedViT.save`.
+        weights: optional ViT file written by :meth:`FoveatedViT.save` (or ``python -m fovit.mae
+            export``); its architecture must match (a clear error otherwise).
         **overrides: :class:`ViTConfig` fields, e.g. ``num_registers=1, pos_embed="geometry",
             drop_path=0.1, final_norm=False``.
 

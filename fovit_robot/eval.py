@@ -177,7 +177,7 @@ def _worker_episode(seed: int, distractors: bool, record: bool) -> tuple[Episode
 
 def evaluate_policy(
     policy: str | os.PathLike,
-    task: str,
+    task: str | None,
     episodes: int = 50,
     *,
     distractors: bool = False,
@@ -191,8 +191,10 @@ def evaluate_policy(
     """Evaluate a saved policy on ``episodes`` seeded episodes.
 
     Args:
-        policy: a policy file (``policy.pt`` / ``best.pt``) or a training run directory.
-        task: simulator task (``CubeTransfer`` or ``cube_transfer``).
+        policy: a policy file (``policy.safetensors`` / ``best.safetensors``) or a training run
+            directory.
+        task: simulator task (``CubeTransfer`` or ``cube_transfer``); None: the task of the run's
+            dataset (from the run's ``run.json``).
         episodes: number of episodes; episode i uses seed ``seed_base + i``.
         distractors: add the distractor objects.
         workers: parallel environment processes (1: in this process).
@@ -202,6 +204,8 @@ def evaluate_policy(
 
     Raises:
         ValueError: bad arguments.
+        FileNotFoundError: no policy there.
+        fovit.checkpoint.CheckpointError: not an intact policy file (nothing in it is executed).
         ImportError: the simulator's dependencies are missing.
     """
     from fovit.training import ProgressBar
@@ -210,15 +214,12 @@ def evaluate_policy(
         raise ValueError(f"evaluate_policy: episodes must be a positive int, got {episodes!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"evaluate_policy: workers must be a positive int, got {workers!r}")
-    path = Path(policy)
-    if path.is_dir():
-        path = path / "policy.pt"
-    if not path.is_file():
-        raise FileNotFoundError(f"evaluate_policy: no policy at {path}")
-    task = resolve_task(task)
     from fovit_robot.policy import GazePolicy
+    from fovit_robot.policy.modeling import policy_file
 
-    probe = GazePolicy.load(path)
+    path = Path(policy_file(policy))
+    probe = GazePolicy.load(path)  # verified before anything else reads the run
+    task = resolve_task(_task_of_run(policy) if task is None else task)
     camera = probe.config.image_key.rsplit(".", 1)[-1]
     env_kwargs = {
         "cameras": (camera,),
@@ -314,9 +315,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-steps", type=int, default=None, help="default: the task's limit")
     parser.add_argument("--json", default=None, help="also write the summary to this JSON file")
     args = parser.parse_args(argv)
-    task = args.task or _task_of_run(args.run)
+    from fovit.cli import run_command
+
+    return run_command("python -m fovit_robot.eval", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
     result = evaluate_policy(
-        args.run, task, args.episodes, distractors=args.distractors, workers=args.workers,
+        args.run, args.task, args.episodes, distractors=args.distractors, workers=args.workers,
         seed_base=args.seed_base, video=args.video, video_episodes=args.video_episodes,
         max_steps=args.max_steps,
     )  # fmt: skip
@@ -329,11 +335,11 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _task_of_run(run: str) -> str:
+def _task_of_run(run: str | os.PathLike) -> str:
     path = Path(run)
     run_file = (path if path.is_dir() else path.parent) / "run.json"
     if not run_file.exists():
-        raise ValueError(f"--task is needed: {run_file} not found")
+        raise FileNotFoundError(f"{str(run_file)!r} not found: pass --task to say what to evaluate")
     from fovit_robot.data import read_meta
 
     return read_meta(json.loads(run_file.read_text())["data"]).task

@@ -10,9 +10,10 @@ log, atomic checkpoints with exact resume, evaluation in the simulator every M s
 GPUs / nodes through ``torchrun --nproc-per-node N -m fovit_robot.train ...`` (all from
 :mod:`fovit.training`).
 
-A run directory holds ``checkpoints/step_*.pt``, ``log.jsonl``, ``run.json``, ``policy.pt`` (final
-EMA weights) and, when evaluations ran, ``best.pt`` (the EMA weights of the best evaluation) and
-``evals.jsonl``.
+A run directory holds ``checkpoints/step_*.safetensors``, ``log.jsonl``, ``run.json`` (the settings
+in force), ``policy.safetensors`` (final EMA weights) and, when evaluations ran,
+``best.safetensors`` (the EMA weights of the best evaluation) and ``evals.jsonl``. Files are in
+fovit's checkpoint format (:mod:`fovit.checkpoint`).
 """
 
 from __future__ import annotations
@@ -30,10 +31,29 @@ from typing import Any
 
 import torch
 
+from fovit import training
+from fovit_robot.policy.modeling import LEGACY_POLICY_FILE, POLICY_FILE
+
 logger = logging.getLogger(__name__)
 
 DEFAULT_WARMUP = 500
 CLOCKS = {"wall": time.monotonic, "cpu": time.process_time}
+BEST_FILE = "best.safetensors"  # EMA weights of the best evaluation
+SNAPSHOT_FILE = "eval_snapshot.safetensors"  # what an evaluation during training loads
+
+# What may change when a policy run is resumed, by run.json name: the steps (the cosine is
+# re-planned to end there), the learning rates (from the resume step on) and the names below.
+# The model's config (--policy, --preset, --set) is the architecture; everything else is fixed.
+RESUME_RULES = training.ResumeRules(
+    steps="steps",
+    lrs=("lr", "vit_lr"),
+    free=(
+        "gaze_cache", "eval_every", "eval_episodes", "eval_workers", "eval_task",
+        "checkpoint_every", "log_every", "num_workers", "device", "time_limit_min",
+        "config.vit_weights",  # read only when a run starts; the checkpoint holds the weights
+    ),
+    model=("config",),
+)  # fmt: skip
 
 
 def _parse_overrides(pairs: list[str]) -> dict[str, Any]:
@@ -165,7 +185,7 @@ def train_policy(
     time_limit_min: float | None = None,
     time_clock: str = "wall",
 ) -> Path:
-    """Train a policy; returns the path of the exported EMA policy (``OUT/policy.pt``).
+    """Train a policy; returns the path of the exported EMA policy (``OUT/policy.safetensors``).
 
     Args:
         data: dataset folder.
@@ -173,7 +193,8 @@ def train_policy(
         steps: optimizer steps.
         policy_variant: ``fine``, ``coarse``, ``fov-unet`` or ``fov-act``.
         preset: ``paper`` or ``cpu`` size.
-        gaze_model: GazeUNet run (or gaze.pt) for fov-unet; required there, refused elsewhere.
+        gaze_model: GazeUNet run (or its gaze.safetensors) for fov-unet; required there,
+            refused elsewhere.
         vit_weights: pretrained encoder (``python -m fovit.mae export``); the ViT then trains
             at ``vit_lr``.
         overrides: PolicyConfig fields to override.
@@ -184,18 +205,18 @@ def train_policy(
         eval_episodes: episodes per evaluation (seeded, the same for every policy).
         eval_workers: parallel environment processes during evaluation.
         eval_task: task to evaluate on; default the dataset's task.
-        resume: continue the run in ``out``.
+        resume: continue the run in ``out`` from its newest intact checkpoint; settings may
+            change only as :data:`RESUME_RULES` says (:class:`fovit.training.RunFolder`).
         time_limit_min: stop (checkpoint, evaluate, export) once this many minutes of optimisation
             (evaluations excluded) have passed, even before ``steps``.
         time_clock: ``wall`` (seconds waited) or ``cpu`` (this process's CPU seconds, all threads:
             on a machine shared with other jobs, the compute the run actually got).
 
     Raises:
-        FileExistsError: ``out`` holds a run and ``resume`` is False.
+        fovit.training.RunError: ``out`` holds a run and ``resume`` is False, or a setting
+            that is fixed for a run changed on resume (see :data:`RESUME_RULES`).
         ValueError: inconsistent arguments.
     """
-    from fovit import training
-    from fovit.utils import atomic_write_text
     from fovit_robot.policy import GazePolicy, make_config
 
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
@@ -214,15 +235,18 @@ def train_policy(
     clock = CLOCKS[time_clock]
     if eval_every < 0 or checkpoint_every < 0:
         raise ValueError("train_policy: eval_every and checkpoint_every must be >= 0")
-    warmup = min(DEFAULT_WARMUP, steps // 10) if warmup is None else warmup
     vit_lr = (1e-5 if vit_weights else lr) if vit_lr is None else vit_lr
 
-    out = Path(out)
-    run_file = out / "run.json"
-    checkpoint_dir = out / "checkpoints"
-    if not resume and (run_file.exists() or any(checkpoint_dir.glob("step_*.pt"))):
-        raise FileExistsError(f"train_policy: {out} already holds a run; pass --resume to continue")
     info = training.init_distributed(device)
+    run = training.RunFolder(
+        out,
+        resume=resume,
+        logs=("log.jsonl", "evals.jsonl"),
+        exports=(POLICY_FILE, BEST_FILE, LEGACY_POLICY_FILE, "best.pt"),
+        scratch=(SNAPSHOT_FILE, "eval_snapshot.pt"),
+    )
+    if warmup is None:  # a resumed run keeps its warm-up when extended
+        warmup = run.saved("warmup", min(DEFAULT_WARMUP, steps // 10))
     training.seed_everything(seed)  # the same initial weights on every rank
 
     config = make_config(policy_variant, preset, vit_weights=vit_weights, **dict(overrides or {}))
@@ -233,6 +257,36 @@ def train_policy(
         unet = load_gaze_model(gaze_model)
     dataset = _make_dataset(data, None, config.chunk_size)
     policy = GazePolicy(config, stats=dataset.stats, gaze_model=unet).to(info.device)
+    settings = {
+        "data": str(Path(data).resolve()),
+        "samples": len(dataset),
+        "policy": policy_variant,
+        "preset": preset,
+        "config": config.to_dict(),
+        "gaze_model": None if gaze_model is None else str(Path(gaze_model).resolve()),
+        "steps": steps,
+        "batch_size": batch_size * info.world_size,
+        "lr": lr,
+        "vit_lr": vit_lr,
+        "weight_decay": weight_decay,
+        "warmup": warmup,
+        "grad_clip": grad_clip,
+        "ema_decay": ema_decay,
+        "amp": amp,
+        "seed": seed,
+        "gaze_cache": gaze_cache,
+        "eval_every": eval_every,
+        "eval_episodes": eval_episodes,
+        "eval_workers": eval_workers,
+        "eval_task": eval_task,
+        "checkpoint_every": checkpoint_every,
+        "log_every": log_every,
+        "num_workers": num_workers,
+        "device": device,
+        "time_limit_min": time_limit_min,
+        "time_clock": time_clock,
+    }
+    run.check_settings(settings, RESUME_RULES)
     training.seed_everything(seed + info.rank)
     if config.gaze_source == "unet" and gaze_cache:
         gaze = compute_unet_gaze(policy.gaze_model, dataset, config.image_key, info.device)
@@ -245,7 +299,7 @@ def train_policy(
     ema = training.EMA(policy, ema_decay)
     model = training.wrap_ddp(policy, info)
     manager = training.CheckpointManager(
-        checkpoint_dir,
+        run.checkpoint_dir,
         every=checkpoint_every,
         policy=policy,
         optimizer=optimizer,
@@ -254,45 +308,16 @@ def train_policy(
         ema=ema,
         loader=loader,
     )
-    run = {
-        "kind": "policy_run",
-        "data": str(Path(data).resolve()),
-        "policy": policy_variant,
-        "preset": preset,
-        "config": config.to_dict(),
-        "gaze_model": None if gaze_model is None else str(gaze_model),
-        "steps": steps,
-        "batch_size": batch_size * info.world_size,
-        "lr": lr,
-        "vit_lr": vit_lr,
-        "weight_decay": weight_decay,
-        "warmup": warmup,
-        "grad_clip": grad_clip,
-        "ema_decay": ema_decay,
-        "seed": seed,
-        "eval_every": eval_every,
-        "eval_episodes": eval_episodes,
-        "params_m": sum(p.numel() for p in policy.parameters()) / 1e6,
-    }
-    log = training.JsonlLogger(out / "log.jsonl")
-    evals_log = training.JsonlLogger(out / "evals.jsonl")
-    start = 0
-    train_seconds = 0.0  # optimisation time on ``time_clock``, evaluations excluded
-    wall_seconds = 0.0
+    start = run.restore(manager)
+    restored = run.checkpoint["extra"] if run.checkpoint is not None else {}
+    best = restored.get("best", {"success_rate": -1.0, "step": None})
+    train_seconds = float(restored.get("train_seconds", 0.0))  # on ``time_clock``, evals excluded
+    wall_seconds = float(restored.get("wall_seconds", 0.0))
     time_limit_s = 60.0 * time_limit_min if time_limit_min else 0.0
-    best = {"success_rate": -1.0, "step": None}
-    if resume:
-        restored = manager.restore(map_location=info.device)
-        if restored is not None:
-            start = restored["step"]
-            best = restored["extra"].get("best", best)
-            train_seconds = float(restored["extra"].get("train_seconds", 0.0))
-            wall_seconds = float(restored["extra"].get("wall_seconds", 0.0))
-            log.truncate_after(start)
-            evals_log.truncate_after(start)
-            logger.info("train: resumed %s at step %d", restored["path"], start)
-    if info.is_main and not run_file.exists():
-        atomic_write_text(json.dumps(run, indent=2), run_file)
+    params_m = sum(p.numel() for p in policy.parameters()) / 1e6
+    run.write_settings(settings, info={"kind": "policy_run", "params_m": params_m})
+    log = training.JsonlLogger(run.directory / "log.jsonl")
+    evals_log = training.JsonlLogger(run.directory / "evals.jsonl")
 
     bar = training.ProgressBar(steps, initial=start, desc=f"train {policy_variant}", unit="step",
                                item_unit="sample")  # fmt: skip
@@ -332,7 +357,7 @@ def train_policy(
             )
         if eval_every and (step % eval_every == 0 or final):
             result = _evaluate_during_training(
-                policy, ema, out, step, eval_task, eval_episodes, eval_workers, info, data
+                policy, ema, run.directory, step, eval_task, eval_episodes, eval_workers, info, data
             )
             if result is not None:
                 evals_log.log(step=step, train_s=train_seconds, **result)
@@ -344,10 +369,15 @@ def train_policy(
                 if result["success_rate"] > best["success_rate"]:
                     best = {"success_rate": result["success_rate"], "step": step}
                     with ema.swapped_in(policy):
-                        policy.save(out / "best.pt", extra={"step": step, "eval": result})
+                        policy.save(run.directory / BEST_FILE, extra={"step": step, "eval": result})
             best = training.broadcast_object(best)
         manager.maybe_save(
-            step, final=final, best=best, train_seconds=train_seconds, wall_seconds=wall_seconds
+            step,
+            final=final,
+            best=best,
+            train_seconds=train_seconds,
+            wall_seconds=wall_seconds,
+            **run.checkpoint_extra(),
         )
         if stop:
             bar.write(
@@ -358,7 +388,7 @@ def train_policy(
         tic, wall_tic = clock(), time.monotonic()
     bar.close()
 
-    export = out / "policy.pt"
+    export = run.directory / POLICY_FILE
     if info.is_main:
         with ema.swapped_in(policy):
             policy.save(export, extra={"step": last, "ema_decay": ema_decay, "best": best,
@@ -384,7 +414,7 @@ def _evaluate_during_training(
             from fovit_robot.data import read_meta
 
             task = read_meta(data).task
-        snapshot = out / "eval_snapshot.pt"
+        snapshot = out / SNAPSHOT_FILE
         with ema.swapped_in(policy):
             policy.save(snapshot, extra={"step": step})
         try:
@@ -469,6 +499,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
+    from fovit.cli import run_command
+
+    return run_command("python -m fovit_robot.train", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
     train_policy(
         args.data, args.out, args.steps, policy_variant=args.policy, preset=args.preset,
         gaze_model=args.gaze_model, vit_weights=args.vit_weights,

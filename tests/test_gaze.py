@@ -120,7 +120,7 @@ def test_frozen_unet_stays_in_eval_mode_and_round_trips(tmp_path):
     model(torch.rand(4, 3, 120, 160))
     for key, value in model.state_dict().items():
         assert torch.equal(value, before[key]), key
-    save_gaze_model(model, tmp_path / "gaze.pt")
+    save_gaze_model(model, tmp_path / "gaze.safetensors")
     again = load_gaze_model(tmp_path)
     x = torch.rand(2, 3, 120, 160)
     torch.testing.assert_close(again(x), model(x))

@@ -215,7 +215,8 @@ def test_train_writes_log_config_and_checkpoints(trained_run):
         assert 0.9 < row["baseline"] <= 1.0 and 0 < row["slot_baseline"] <= row["baseline"] + 1e-6
     config = json.loads((trained_run / "config.json").read_text())
     assert config["lr"] == pytest.approx(1.5e-4 * 4 / 256) and config["total_steps"] == 3
-    assert [p.name for p in (trained_run / "checkpoints").iterdir()] == ["step_00000003.pt"]
+    names = [p.name for p in (trained_run / "checkpoints").iterdir()]
+    assert names == ["step_00000003.safetensors"]
 
 
 def test_eval_command_reports_loss_and_baselines(trained_run, capsys):
@@ -227,7 +228,7 @@ def test_eval_command_reports_loss_and_baselines(trained_run, capsys):
 
 
 def test_export_round_trip_through_create_vit(trained_run, tmp_path):
-    out = tmp_path / "encoder.pt"
+    out = tmp_path / "encoder.safetensors"
     assert mae.main(["export", str(trained_run), "--out", str(out)]) == 0
     model = mae.load_mae(trained_run)
     pattern = model.pattern
@@ -254,23 +255,24 @@ def test_show_writes_the_figure(trained_run, tmp_path):
     assert mae.main(["show", str(trained_run), "--out", str(tmp_path / "default.png")]) == 0
 
 
-def test_checkpoint_from_another_pattern_is_a_clear_error(trained_run, tmp_path):
+def test_checkpoint_from_another_pattern_is_a_clear_error(trained_run, tmp_path, capsys):
     with pytest.raises(ValueError, match="was trained on pattern 'custom'.*'foveated'"):
         mae.load_mae(trained_run, pattern="foveated")
-    with pytest.raises(ValueError, match="already holds checkpoints"):
-        mae.main(_train_args(trained_run, "--steps", "3"))
-    with pytest.raises(ValueError, match="was trained on pattern 'custom'.*'foveated'"):
-        mae.main(_train_args(trained_run, "--steps", "4", "--pattern", "foveated", "--resume"))
+    assert mae.main(_train_args(trained_run, "--steps", "3")) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    with pytest.raises(training.RunError, match="was trained on pattern 'custom'.*'foveated'"):
+        mae.train(mae.TrainConfig(out=str(trained_run), pattern="foveated", steps=4, resume=True))
     with pytest.raises(FileNotFoundError, match="no checkpoints"):
         mae.load_mae(tmp_path)
     torch.save({"x": 1}, tmp_path / "foreign.pt")
-    with pytest.raises(ValueError, match="not a fovit training checkpoint"):
+    with pytest.raises(ValueError, match="foreign.pt' is a .pt file but not an old fovit"):
         mae.load_mae(tmp_path / "foreign.pt")
 
 
-def test_bad_data_folders(tmp_path):
-    with pytest.raises(FileNotFoundError, match="does not exist"):
-        mae.main(_train_args(tmp_path / "a", "--data", str(tmp_path / "missing"), "--steps", "1"))
+def test_bad_data_folders(tmp_path, capsys):
+    missing = _train_args(tmp_path / "a", "--data", str(tmp_path / "missing"), "--steps", "1")
+    assert mae.main(missing) == 2  # one line, no traceback
+    assert "error: data folder" in capsys.readouterr().err and not (tmp_path / "a").exists()
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="holds no images"):
         mae.main(_train_args(tmp_path / "b", "--data", str(tmp_path / "empty"), "--steps", "1"))

@@ -101,8 +101,12 @@ def test_killed_run_resumes_with_the_same_loss_curve(tmp_path):
     reference, continued = _steps(tmp_path / "a"), _steps(tmp_path / "b")
     assert sorted(reference) == sorted(continued) == list(range(1, STEPS + 1))
     assert continued == reference  # the same floats at every step, before and after the kill
-    final_a = training.load_checkpoint(tmp_path / "a" / "checkpoints" / f"step_{STEPS:08d}.pt")
-    final_b = training.load_checkpoint(tmp_path / "b" / "checkpoints" / f"step_{STEPS:08d}.pt")
+    final_a = training.load_checkpoint(
+        tmp_path / "a" / "checkpoints" / f"step_{STEPS:08d}.safetensors"
+    )
+    final_b = training.load_checkpoint(
+        tmp_path / "b" / "checkpoints" / f"step_{STEPS:08d}.safetensors"
+    )
     for key, value in final_a["state"]["model"].items():
         assert torch.equal(value, final_b["state"]["model"][key]), key
     assert final_a["state"]["loader"] == final_b["state"]["loader"]
@@ -131,6 +135,6 @@ def test_torchrun_two_cpu_processes_agree(tmp_path):
     assert config["world_size"] == 2 and config["effective_batch"] == 8
     assert config["lr"] == 1.5e-4 * 8 / 256
     assert [r["step"] for r in records if "loss" in r and "event" not in r] == [1, 2, 3]
-    final = training.load_checkpoint(run / "checkpoints" / "step_00000003.pt")
+    final = training.load_checkpoint(run / "checkpoints" / "step_00000003.safetensors")
     assert final["world_size"] == 2 and len(final["rng"]) == 2
     assert not torch.equal(final["rng"][0]["torch"], final["rng"][1]["torch"])  # per-rank streams

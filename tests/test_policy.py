@@ -217,7 +217,7 @@ def test_every_variant_learns_and_acts(variant, dataset):
 def test_checkpoint_round_trip(dataset, tmp_path):
     torch.manual_seed(0)
     policy = GazePolicy(tiny_config("fov-unet"), stats=dataset.stats).eval()
-    path = tmp_path / "policy.pt"
+    path = tmp_path / "policy.safetensors"
     policy.save(path)
     again = GazePolicy.load(path)
     assert again.config == policy.config

@@ -7,7 +7,7 @@ import json
 import pytest
 import torch
 
-from fovit.training import read_jsonl
+from fovit.training import RunError, load_checkpoint, read_jsonl
 
 TINY = [
     "vit_depth=1", "width=32", "depth=1", "num_heads=2", "num_queries=4", "qformer_layers=2",
@@ -35,7 +35,7 @@ def train_args(data, out, variant="fov-act", steps=4, extra=()):
 
 def test_train_resumes_exactly_and_exports_ema(data, tmp_path):
     from fovit_robot.policy import GazePolicy
-    from fovit_robot.train import main
+    from fovit_robot.train import main, train_policy
 
     out = tmp_path / "run"
     assert main(train_args(data, out)) == 0
@@ -44,15 +44,15 @@ def test_train_resumes_exactly_and_exports_ema(data, tmp_path):
     exported = GazePolicy.load(out)
     assert exported.config.variant == "fov-act" and exported.config.width == 32
     # The export holds the EMA weights, not the raw ones.
-    checkpoint = torch.load(out / "checkpoints" / "step_00000004.pt", weights_only=True)
+    checkpoint = load_checkpoint(out / "checkpoints" / "step_00000004.safetensors")
     raw, shadow = checkpoint["state"]["policy"], checkpoint["state"]["ema"]["shadow"]
     name = "flow.final.linear.weight"
     torch.testing.assert_close(exported.state_dict()[name], shadow[name])
     assert not torch.equal(raw[name], shadow[name])
 
     # Simulate a kill after step 2: drop what came later, resume, and get the same run.
-    (out / "checkpoints" / "step_00000004.pt").unlink()
-    (out / "policy.pt").unlink()
+    (out / "checkpoints" / "step_00000004.safetensors").unlink()
+    (out / "policy.safetensors").unlink()
     assert main(train_args(data, out, extra=("--resume",))) == 0
     resumed_log = [r for r in read_jsonl(out / "log.jsonl") if "loss" in r]
     assert [r["step"] for r in resumed_log] == [1, 2, 3, 4]
@@ -62,8 +62,8 @@ def test_train_resumes_exactly_and_exports_ema(data, tmp_path):
     for key, value in exported.state_dict().items():
         torch.testing.assert_close(again.state_dict()[key], value, rtol=0, atol=0)
 
-    with pytest.raises(FileExistsError, match="--resume"):
-        main(train_args(data, out))
+    with pytest.raises(RunError, match="already holds a run.*--resume"):
+        train_policy(data, out, 4, policy_variant="fov-act")
 
 
 def test_fov_unet_training_needs_a_gaze_model_and_others_refuse_one(data, tmp_path):
@@ -83,8 +83,7 @@ def test_fov_unet_training_needs_a_gaze_model_and_others_refuse_one(data, tmp_pa
         "--heatmap-loss", "1e-3",
     ]  # fmt: skip
     assert gaze_main(gaze_args) == 0
-    with pytest.raises(FileExistsError):
-        gaze_main(gaze_args)
+    assert gaze_main(gaze_args) == 2  # an existing run: one line on stderr, exit status 2
     assert gaze_main([*gaze_args[:4], "3", *gaze_args[5:], "--resume"]) == 0
     steps = [r["step"] for r in read_jsonl(gaze_run / "log.jsonl") if "loss" in r]
     assert steps == [2, 3]  # logged every 10 steps and at the end: 2 (first run), 3 (resumed)
@@ -113,7 +112,7 @@ def test_evaluation_is_seeded_and_writes_video(tmp_path):
         qformer_layers=2, timestep_dim=16, timestep_hidden=32,
     )  # fmt: skip
     torch.manual_seed(0)
-    GazePolicy(config).save(tmp_path / "policy.pt")
+    GazePolicy(config).save(tmp_path / "policy.safetensors")
     video = tmp_path / "eval.mp4"
     first = evaluate_policy(tmp_path, "cube_transfer", 2, max_steps=3, video=video, progress=False)
     second = evaluate_policy(tmp_path, "CubeTransfer", 2, max_steps=3, progress=False)

@@ -213,25 +213,29 @@ def test_checkpoint_resume_is_bit_exact(tmp_path):
     for key in ema_a.shadow:
         assert torch.equal(ema_a.shadow[key], ema_b.shadow[key])
     names = [p.name for p in CheckpointManager(tmp_path / "b").checkpoints()]
-    assert names == ["step_00000008.pt", "step_00000009.pt"]  # keep=2, final save at 9
+    assert names == ["step_00000008.safetensors", "step_00000009.safetensors"]  # keep=2, final 9
     assert not [p for p in (tmp_path / "b").iterdir() if p.suffix == ".tmp"]
 
 
 def test_checkpoint_errors(tmp_path):
     assert CheckpointManager(tmp_path / "none").restore() is None
     with pytest.raises(FileNotFoundError, match="does not exist"):
-        load_checkpoint(tmp_path / "missing.pt")
+        load_checkpoint(tmp_path / "missing.safetensors")
     torch.save({"weights": torch.zeros(1)}, tmp_path / "other.pt")
-    with pytest.raises(ValueError, match="not a fovit training checkpoint"):
+    with pytest.raises(ValueError, match="other.pt' is a .pt file but not an old fovit checkpoint"):
         load_checkpoint(tmp_path / "other.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a zip")
-    with pytest.raises(ValueError, match="not a readable torch checkpoint"):
+    with pytest.raises(ValueError, match="junk.pt' is not a fovit checkpoint.*text file"):
         load_checkpoint(tmp_path / "junk.pt")
     model = nn.Linear(2, 2)
     path = CheckpointManager(tmp_path / "c", model=model).save(1)
     opt = torch.optim.SGD(model.parameters(), lr=0.1)
     with pytest.raises(ValueError, match="no state for \\['optimizer'\\]"):
         CheckpointManager(tmp_path / "c", model=model, optimizer=opt).restore(path)
+    with pytest.raises(
+        ValueError, match="a model of another architecture.*weight \\(2, 2\\) saved"
+    ):
+        CheckpointManager(tmp_path / "c", model=nn.Linear(2, 3)).restore(path)
     with pytest.raises(TypeError, match="has no state_dict"):
         CheckpointManager(tmp_path, thing=object())
     with pytest.raises(ValueError, match="keep"):

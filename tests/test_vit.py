@@ -46,7 +46,7 @@ def test_coarse_patch_embedding_full_resolution():
 
 def test_save_load_roundtrip(tmp_path):
     vit = small_vit().eval()
-    path = tmp_path / "vit.pt"
+    path = tmp_path / "vit.safetensors"
     vit.save(path)
     loaded = fovit.load_vit(path).eval()
     images = torch.randn(1, 3, 100, 120)
@@ -61,7 +61,7 @@ def test_save_load_roundtrip(tmp_path):
 
 def test_geometry_embedding_transfers(tmp_path):
     vit = small_vit(pos_embed="geometry")
-    path = tmp_path / "geo.pt"
+    path = tmp_path / "geo.safetensors"
     vit.save(path)
     other = fovit.load_vit(path, pattern="stt")
     assert other.pattern.name == "stt"
@@ -144,10 +144,10 @@ def test_bad_tokens_and_masks():
 def test_load_rejects_foreign_files(tmp_path):
     path = tmp_path / "other.pt"
     torch.save({"weights": 1}, path)
-    with pytest.raises(ValueError, match="not a fovit ViT checkpoint"):
+    with pytest.raises(ValueError, match="other.pt' is a .pt file but not an old fovit checkpoint"):
         fovit.load_vit(path)
-    with pytest.raises(FileNotFoundError, match="no ViT checkpoint"):
-        fovit.load_vit(tmp_path / "missing.pt")
+    with pytest.raises(FileNotFoundError, match="missing.safetensors' does not exist.*ViT"):
+        fovit.load_vit(tmp_path / "missing.safetensors")
 
 
 # -- layers ------------------------------------------------------------------------------------

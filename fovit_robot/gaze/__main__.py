@@ -65,7 +65,12 @@ def main(argv: list[str] | None = None) -> int:
     evaluate.add_argument("--device", default="cpu")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
+    from fovit.cli import run_command
 
+    return run_command("python -m fovit_robot.gaze", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
     from fovit_robot.gaze.train import evaluate_gaze_run, train_gaze
 
     if args.command == "train":

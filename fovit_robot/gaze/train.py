@@ -1,8 +1,8 @@
 """Train and evaluate a GazeUNet on a recorded dataset (MSE on the gaze, Adam 1e-4, batch 64).
 
-A run directory holds ``checkpoints/step_*.pt`` (resumable), ``log.jsonl``, ``run.json`` (the
-arguments and the held-out episodes) and, at the end, ``gaze.pt`` (the model alone, what policies
-load).
+A run directory holds ``checkpoints/step_*.safetensors`` (resumable), ``log.jsonl``, ``run.json``
+(the settings in force and the held-out episodes) and, at the end, ``gaze.safetensors`` (the model
+alone, what policies load). Files are in fovit's checkpoint format (:mod:`fovit.checkpoint`).
 """
 
 from __future__ import annotations
@@ -17,9 +17,12 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
+from fovit import training
 from fovit_robot.gaze.unet import (
     DEFAULT_DECODER_CHANNELS,
     DEFAULT_INPUT_SIZE,
+    GAZE_FILE,
+    LEGACY_GAZE_FILE,
     GazeUNet,
     heatmap_cross_entropy,
     load_gaze_model,
@@ -95,6 +98,18 @@ def gaze_errors(
     }
 
 
+# What may change when a gaze run is resumed, by run.json name: the steps (Adam at a constant lr:
+# nothing to re-plan), the lr (applies from the resume step on) and the names below. The UNet's
+# shape (decoder_channels, input_size) is the model; everything else is fixed, the episode split
+# included (a dataset that grew since gives another split).
+RESUME_RULES = training.ResumeRules(
+    steps="steps",
+    lrs=("lr",),
+    free=("pretrained", "val_fraction", "checkpoint_every", "log_every", "num_workers", "device"),
+    model=("decoder_channels", "input_size"),
+)
+
+
 def train_gaze(
     data: str | os.PathLike,
     out: str | os.PathLike,
@@ -115,17 +130,18 @@ def train_gaze(
     device: str | None = None,
     resume: bool = False,
 ) -> Path:
-    """Train a GazeUNet; returns the path of the exported ``gaze.pt``.
+    """Train a GazeUNet; returns the path of the exported ``gaze.safetensors``.
 
     The loss is the MSE on the gaze plus ``heatmap_loss`` times the heatmap cross-entropy against
-    a Gaussian of ``heatmap_sigma`` pixels at the gaze (see ``heatmap_cross_entropy``).
+    a Gaussian of ``heatmap_sigma`` pixels at the gaze (see ``heatmap_cross_entropy``). The run
+    folder, resume and changed settings follow :class:`fovit.training.RunFolder` and
+    :data:`RESUME_RULES`.
 
     Raises:
-        FileExistsError: ``out`` already holds a run and ``resume`` is False.
+        fovit.training.RunError: ``out`` already holds a run and ``resume`` is False, or a
+            setting that is fixed for a run changed on resume.
         ValueError: bad arguments.
     """
-    from fovit import training
-
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
         raise ValueError(f"train_gaze: steps must be a positive int, got {steps!r}")
     if not lr > 0:
@@ -136,19 +152,14 @@ def train_gaze(
         raise ValueError(f"train_gaze: heatmap_loss must be >= 0, got {heatmap_loss}")
     if not heatmap_sigma > 0:
         raise ValueError(f"train_gaze: heatmap_sigma must be > 0, got {heatmap_sigma}")
-    out = Path(out)
-    run_file = out / "run.json"
-    manager_dir = out / "checkpoints"
-    if not resume and (run_file.exists() or any(manager_dir.glob("step_*.pt"))):
-        raise FileExistsError(f"train_gaze: {out} already holds a run; pass --resume to continue")
     from fovit_robot.data import split_episodes
 
     info = training.init_distributed(device)
+    run = training.RunFolder(out, resume=resume, exports=(GAZE_FILE, LEGACY_GAZE_FILE))
     training.seed_everything(seed + info.rank)
 
     train_episodes, val_episodes = split_episodes(data, held_out=val_fraction, seed=seed)
-    run = {
-        "kind": "gaze_unet_run",
+    settings = {
         "data": str(Path(data).resolve()),
         "steps": steps,
         "batch_size": batch_size,
@@ -159,13 +170,15 @@ def train_gaze(
         "decoder_channels": list(decoder_channels),
         "input_size": list(input_size),
         "seed": seed,
+        "val_fraction": val_fraction,
         "train_episodes": list(train_episodes),
         "val_episodes": list(val_episodes),
+        "checkpoint_every": checkpoint_every,
+        "log_every": log_every,
+        "num_workers": num_workers,
+        "device": device,
     }
-    if info.is_main and not run_file.exists():
-        from fovit.utils import atomic_write_text
-
-        atomic_write_text(json.dumps(run, indent=2), run_file)
+    run.check_settings(settings, RESUME_RULES)
 
     model = GazeUNet(input_size, decoder_channels, pretrained=pretrained).to(info.device)
     ddp_model = training.wrap_ddp(model, info)
@@ -175,21 +188,16 @@ def train_gaze(
     frame_hw = _frame_hw(train_set)
     loader = training.ResumableLoader(train_set, batch_size, seed=seed, num_workers=num_workers)
     manager = training.CheckpointManager(
-        manager_dir,
+        run.checkpoint_dir,
         every=checkpoint_every,
         model=model,
         optimizer=optimizer,
         scaler=scaler,
         loader=loader,
     )
-    log = training.JsonlLogger(out / "log.jsonl")
-    start = 0
-    if resume:
-        restored = manager.restore(map_location=info.device)
-        if restored is not None:
-            start = restored["step"]
-            log.truncate_after(start)
-            logger.info("gaze: resumed %s at step %d", restored["path"], start)
+    start = run.restore(manager)
+    run.write_settings(settings, info={"kind": "gaze_unet_run"})
+    log = training.JsonlLogger(run.directory / "log.jsonl")
 
     bar = training.ProgressBar(steps, initial=start, desc="gaze", unit="step", item_unit="img")
     ddp_model.train()
@@ -209,10 +217,10 @@ def train_gaze(
         bar.update(1, items=images.shape[0] * info.world_size, loss=loss.item(), px=px)
         if step % log_every == 0 or step == steps:
             log.log(step=step, loss=loss.item(), train_px=px, lr=optimizer.param_groups[0]["lr"])
-        manager.maybe_save(step, final=step == steps)
+        manager.maybe_save(step, final=step == steps, **run.checkpoint_extra())
     bar.close()
 
-    export = out / "gaze.pt"
+    export = run.directory / GAZE_FILE
     if info.is_main:
         extra: dict[str, Any] = {"steps": steps, "val_episodes": list(val_episodes)}
         if val_episodes:
@@ -236,10 +244,11 @@ def train_gaze(
 def evaluate_gaze_run(
     run: str | os.PathLike, data: str | os.PathLike | None = None, device: str = "cpu"
 ) -> dict:
-    """Held-out gaze error of a run (its ``gaze.pt``) on the episodes held out in training.
+    """Held-out gaze error of a run (its ``gaze.safetensors``) on the episodes held out in
+    training.
 
     Args:
-        run: run directory (or a gaze.pt file next to a run.json).
+        run: run directory (or a gaze file next to a run.json).
         data: dataset folder; default the one the run was trained on.
 
     Returns:

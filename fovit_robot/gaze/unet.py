@@ -19,6 +19,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from fovit import checkpoint
+
 logger = logging.getLogger(__name__)
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -181,8 +183,9 @@ class GazeUNet(nn.Module):
     Args:
         input_size: (H, W) the UNet runs at; 120x160 as in the paper.
         decoder_channels: output channels of the five decoder stages (coarse to fine).
-        pretrained: optional path to a torchvision-format ResNet18 state dict (e.g. ImageNet weights
-            saved with ``torch.save(resnet18(weights=...).state_dict(), path)``).
+        pretrained: optional path to a torchvision-format ResNet18 state dict: a safetensors file,
+            or a ``.pt`` of plain tensors (e.g. ImageNet weights saved with
+            ``torch.save(resnet18(weights=...).state_dict(), path)``), read without running code.
     """
 
     def __init__(
@@ -230,15 +233,14 @@ class GazeUNet(nn.Module):
 
         Raises:
             FileNotFoundError: the file does not exist.
-            ValueError: the file is not a ResNet18 state dict (missing or mis-shaped tensors).
+            ValueError: the file is not a ResNet18 state dict (missing or mis-shaped tensors;
+                :class:`fovit.checkpoint.CheckpointError` when it cannot be read safely).
         """
         if not os.path.isfile(path):
             raise FileNotFoundError(f"GazeUNet: ResNet18 weights file not found: {path}")
-        state = torch.load(path, map_location="cpu", weights_only=True)
-        if isinstance(state, dict) and "state_dict" in state:
-            state = state["state_dict"]
-        if not isinstance(state, dict):
-            raise ValueError(f"GazeUNet: {path} does not hold a state dict (got {type(state)})")
+        state = checkpoint.read_state_dict(
+            path, expected="a torchvision-format ResNet18 state dict"
+        )
         encoder_state = {k: v for k, v in state.items() if not k.startswith("fc.")}
         expected = self.encoder.state_dict()
         missing = sorted(set(expected) - set(encoder_state))
@@ -310,37 +312,67 @@ class GazeUNet(nn.Module):
         return (gaze, heatmap) if return_heatmap else gaze
 
 
-def save_gaze_model(model: GazeUNet, path: str | os.PathLike, extra: dict | None = None) -> None:
-    """Write a self-describing gaze checkpoint (config + weights), atomically."""
-    from fovit.utils import atomic_save
+GAZE_FILE = "gaze.safetensors"  # the export of a gaze training run
+LEGACY_GAZE_FILE = "gaze.pt"  # what older fovit versions wrote
+FILE_KIND = "gaze_unet"
+_EXPECTED = "a GazeUNet written by save_gaze_model() or `python -m fovit_robot.gaze train`"
+_RECREATE = (
+    "Re-create it with this fovit: `python -m fovit_robot.gaze train ... --resume` on its run "
+    f"exports {GAZE_FILE} again from the run's checkpoints."
+)
 
-    atomic_save(
-        {
-            "kind": "gaze_unet",
-            "config": model.config(),
-            "model": model.state_dict(),
-            **(extra or {}),
-        },
-        path,
+
+def save_gaze_model(model: GazeUNet, path: str | os.PathLike, extra: dict | None = None) -> None:
+    """Write a self-describing gaze file atomically, in fovit's checkpoint format.
+
+    A safetensors file (:mod:`fovit.checkpoint`) with the state dict's tensors and, as JSON, the
+    constructor config and ``extra`` (e.g. held-out errors), checksummed.
+    """
+    checkpoint.save(
+        path, FILE_KIND, model.state_dict(), {**(extra or {}), "config": model.config()}
+    )
+
+
+def _from_legacy(content: object) -> tuple[str, dict, dict]:
+    if not isinstance(content, dict) or content.get("kind") != FILE_KIND:
+        raise ValueError("it holds no 'gaze_unet' checkpoint")
+    meta = {key: value for key, value in content.items() if key not in ("kind", "model")}
+    return FILE_KIND, meta, content["model"]
+
+
+def gaze_model_file(path: str | os.PathLike) -> str:
+    """The gaze file of ``path``: itself, or a run directory's export (its old ``gaze.pt`` when
+    it has no ``gaze.safetensors``)."""
+    path = os.fspath(path)
+    if not os.path.isdir(path):
+        return path
+    for name in (GAZE_FILE, LEGACY_GAZE_FILE):
+        if os.path.isfile(os.path.join(path, name)):
+            return os.path.join(path, name)
+    raise FileNotFoundError(
+        f"load_gaze_model: {path!r} holds no {GAZE_FILE} (expected a gaze run directory: "
+        "'python -m fovit_robot.gaze train' exports it at the end)"
     )
 
 
 def load_gaze_model(path: str | os.PathLike) -> GazeUNet:
     """Load a GazeUNet from a file written by ``save_gaze_model`` or a gaze training run directory.
 
-    A run directory resolves to its ``gaze.pt`` export.
+    A run directory resolves to its ``gaze.safetensors`` export. Nothing in the file is executed:
+    old ``gaze.pt`` files are read with ``torch.load(weights_only=True)``.
+
+    Raises:
+        FileNotFoundError: no such file.
+        fovit.checkpoint.CheckpointError: not an intact gaze file (the message names the file and
+            what it is).
     """
-    path = os.fspath(path)
-    if os.path.isdir(path):
-        path = os.path.join(path, "gaze.pt")
-    if not os.path.isfile(path):
-        raise FileNotFoundError(
-            f"load_gaze_model: {path} not found (expected a gaze.pt written by "
-            "'python -m fovit_robot.gaze train', or its run directory)"
-        )
-    blob = torch.load(path, map_location="cpu", weights_only=False)
-    if not isinstance(blob, dict) or blob.get("kind") != "gaze_unet":
-        raise ValueError(f"load_gaze_model: {path} is not a GazeUNet checkpoint")
-    model = GazeUNet(**blob["config"])
-    model.load_state_dict(blob["model"])
+    path = gaze_model_file(path)
+    stored = checkpoint.load(
+        path, FILE_KIND, expected=_EXPECTED, legacy=_from_legacy, recreate=_RECREATE
+    )
+    config = stored.meta.get("config")
+    if not isinstance(config, dict):
+        raise checkpoint.CheckpointError(f"{path!r} is a gaze file without its 'config' metadata")
+    model = GazeUNet(**config)
+    model.load_state_dict(stored.tensors)
     return model.eval()

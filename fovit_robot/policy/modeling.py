@@ -24,6 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from fovit import checkpoint
 from fovit_robot.policy.config import PolicyConfig
 from fovit_robot.policy.ensemble import TemporalEnsembler
 from fovit_robot.policy.flow import FlowTransformer, euler_sample, flow_matching_loss
@@ -430,26 +431,75 @@ class GazePolicy(nn.Module):
 
     # ---------------------------------------------------------------------------- checkpoints
     def save(self, path: str | os.PathLike, extra: Mapping[str, Any] | None = None) -> None:
-        """Write config + weights (normalisation stats and the frozen UNet included), atomically."""
-        from fovit.utils import atomic_save
+        """Write config + weights atomically, in fovit's checkpoint format.
 
-        blob = {"kind": "gaze_policy", "config": self.config.to_dict(), "model": self.state_dict()}
-        atomic_save({**blob, **(extra or {})}, path)
+        A safetensors file (:mod:`fovit.checkpoint`): the state dict's tensors (normalisation
+        stats and the frozen UNet included) and, as JSON, the config and ``extra`` (e.g. the step
+        and evaluation results), checksummed.
+        """
+        meta = {**dict(extra or {}), "config": self.config.to_dict()}
+        checkpoint.save(path, FILE_KIND, self.state_dict(), meta)
 
     @classmethod
     def load(cls, path: str | os.PathLike, map_location: str | torch.device = "cpu") -> GazePolicy:
-        """Rebuild a policy written by ``save`` (or a training run directory: its ``policy.pt``)."""
-        path = os.fspath(path)
-        if os.path.isdir(path):
-            path = os.path.join(path, "policy.pt")
-        if not os.path.isfile(path):
-            raise FileNotFoundError(f"GazePolicy.load: {path} not found")
-        blob = torch.load(path, map_location=map_location, weights_only=False)
-        if not isinstance(blob, dict) or blob.get("kind") != "gaze_policy":
-            raise ValueError(f"GazePolicy.load: {path} is not a GazePolicy checkpoint")
-        policy = cls(PolicyConfig.from_dict(blob["config"]), load_vit_weights=False)
-        policy.load_state_dict(blob["model"])
-        return policy.eval()
+        """Rebuild a policy written by ``save`` (or a training run directory: its
+        ``policy.safetensors``). Nothing in the file is executed: old ``.pt`` files are read with
+        ``torch.load(weights_only=True)``.
+
+        Raises:
+            FileNotFoundError: no such file.
+            fovit.checkpoint.CheckpointError: not an intact policy file (the message names the
+                file and what it is).
+        """
+        path = policy_file(path)
+        stored = checkpoint.load(
+            path, FILE_KIND, expected=_EXPECTED, legacy=_from_legacy, recreate=_RECREATE
+        )
+        config = stored.meta.get("config")
+        if not isinstance(config, dict):
+            raise checkpoint.CheckpointError(
+                f"{path!r} is a policy file without its 'config' metadata"
+            )
+        policy = cls(PolicyConfig.from_dict(config), load_vit_weights=False)
+        policy.load_state_dict(stored.tensors)
+        return policy.to(map_location).eval()
+
+
+POLICY_FILE = "policy.safetensors"  # a training run's export (EMA weights)
+LEGACY_POLICY_FILE = "policy.pt"  # what older fovit versions wrote
+FILE_KIND = "gaze_policy"
+_EXPECTED = "a policy written by GazePolicy.save() or `python -m fovit_robot.train`"
+_RECREATE = (
+    "Re-create it with this fovit: `python -m fovit_robot.train ... --resume` on its run exports "
+    f"{POLICY_FILE} again from the run's checkpoints."
+)
+
+
+def _from_legacy(content: Any) -> tuple[str, dict[str, Any], dict[str, torch.Tensor]]:
+    if not isinstance(content, dict) or content.get("kind") != FILE_KIND:
+        raise ValueError("it holds no 'gaze_policy' checkpoint")
+    meta = {key: value for key, value in content.items() if key not in ("kind", "model")}
+    return FILE_KIND, meta, content["model"]
+
+
+def policy_file(path: str | os.PathLike) -> str:
+    """The policy file of ``path``: itself, or a training run directory's export (its old
+    ``policy.pt`` when it has no ``policy.safetensors``).
+
+    Raises:
+        FileNotFoundError: a directory without a policy export, or no such path.
+    """
+    path = os.fspath(path)
+    if not os.path.isdir(path):
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"no policy at {path!r} (expected {_EXPECTED})")
+        return path
+    for name in (POLICY_FILE, LEGACY_POLICY_FILE):
+        if os.path.isfile(os.path.join(path, name)):
+            return os.path.join(path, name)
+    raise FileNotFoundError(
+        f"{path!r} holds no {POLICY_FILE} (a training run exports it when it ends)"
+    )
 
 
 def observation_to_batch(

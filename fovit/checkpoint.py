@@ -1,0 +1,585 @@
+"""One file format for everything fovit saves: safetensors tensors plus JSON metadata, checksummed.
+
+A fovit checkpoint is a plain `safetensors <https://huggingface.co/docs/safetensors>`_ file: the
+tensors under their own names, and in the header's ``__metadata__`` (string -> string):
+
+- ``format``: ``"fovit"``; ``version``: ``"1"`` (this module reads versions <= :data:`VERSION`);
+- ``kind``: what the file holds (``"vit"``, ``"gaze_unet"``, ``"gaze_policy"``, ``"training"``);
+- ``meta``: JSON of everything that is not a tensor (configs, pattern, training state such as
+  optimizer hyper-parameters, RNG states, loader position, step). Nested state is stored with
+  :func:`flatten`: each tensor becomes ``{"__tensor__": name}`` in the JSON tree, tuples become
+  ``{"__tuple__": [...]}`` and dicts with non-string keys ``{"__items__": [[key, value], ...]}``, so
+  :func:`unflatten` rebuilds it exactly (floats are written with ``repr`` precision);
+- ``sha256``: a digest of format, version, kind, meta and every tensor's name, dtype, shape and
+  bytes. Loading recomputes it: one changed byte anywhere is a :class:`CorruptCheckpointError`.
+
+Loading never executes code: the header is parsed as JSON here and the tensors are read by
+safetensors, which holds no code. Files of the old pickle-based ``.pt`` format are read only with
+``torch.load(weights_only=True)`` (and only on torch >= 2.6, whose restricted unpickler is not
+known to be bypassable); anything that would need ``weights_only=False`` is refused with
+:class:`UnsafeCheckpointError`. Files are written to a temporary name and renamed
+(:mod:`fovit.utils`), so a crash never leaves a partial file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import warnings
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from fovit.utils import atomic_write_bytes
+
+__all__ = [
+    "FORMAT",
+    "VERSION",
+    "SUFFIX",
+    "LEGACY_SUFFIX",
+    "CheckpointError",
+    "CorruptCheckpointError",
+    "UnsafeCheckpointError",
+    "Checkpoint",
+    "save",
+    "load",
+    "flatten",
+    "unflatten",
+    "read_state_dict",
+]
+
+FORMAT = "fovit"
+VERSION = 1
+SUFFIX = ".safetensors"
+LEGACY_SUFFIX = ".pt"
+
+_TENSOR, _TUPLE, _ITEMS = "__tensor__", "__tuple__", "__items__"
+_MARKERS = frozenset({_TENSOR, _TUPLE, _ITEMS})
+_MAX_HEADER_BYTES = 100 * 2**20  # safetensors' own limit
+_ZIP_MAGIC = b"PK\x03\x04"  # torch.save's default container
+_PICKLE_MAGIC = b"\x80"  # pickle protocol >= 2 (torch's legacy container)
+_SAFE_LEGACY_TORCH = (2, 6)  # CVE-2025-32434: weights_only=True was bypassable before 2.6
+_DEFAULT_RECREATE = (
+    "Re-create it with this version of fovit, which writes .safetensors files that hold no code."
+)
+
+
+class CheckpointError(ValueError):
+    """A file cannot be read as the fovit checkpoint that was expected (the message names it)."""
+
+
+class CorruptCheckpointError(CheckpointError):
+    """A fovit checkpoint whose bytes changed after it was written: truncated, or checksum wrong."""
+
+
+class UnsafeCheckpointError(CheckpointError):
+    """An old pickle-based file that could only be loaded by running code from it."""
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A file as read by :func:`load`.
+
+    Attributes:
+        path: the file.
+        kind: what it holds (``"vit"``, ``"training"``, ...).
+        meta: its JSON metadata.
+        tensors: name -> tensor.
+        version: format version; 0 for an old ``.pt`` file (no checksum).
+    """
+
+    path: Path
+    kind: str
+    meta: dict[str, Any]
+    tensors: dict[str, Tensor]
+    version: int
+
+
+# --------------------------------------------------------------------------------------------------
+# Nested state <-> JSON tree + named tensors
+# --------------------------------------------------------------------------------------------------
+
+
+def _scalar(value: Any, where: str) -> Any:
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, int):
+        return int(value)
+    if isinstance(value, float):
+        return float(value)
+    try:  # numpy scalars, without importing numpy here
+        import numpy as np
+
+        if isinstance(value, np.generic):
+            return value.item()
+    except ImportError:  # pragma: no cover
+        pass
+    raise TypeError(
+        f"cannot store {type(value).__name__} at {where or 'the top level'!r} in a fovit "
+        "checkpoint: only tensors, numbers, strings, None, lists, tuples and dicts"
+    )
+
+
+def flatten(obj: Any, prefix: str = "") -> tuple[Any, dict[str, Tensor]]:
+    """Split nested state into a JSON-able tree and named tensors (see the module docstring).
+
+    Args:
+        obj: tensors, python numbers/strings/None, and lists, tuples and dicts of them (dict keys:
+            strings, numbers, None or tuples of those).
+        prefix: prepended to every tensor name.
+
+    Returns:
+        ``(tree, tensors)``: tensor names are the ``/``-joined paths, e.g.
+        ``"state/optimizer/state/0/exp_avg"``.
+
+    Raises:
+        TypeError: for any other value, naming where it is.
+    """
+    tensors: dict[str, Tensor] = {}
+
+    def walk(value: Any, path: str) -> Any:
+        if isinstance(value, Tensor):
+            name = path or "tensor"
+            while name in tensors:
+                name += "'"
+            tensors[name] = value
+            return {_TENSOR: name}
+        if isinstance(value, tuple):
+            return {_TUPLE: [walk(v, f"{path}/{i}") for i, v in enumerate(value)]}
+        if isinstance(value, list):
+            return [walk(v, f"{path}/{i}") for i, v in enumerate(value)]
+        if isinstance(value, Mapping):
+            if all(isinstance(k, str) for k in value) and not _MARKERS & set(value):
+                return {k: walk(v, f"{path}/{k}") for k, v in value.items()}
+            return {_ITEMS: [[walk_key(k, path), walk(v, f"{path}/{k}")] for k, v in value.items()]}
+        return _scalar(value, path)
+
+    def walk_key(key: Any, path: str) -> Any:
+        if isinstance(key, tuple):
+            return {_TUPLE: [walk_key(k, path) for k in key]}
+        return _scalar(key, f"{path} (a dict key)")
+
+    return walk(obj, prefix), tensors
+
+
+def unflatten(tree: Any, tensors: Mapping[str, Tensor]) -> Any:
+    """Rebuild what :func:`flatten` split (exactly: tuples, non-string keys and floats included).
+
+    Raises:
+        KeyError: a tensor named in the tree is missing.
+    """
+
+    def build(node: Any) -> Any:
+        if isinstance(node, list):
+            return [build(v) for v in node]
+        if isinstance(node, dict):
+            if len(node) == 1 and _TENSOR in node:
+                return tensors[node[_TENSOR]]
+            if len(node) == 1 and _TUPLE in node:
+                return tuple(build(v) for v in node[_TUPLE])
+            if len(node) == 1 and _ITEMS in node:
+                return {_hashable(build(k)): build(v) for k, v in node[_ITEMS]}
+            return {k: build(v) for k, v in node.items()}
+        return node
+
+    return build(tree)
+
+
+def _hashable(key: Any) -> Any:
+    return tuple(_hashable(k) for k in key) if isinstance(key, (list, tuple)) else key
+
+
+# --------------------------------------------------------------------------------------------------
+# Checksum
+# --------------------------------------------------------------------------------------------------
+
+
+def _tensor_bytes(tensor: Tensor) -> Any:
+    """A buffer of the tensor's bytes in memory order (no copy for a contiguous CPU tensor)."""
+    flat = tensor.detach().cpu().contiguous().reshape(-1)
+    return flat.view(torch.uint8).numpy()
+
+
+def _digest(header: str, tensors: Mapping[str, Tensor]) -> str:
+    """SHA-256 over the metadata text and every tensor's name, dtype, shape and bytes."""
+    digest = hashlib.sha256()
+    digest.update(header.encode("utf-8"))
+    for name in sorted(tensors):
+        tensor = tensors[name]
+        digest.update(f"\0{name}\0{tensor.dtype}\0{list(tensor.shape)}\0".encode())
+        digest.update(_tensor_bytes(tensor))
+    return digest.hexdigest()
+
+
+def _header_text(kind: str, version: int, meta_json: str) -> str:
+    return f"{FORMAT}\0{version}\0{kind}\0{meta_json}"
+
+
+# --------------------------------------------------------------------------------------------------
+# Writing
+# --------------------------------------------------------------------------------------------------
+
+
+def _storable(tensors: Mapping[str, Tensor]) -> dict[str, Tensor]:
+    """CPU, contiguous tensors that share no memory (what safetensors accepts)."""
+    out: dict[str, Tensor] = {}
+    seen: set[int] = set()
+    for name, tensor in tensors.items():
+        if not isinstance(name, str):
+            raise TypeError(f"tensor names must be strings, got {name!r}")
+        if not isinstance(tensor, Tensor):
+            raise TypeError(f"{name!r} is a {type(tensor).__name__}, not a tensor")
+        value = tensor.detach().to("cpu").contiguous()
+        pointer = value.untyped_storage().data_ptr()
+        if value.numel() and pointer in seen:
+            value = value.clone()  # tied or viewed weights: stored as separate copies
+        elif value.numel():
+            seen.add(pointer)
+        out[name] = value
+    return out
+
+
+def save(
+    path: str | os.PathLike,
+    kind: str,
+    tensors: Mapping[str, Tensor],
+    meta: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write a fovit checkpoint atomically.
+
+    Args:
+        path: the file (``.safetensors`` is the usual suffix; parent folders are created).
+        kind: what the file holds, checked by :func:`load`.
+        tensors: name -> tensor (any device; moved to the CPU).
+        meta: JSON-able metadata (floats keep full precision; NaN and infinities are allowed).
+
+    Returns:
+        The written path.
+    """
+    from safetensors.torch import save as safetensors_save
+
+    if not isinstance(kind, str) or not kind:
+        raise ValueError(f"kind must be a non-empty string, got {kind!r}")
+    stored = _storable(tensors)
+    meta_json = json.dumps(dict(meta or {}))  # insertion order: state dicts keep their order
+    header = _header_text(kind, VERSION, meta_json)
+    metadata = {
+        "format": FORMAT,
+        "version": str(VERSION),
+        "kind": kind,
+        "meta": meta_json,
+        "sha256": _digest(header, stored),
+    }
+    return atomic_write_bytes(safetensors_save(stored, metadata=metadata), path)
+
+
+# --------------------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------------------
+
+
+def _not_a_checkpoint(path: Path, expected: str, reason: str) -> CheckpointError:
+    return CheckpointError(
+        f"{str(path)!r} is not a fovit checkpoint (expected {expected}: a safetensors file "
+        f"written by fovit); {reason}"
+    )
+
+
+def _describe_start(data: bytes) -> str:
+    for cut in range(4):  # the sample may end inside a multi-byte character
+        try:
+            text = data[: len(data) - cut].decode("utf-8")
+        except UnicodeDecodeError:
+            continue
+        if text and all(c.isprintable() or c.isspace() for c in text):
+            return f"it is a text file starting {text[:40]!r}"
+        break
+    return f"it starts with the bytes {data[:16]!r}"
+
+
+def _read_header(path: Path, expected: str) -> tuple[dict[str, Any], int]:
+    """The safetensors header of ``path`` and the length of its data section, checked."""
+    size = path.stat().st_size
+    with open(path, "rb") as handle:
+        start = handle.read(64)
+        if size == 0:
+            raise CheckpointError(f"{str(path)!r} is empty (0 bytes): expected {expected}")
+        if size < 8:
+            raise _not_a_checkpoint(path, expected, f"it holds only {size} bytes")
+        header_len = int.from_bytes(start[:8], "little")
+        looks_like_header = start[8:10] == b'{"'  # safetensors headers open a JSON object
+        if header_len > min(_MAX_HEADER_BYTES, size - 8):
+            if looks_like_header and header_len <= _MAX_HEADER_BYTES:
+                raise CorruptCheckpointError(
+                    f"{str(path)!r} is truncated: its header alone needs {header_len + 8} bytes, "
+                    f"the file holds {size} (an interrupted copy or download?)"
+                )
+            raise _not_a_checkpoint(path, expected, _describe_start(start))
+        handle.seek(8)
+        raw = handle.read(header_len)
+    try:
+        header = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        if looks_like_header:
+            raise CorruptCheckpointError(
+                f"{str(path)!r} is damaged: its safetensors header is not valid JSON ({error})"
+            ) from None
+        raise _not_a_checkpoint(path, expected, _describe_start(start)) from None
+    if not isinstance(header, dict):
+        raise _not_a_checkpoint(path, expected, "its header is not a JSON object")
+    data_len = 0
+    for name, entry in header.items():
+        if name == "__metadata__":
+            continue
+        offsets = entry.get("data_offsets") if isinstance(entry, dict) else None
+        if (
+            not isinstance(offsets, list)
+            or len(offsets) != 2
+            or not all(isinstance(o, int) for o in offsets)
+        ):
+            raise CorruptCheckpointError(
+                f"{str(path)!r} is damaged: tensor {name!r} has no valid data offsets in its header"
+            )
+        data_len = max(data_len, offsets[1])
+    expected_size = 8 + header_len + data_len
+    if size < expected_size:
+        raise CorruptCheckpointError(
+            f"{str(path)!r} is truncated: it holds {size} bytes, its header describes "
+            f"{expected_size} (an interrupted copy or download?)"
+        )
+    if size > expected_size:
+        raise CorruptCheckpointError(
+            f"{str(path)!r} is damaged: {size - expected_size} bytes follow the data its header "
+            "describes"
+        )
+    return header, data_len
+
+
+def _legacy_torch_ok() -> bool:
+    version = tuple(int(part) for part in re.findall(r"\d+", torch.__version__)[:2])
+    return version >= _SAFE_LEGACY_TORCH
+
+
+def _read_legacy(path: Path, expected: str, recreate: str) -> Any:
+    """``torch.load(weights_only=True)`` of an old ``.pt`` file, with errors that say what to do."""
+    import pickle
+
+    if not _legacy_torch_ok():
+        raise UnsafeCheckpointError(
+            f"{str(path)!r} is an old pickle-based .pt checkpoint; torch {torch.__version__} "
+            "cannot load such files safely (its weights_only loader could be made to run code "
+            "before torch 2.6, CVE-2025-32434). Upgrade torch to >= 2.6 to read it, or "
+            f"{recreate[0].lower()}{recreate[1:]}"
+        )
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        text = str(error)
+        if "Weights only load failed" not in text:
+            raise CorruptCheckpointError(
+                f"{str(path)!r} looks like an old .pt checkpoint but cannot be read "
+                f"({_first_line(text)}); it may be truncated or damaged (expected {expected})"
+            ) from None
+        found = re.search(r"GLOBAL (\S+)", text)
+        asks = f" (it asks for {found.group(1)})" if found else ""
+        raise UnsafeCheckpointError(
+            f"{str(path)!r} is an old pickle-based .pt checkpoint that cannot be loaded safely: "
+            f"unpickling it would run code{asks}, and fovit never runs code from a file. Only "
+            f"tensors and plain data can be read from an old file. {recreate}"
+        ) from None
+    except Exception as error:  # zip and stream errors come in many types
+        raise CorruptCheckpointError(
+            f"{str(path)!r} looks like an old .pt checkpoint but cannot be read "
+            f"({type(error).__name__}: {_first_line(str(error))}); it may be truncated or damaged "
+            f"(expected {expected})"
+        ) from None
+
+
+def _first_line(text: str) -> str:
+    lines = [line for line in text.strip().splitlines() if line.strip()]
+    return lines[0][:200] if lines else "no details"
+
+
+def load(
+    path: str | os.PathLike,
+    kind: str | Iterable[str],
+    *,
+    expected: str,
+    legacy: Callable[[Any], tuple[str, dict[str, Any], dict[str, Tensor]]] | None = None,
+    recreate: str = _DEFAULT_RECREATE,
+    map_location: str | torch.device = "cpu",
+) -> Checkpoint:
+    """Read and verify a fovit checkpoint; never runs code from the file.
+
+    Args:
+        path: the file.
+        kind: the kind(s) accepted.
+        expected: what the caller wants, for messages (e.g. ``"a ViT written by vit.save()"``).
+        legacy: converts an old ``.pt`` file's content (read with ``weights_only=True``) to
+            ``(kind, meta, tensors)``, raising ``ValueError`` for foreign content; None refuses
+            old files.
+        recreate: the sentence telling the user how to get the file in the current format.
+        map_location: device of the returned tensors.
+
+    Returns:
+        The :class:`Checkpoint`.
+
+    Raises:
+        FileNotFoundError: no such file.
+        CorruptCheckpointError: truncated, or the checksum does not match.
+        UnsafeCheckpointError: an old pickle that would need code execution.
+        CheckpointError: any other reason it is not the expected checkpoint (the message says
+            which file, what it is and what was expected).
+    """
+    path = Path(path)
+    kinds = {kind} if isinstance(kind, str) else set(kind)
+    if not path.exists():
+        raise FileNotFoundError(f"{str(path)!r} does not exist (expected {expected})")
+    if path.is_dir():
+        raise CheckpointError(f"{str(path)!r} is a folder, expected a file: {expected}")
+    with open(path, "rb") as handle:
+        start = handle.read(8)
+    if start.startswith(_ZIP_MAGIC) or start.startswith(_PICKLE_MAGIC):
+        return _load_legacy(path, kinds, expected, legacy, recreate, map_location)
+
+    header, _ = _read_header(path, expected)
+    metadata = header.get("__metadata__")
+    if not isinstance(metadata, dict) or metadata.get("format") != FORMAT:
+        raise CheckpointError(
+            f"{str(path)!r} is a safetensors file but not a fovit checkpoint (no fovit metadata); "
+            f"expected {expected}"
+        )
+    version_text = metadata.get("version", "")
+    if not version_text.isdigit():
+        raise CorruptCheckpointError(
+            f"{str(path)!r} is damaged: its format version {version_text!r} is not a number"
+        )
+    version = int(version_text)
+    if version > VERSION:
+        raise CheckpointError(
+            f"{str(path)!r} was written by a newer fovit (checkpoint format version {version}; "
+            f"this fovit reads versions up to {VERSION}): upgrade fovit to read it"
+        )
+    for key in ("kind", "meta", "sha256"):
+        if not isinstance(metadata.get(key), str):
+            raise CorruptCheckpointError(
+                f"{str(path)!r} is damaged: its fovit metadata has no {key!r} entry"
+            )
+    file_kind = metadata["kind"]
+    if file_kind not in kinds:
+        raise CheckpointError(
+            f"{str(path)!r} is a fovit {file_kind!r} checkpoint, expected {expected}"
+        )
+
+    from safetensors import SafetensorError, safe_open
+
+    try:
+        with safe_open(str(path), framework="pt", device="cpu") as reader:
+            tensors = {name: reader.get_tensor(name) for name in reader.keys()}  # noqa: SIM118
+    except (SafetensorError, RuntimeError, ValueError) as error:
+        raise CorruptCheckpointError(
+            f"{str(path)!r} is damaged: safetensors cannot read it ({_first_line(str(error))})"
+        ) from None
+    actual = _digest(_header_text(file_kind, version, metadata["meta"]), tensors)
+    if actual != metadata["sha256"]:
+        raise CorruptCheckpointError(
+            f"{str(path)!r} is damaged: the SHA-256 of its contents ({actual[:16]}...) differs "
+            f"from the one recorded when it was written ({metadata['sha256'][:16]}...)"
+        )
+    try:
+        meta = json.loads(metadata["meta"])
+    except json.JSONDecodeError as error:  # only possible for a file written by something else
+        raise CorruptCheckpointError(
+            f"{str(path)!r} is damaged: its metadata is not JSON ({error})"
+        ) from None
+    if not isinstance(meta, dict):
+        raise CorruptCheckpointError(f"{str(path)!r} is damaged: its metadata is not an object")
+    return Checkpoint(path, file_kind, meta, _to_device(tensors, map_location), version)
+
+
+def _to_device(tensors: dict[str, Tensor], device: str | torch.device) -> dict[str, Tensor]:
+    if torch.device(device).type == "cpu":
+        return tensors
+    return {name: value.to(device) for name, value in tensors.items()}
+
+
+def _load_legacy(
+    path: Path,
+    kinds: set[str],
+    expected: str,
+    legacy: Callable[[Any], tuple[str, dict[str, Any], dict[str, Tensor]]] | None,
+    recreate: str,
+    map_location: str | torch.device,
+) -> Checkpoint:
+    content = _read_legacy(path, expected, recreate)  # refuses anything that needs code
+    if legacy is None:
+        raise CheckpointError(
+            f"{str(path)!r} is an old .pt file; only the current format is read here "
+            f"(expected {expected}). {recreate}"
+        )
+    try:
+        file_kind, meta, tensors = legacy(content)
+    except (KeyError, TypeError, ValueError) as error:
+        detail = f": {error}" if isinstance(error, ValueError) else ""
+        raise CheckpointError(
+            f"{str(path)!r} is a .pt file but not an old fovit checkpoint (expected {expected})"
+            f"{detail}"
+        ) from None
+    if file_kind not in kinds:
+        raise CheckpointError(
+            f"{str(path)!r} is an old fovit {file_kind!r} checkpoint, expected {expected}"
+        )
+    warnings.warn(
+        f"read {str(path)!r} in the old .pt format (no checksum); save it again to get the "
+        f"current format ({SUFFIX})",
+        stacklevel=3,
+    )
+    return Checkpoint(path, file_kind, meta, _to_device(dict(tensors), map_location), 0)
+
+
+def read_state_dict(path: str | os.PathLike, expected: str = "a state dict") -> dict[str, Tensor]:
+    """The tensors of any safetensors file (fovit's or not), or of a ``weights_only`` ``.pt`` file.
+
+    For third-party weights such as a torchvision ResNet18 state dict. A fovit checkpoint is
+    verified as :func:`load` does. A ``.pt`` file may hold the state dict itself or
+    ``{"state_dict": ...}``.
+
+    Raises:
+        FileNotFoundError, CheckpointError: as :func:`load`.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{str(path)!r} does not exist (expected {expected})")
+    with open(path, "rb") as handle:
+        start = handle.read(8)
+    if start.startswith(_ZIP_MAGIC) or start.startswith(_PICKLE_MAGIC):
+        content = _read_legacy(path, expected, _DEFAULT_RECREATE)
+        if isinstance(content, dict) and isinstance(content.get("state_dict"), dict):
+            content = content["state_dict"]
+        if not isinstance(content, dict) or not all(
+            isinstance(k, str) and isinstance(v, Tensor) for k, v in content.items()
+        ):
+            raise CheckpointError(
+                f"{str(path)!r} does not hold a state dict (name -> tensor); expected {expected}"
+            )
+        return dict(content)
+    header, _ = _read_header(path, expected)
+    metadata = header.get("__metadata__")
+    if isinstance(metadata, dict) and metadata.get("format") == FORMAT:
+        kind = metadata.get("kind", "")
+        return load(path, kind, expected=expected).tensors
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    try:
+        return load_file(str(path), device="cpu")
+    except (SafetensorError, RuntimeError, ValueError) as error:
+        raise CorruptCheckpointError(
+            f"{str(path)!r} is damaged: safetensors cannot read it ({_first_line(str(error))})"
+        ) from None
