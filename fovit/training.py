@@ -574,8 +574,8 @@ class ResumableLoader:
 CHECKPOINT_KIND = "training"  # the kind of a training checkpoint in fovit's format
 _CHECKPOINT_EXPECTED = "a training checkpoint written by fovit.training.CheckpointManager"
 _CHECKPOINT_RECREATE = (
-    "Resume from an older intact checkpoint of the run (--resume takes the newest intact one) "
-    "or start the run again with this fovit."
+    "Re-create it with this fovit: resume the run from an older intact checkpoint (--resume takes "
+    "the newest intact one) or start the run again."
 )
 _CHECKPOINT_PARTS = ("step", "state", "rng", "world_size", "extra")
 
@@ -729,24 +729,24 @@ class CheckpointManager:
         Raises:
             fovit.checkpoint.CorruptCheckpointError: checkpoints exist but none is intact.
         """
-        bad: list[str] = []
+        bad: list[tuple[Path, str]] = []
         for path in reversed(self.checkpoints()):
             try:
                 checkpoint = load_checkpoint(path, map_location=map_location)
             except checkpoint_format.CheckpointError as error:
-                bad.append(str(error))
-                warnings.warn(f"skipping checkpoint {path.name}: {error}", stacklevel=2)
+                bad.append((path, str(error)))
                 continue
-            if bad:
+            for skipped, error in bad:
                 warnings.warn(
-                    f"using {str(path)!r}, the newest intact checkpoint ({len(bad)} newer one(s) "
-                    "skipped)",
+                    f"skipping checkpoint {skipped.name}: {error}; using {path.name}, the newest "
+                    "intact one",
                     stacklevel=2,
                 )
             return path, checkpoint
         if bad:
             raise checkpoint_format.CorruptCheckpointError(
-                f"no intact checkpoint in {str(self.directory)!r}: {' | '.join(bad)}"
+                f"no intact checkpoint in {str(self.directory)!r}: "
+                f"{' | '.join(error for _, error in bad)}"
             )
         return None
 
@@ -1209,11 +1209,8 @@ class RunFolder:
             else:
                 fixed.append(f"{name} {_short(old)} -> {_short(new)}")
         total = current.get(rules.steps)
-        if isinstance(total, int) and total < self.step:
-            fixed.append(
-                f"{rules.steps} {_short(saved.get(rules.steps, _MISSING))} -> {total} is fewer "
-                f"than the {self.step} steps this run has done"
-            )
+        too_few = isinstance(total, int) and total < self.step
+        if too_few:
             allowed.pop(rules.steps, None)
         if unrecorded:
             warnings.warn(
@@ -1221,8 +1218,10 @@ class RunFolder:
                 "by an older fovit): resuming without checking them",
                 stacklevel=2,
             )
-        if model or fixed:
+        if model or fixed or too_few:
             parts = []
+            if too_few:
+                parts.append(f"{rules.steps} {total} is fewer than the {self.step} steps done")
             if model:
                 parts.append(
                     f"the model changed ({', '.join(model)}), and the checkpoint holds the weights "
@@ -1253,10 +1252,13 @@ class RunFolder:
         """
         if self.settings is None:
             raise RuntimeError("RunFolder.restore: call check_settings(settings, rules) first")
-        if self.mode == "restart" and is_main_process():
-            for name in self.logs:
-                with contextlib.suppress(FileNotFoundError):
-                    (self.directory / name).unlink()
+        if self.mode != "new" and is_main_process():
+            if self.checkpoint_dir.is_dir():
+                for leftover in self.checkpoint_dir.glob(".*.tmp"):  # an interrupted write
+                    leftover.unlink(missing_ok=True)
+            if self.mode == "restart":
+                for name in self.logs:
+                    (self.directory / name).unlink(missing_ok=True)
         if self.mode != "resume":
             return 0
         replan = any(self.rules.category(n) in ("steps", "lr") for n in self.changes)

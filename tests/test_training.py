@@ -217,6 +217,20 @@ def test_checkpoint_resume_is_bit_exact(tmp_path):
     assert not [p for p in (tmp_path / "b").iterdir() if p.suffix == ".tmp"]
 
 
+def test_a_run_in_the_old_pt_format_resumes_exactly(tmp_path):
+    """Runs started before the safetensors format resume from their step_*.pt files, exactly."""
+    straight, _, _ = _run(tmp_path / "a", 9)
+    partial, _, _ = _run(tmp_path / "b", 9, stop_after=5)  # checkpoints at 2 and 4
+    for path in CheckpointManager(tmp_path / "b").checkpoints():
+        torch.save(load_checkpoint(path), path.with_suffix(".pt"))  # the old file, same content
+        path.unlink()
+    with pytest.warns(UserWarning, match="step_00000004.pt' in the old .pt format"):
+        resumed, _, _ = _run(tmp_path / "b", 9, resume=True)
+    assert {**partial, **resumed} == straight
+    names = [p.name for p in CheckpointManager(tmp_path / "b").checkpoints()]
+    assert names == ["step_00000008.safetensors", "step_00000009.safetensors"]
+
+
 def test_checkpoint_errors(tmp_path):
     assert CheckpointManager(tmp_path / "none").restore() is None
     with pytest.raises(FileNotFoundError, match="does not exist"):

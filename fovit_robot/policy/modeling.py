@@ -498,7 +498,8 @@ def policy_file(path: str | os.PathLike) -> str:
         if os.path.isfile(os.path.join(path, name)):
             return os.path.join(path, name)
     raise FileNotFoundError(
-        f"{path!r} holds no {POLICY_FILE} (a training run exports it when it ends)"
+        f"{path!r} holds no {POLICY_FILE} (expected a policy file, or a training run folder: "
+        "`python -m fovit_robot.train` exports it there when it ends)"
     )
 
 
