@@ -16,7 +16,7 @@ python -m fovit.mae train --out "$OUT" --pattern foveated --size vit_tiny \
     --decoder-width 128 --decoder-depth 2 --decoder-heads 4 \
     --steps "$STEPS" --batch 32 --lr 1e-3 --synthetic-images 4800 --workers 1 \
     --save-every 50 --log-every 5 --eval-images 128 --seed 0 --resume ${THREADS:+--threads "$THREADS"}
-python -m fovit.mae export "$OUT" --out "$OUT/encoder.pt"
+python -m fovit.mae export "$OUT" --out "$OUT/encoder.safetensors"
 python -m fovit.mae show "$OUT" --out "$OUT/reconstruction.png"
 python -m fovit.mae show "$OUT" --gaze 0.5 -0.4 --out "$OUT/reconstruction_gaze.png"
 OUT="$OUT" python - <<'PY'
@@ -24,6 +24,6 @@ import os
 
 import fovit
 
-vit = fovit.create_vit("vit_tiny", "foveated", weights=os.path.join(os.environ["OUT"], "encoder.pt"))
+vit = fovit.create_vit("vit_tiny", "foveated", weights=os.path.join(os.environ["OUT"], "encoder.safetensors"))
 print(f"encoder loads with create_vit: {sum(p.numel() for p in vit.parameters())} parameters")
 PY

@@ -27,7 +27,7 @@ python -m fovit_robot.record --task cube_transfer --episodes "$EPISODES" --out "
 # 2. Gaze UNet (fov-unet only); prints the held-out gaze error in pixels.
 GAZE_ARGS=()
 if [ "$POLICY" = "fov-unet" ]; then
-  if [ ! -e "$RUNS/gaze/gaze.pt" ]; then
+  if [ ! -e "$RUNS/gaze/gaze.safetensors" ]; then
     python -m fovit_robot.gaze train --data "$DATA" --steps "$GAZE_STEPS" --batch 16 --lr 6e-4 \
       --decoder-channels 64,32,16,16,8 --heatmap-loss 1e-3 --checkpoint-every 50 --out "$RUNS/gaze" \
       $(resume_if_exists "$RUNS/gaze/run.json")
@@ -36,8 +36,8 @@ if [ "$POLICY" = "fov-unet" ]; then
   GAZE_ARGS=(--gaze-model "$RUNS/gaze")
 fi
 
-# 3. Policy (EMA weights exported to $RUNS/$POLICY/policy.pt; success curve in evals.jsonl).
-if [ ! -e "$RUNS/$POLICY/policy.pt" ]; then
+# 3. Policy (EMA weights exported to $RUNS/$POLICY/policy.safetensors; success curve in evals.jsonl).
+if [ ! -e "$RUNS/$POLICY/policy.safetensors" ]; then
   python -m fovit_robot.train --data "$DATA" --policy "$POLICY" "${GAZE_ARGS[@]}" --preset cpu \
     --batch 32 --steps "$POLICY_STEPS" --lr 3e-4 --warmup 100 --time-limit "$TIME_LIMIT" \
     --time-clock "$TIME_CLOCK" --eval-every 650 --eval-episodes 20 --checkpoint-every 100 --out "$RUNS/$POLICY" \

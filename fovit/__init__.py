@@ -5,7 +5,7 @@ per-sample gaze, and the ViT encodes them. Nothing heavy runs at import time (to
 pictures and image files import opencv lazily in :mod:`fovit.viz`).
 """
 
-from fovit import layers, patterns, utils
+from fovit import checkpoint, layers, patterns, utils
 from fovit.foveate import Foveator, Tokens
 from fovit.patterns import Pattern, get_pattern, list_patterns, register_pattern
 from fovit.vit import (
@@ -34,6 +34,7 @@ __all__ = [
     "create_vit",
     "list_vit_sizes",
     "load_vit",
+    "checkpoint",
     "layers",
     "patterns",
     "utils",

@@ -63,7 +63,7 @@ _TENSOR, _TUPLE, _ITEMS = "__tensor__", "__tuple__", "__items__"
 _MARKERS = frozenset({_TENSOR, _TUPLE, _ITEMS})
 _MAX_HEADER_BYTES = 100 * 2**20  # safetensors' own limit
 _ZIP_MAGIC = b"PK\x03\x04"  # torch.save's default container
-_PICKLE_MAGIC = b"\x80"  # pickle protocol >= 2 (torch's legacy container)
+_PICKLE_PROTOCOLS = (b"\x80\x02", b"\x80\x03", b"\x80\x04", b"\x80\x05")  # pickle >= 2
 _SAFE_LEGACY_TORCH = (2, 6)  # CVE-2025-32434: weights_only=True was bypassable before 2.6
 _DEFAULT_RECREATE = (
     "Re-create it with this version of fovit, which writes .safetensors files that hold no code."
@@ -333,6 +333,10 @@ def _read_header(path: Path, expected: str) -> tuple[dict[str, Any], int]:
         raise _not_a_checkpoint(path, expected, _describe_start(start)) from None
     if not isinstance(header, dict):
         raise _not_a_checkpoint(path, expected, "its header is not a JSON object")
+    if raw.rstrip(b" ").rstrip() != raw.rstrip(b" "):
+        # safetensors pads its header with spaces only: other whitespace there is a changed byte
+        # that JSON alone would not notice
+        raise CorruptCheckpointError(f"{str(path)!r} is damaged: its header's padding changed")
     data_len = 0
     for name, entry in header.items():
         if name == "__metadata__":
@@ -401,6 +405,16 @@ def _read_legacy(path: Path, expected: str, recreate: str) -> Any:
         ) from None
 
 
+def _is_legacy(start: bytes) -> bool:
+    """True for the first bytes of a torch.save file (zip or bare pickle), not of safetensors.
+
+    A safetensors file starts with its header length (any bytes) and then ``{"``.
+    """
+    if start[8:10] == b'{"':
+        return False
+    return start.startswith(_ZIP_MAGIC) or start[:2] in _PICKLE_PROTOCOLS
+
+
 def _first_line(text: str) -> str:
     lines = [line for line in text.strip().splitlines() if line.strip()]
     return lines[0][:200] if lines else "no details"
@@ -444,8 +458,8 @@ def load(
     if path.is_dir():
         raise CheckpointError(f"{str(path)!r} is a folder, expected a file: {expected}")
     with open(path, "rb") as handle:
-        start = handle.read(8)
-    if start.startswith(_ZIP_MAGIC) or start.startswith(_PICKLE_MAGIC):
+        start = handle.read(10)
+    if _is_legacy(start):
         return _load_legacy(path, kinds, expected, legacy, recreate, map_location)
 
     header, _ = _read_header(path, expected)
@@ -557,8 +571,8 @@ def read_state_dict(path: str | os.PathLike, expected: str = "a state dict") -> 
     if not path.is_file():
         raise FileNotFoundError(f"{str(path)!r} does not exist (expected {expected})")
     with open(path, "rb") as handle:
-        start = handle.read(8)
-    if start.startswith(_ZIP_MAGIC) or start.startswith(_PICKLE_MAGIC):
+        start = handle.read(10)
+    if _is_legacy(start):
         content = _read_legacy(path, expected, _DEFAULT_RECREATE)
         if isinstance(content, dict) and isinstance(content.get("state_dict"), dict):
             content = content["state_dict"]

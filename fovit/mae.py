@@ -806,10 +806,13 @@ def _train(
     run = training.RunFolder(cfg.out, resume=cfg.resume, settings_file="config.json")
     pattern = resolve_pattern(cfg.pattern)
     if run.checkpoint is not None:
-        try:
-            _check_pattern(
-                run.checkpoint["extra"].get("mae", {}), pattern, str(run.checkpoint_path)
+        saved_mae = run.checkpoint["extra"].get("mae")
+        if not isinstance(saved_mae, dict):
+            raise training.RunError(
+                f"cannot resume {cfg.out!r}: {str(run.checkpoint_path)!r} is not an MAE checkpoint"
             )
+        try:
+            _check_pattern(saved_mae, pattern, str(run.checkpoint_path))
         except ValueError as error:
             raise training.RunError(f"cannot resume {cfg.out!r}: {error}") from None
     training.seed_everything(cfg.seed)  # identical initial weights for any world size

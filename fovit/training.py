@@ -10,9 +10,14 @@ One place for the parts that every training loop needs and that are easy to get 
 - ``ResumableLoader``: epoch-by-epoch batches through a ``DistributedSampler`` whose position
   (epoch, batch) is saved and restored, so a resumed run sees exactly the batches the uninterrupted
   run would have seen.
-- ``CheckpointManager``: atomic checkpoints every N steps and at the end; restores model, optimizer,
-  scheduler, GradScaler, EMA, data position and every rank's RNG states, so that resuming on CPU is
-  bit-exact.
+- ``CheckpointManager``: atomic, checksummed checkpoints (:mod:`fovit.checkpoint`: safetensors +
+  JSON, no pickle) every N steps and at the end; restores model, optimizer, scheduler, GradScaler,
+  EMA, data position and every rank's RNG states, so that resuming on CPU is bit-exact; falls back
+  to the newest intact checkpoint.
+- ``RunFolder``, ``ResumeRules``, ``RunError``: the run skeleton of every trainer: an existing run
+  is never overwritten, ``--resume`` continues the newest intact checkpoint (or restarts a run that
+  stopped before its first), settings changed on resume are applied or refused by name, and logs
+  never hold a step twice.
 - ``JsonlLogger`` (rank 0, append, flushed), ``ProgressBar`` (no tqdm), ``autocast`` /
   ``grad_scaler`` (AMP on CUDA only), ``optimizer_step`` and ``EMA`` (with a swap-in context
   manager for evaluation).
@@ -310,7 +315,8 @@ def sample_rng(*keys: int) -> np.random.Generator:
 def get_rng_state() -> dict[str, Any]:
     """Snapshot of the python, numpy, torch and CUDA global generators.
 
-    Holds only tensors and plain python values, so it loads with ``torch.load(weights_only=True)``.
+    Holds only tensors and plain python values, so a checkpoint stores it exactly (as tensors and
+    JSON, see :func:`fovit.checkpoint.flatten`).
     """
     py_version, py_internal, py_gauss = random.getstate()
     np_name, np_keys, np_pos, np_has_gauss, np_gauss = np.random.get_state()

@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from torch import nn
 
 import fovit
@@ -154,6 +156,18 @@ def test_files_are_plain_safetensors_with_named_tensors(real_files):
     assert len(metadata["sha256"]) == 64
 
 
+def test_every_header_length_reads_as_safetensors(tmp_path):
+    """The first byte is the header length's low byte: 0x80 must not be mistaken for a pickle."""
+    for pad in range(300):
+        meta = {"pad": "x" * pad}
+        path = checkpoint.save(tmp_path / "x.safetensors", "test", {"w": torch.ones(2)}, meta)
+        if path.read_bytes()[:1] == b"\x80":
+            break
+    else:
+        pytest.fail("no header length with the low byte 0x80 was produced")
+    assert checkpoint.load(path, "test", expected="a test file").meta == meta
+
+
 # --------------------------------------------------------------------------------------------------
 # Checksums
 # --------------------------------------------------------------------------------------------------
@@ -167,9 +181,10 @@ def test_every_changed_byte_is_an_error_naming_the_file(tmp_path):
     original = path.read_bytes()
     assert checkpoint.load(path, "test", expected="x").meta == {"lr": 0.5, "n": [1, 2]}
     for position in range(len(original)):
-        for flip in (0x01, 0xFF):  # the lowest bit, and every bit of the byte
+        # the lowest bit, every bit, and a byte JSON would read as the same whitespace
+        for flip in (0x01, 0xFF, original[position] ^ ord("\t")):
             damaged = bytearray(original)
-            damaged[position] ^= flip
+            damaged[position] ^= flip or 0x02
             path.write_bytes(bytes(damaged))
             with pytest.raises(CheckpointError, match="small.safetensors"):
                 checkpoint.load(path, "test", expected="x")
@@ -389,3 +404,69 @@ def test_old_files_are_refused_where_weights_only_is_not_safe(tmp_path, monkeypa
     monkeypatch.setattr(checkpoint, "_legacy_torch_ok", lambda: False)
     with pytest.raises(UnsafeCheckpointError, match="vit.pt'.*CVE-2025-32434"):
         fovit.load_vit(tmp_path / "vit.pt")
+
+
+@pytest.mark.parametrize("command", ["mae export", "mae eval", "mae show", "gaze eval"])
+def test_the_other_commands_name_a_bad_file_in_one_line(tmp_path, capsys, command):
+    from fovit_robot.gaze.__main__ import main as gaze_main
+
+    bad = tmp_path / "run" / "gaze.safetensors"
+    bad.parent.mkdir()
+    bad.write_text("not weights\n")
+    (tmp_path / "run" / "run.json").write_text("{}")
+    out = str(tmp_path / "out.png")
+    argv = {
+        "mae export": ["export", str(bad), "--out", str(tmp_path / "encoder.safetensors")],
+        "mae eval": ["eval", str(bad)],
+        "mae show": ["show", str(bad), "--out", out],
+        "gaze eval": ["eval", str(tmp_path / "run")],
+    }[command]
+    status = gaze_main(argv) if command.startswith("gaze") else mae.main(argv)
+    assert status == 2
+    (error,) = capsys.readouterr().err.strip().splitlines()
+    assert "error: " in error and "gaze.safetensors' is not a fovit checkpoint" in error
+    assert "text file" in error
+
+
+# --------------------------------------------------------------------------------------------------
+# Any bytes at all: a CheckpointError or a missing file, never another exception
+# --------------------------------------------------------------------------------------------------
+
+_FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+@_FUZZ
+@given(data=st.binary(max_size=512))
+def test_arbitrary_bytes_give_a_checkpoint_error(tmp_path_factory, data):
+    path = tmp_path_factory.mktemp("fuzz") / "file.safetensors"
+    path.write_bytes(data)
+    with pytest.raises(CheckpointError, match="file.safetensors"):
+        training.load_checkpoint(path)
+
+
+@_FUZZ
+@given(draw=st.data())
+def test_damaged_real_files_give_a_checkpoint_error(real_files, tmp_path_factory, draw):
+    kind = draw.draw(st.sampled_from(["vit", "gaze", "policy", "training"]))
+    original = real_files[kind].read_bytes()
+    damaged = bytearray(original)
+    header_end = 8 + int.from_bytes(original[:8], "little")
+    for _ in range(draw.draw(st.integers(1, 4))):
+        # mostly in the header, where the structure is
+        position = draw.draw(st.integers(0, header_end - 1) | st.integers(0, len(original) - 1))
+        damaged[position] = draw.draw(st.integers(0, 255))
+    cut = draw.draw(st.none() | st.integers(0, len(original)))
+    damaged = bytes(damaged[:cut] if cut is not None else damaged)
+    path = tmp_path_factory.mktemp("fuzz") / "file.safetensors"
+    path.write_bytes(damaged)
+    load = {
+        "vit": fovit.load_vit,
+        "gaze": load_gaze_model,
+        "policy": GazePolicy.load,
+        "training": training.load_checkpoint,
+    }[kind]
+    if damaged == original:
+        load(path)  # an unchanged file loads
+        return
+    with pytest.raises(CheckpointError, match="file.safetensors"):
+        load(path)
