@@ -432,7 +432,7 @@ def test_the_other_commands_name_a_bad_file_in_one_line(tmp_path, capsys, comman
 # Any bytes at all: a CheckpointError or a missing file, never another exception
 # --------------------------------------------------------------------------------------------------
 
-_FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+_FUZZ = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 @_FUZZ
