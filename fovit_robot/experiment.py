@@ -298,9 +298,8 @@ class Experiment:
             argv += ["--gaze-model", str(self.gaze_dir(stage.task))]
         if c.policy_overrides:
             argv += ["--set", *c.policy_overrides]
-        if not (run / "policy.pt").exists():  # the final export: the run is finished
-            argv += ["--resume"] if (run / "run.json").exists() else []
-            _call(train.main, argv, "train")
+        if not (run / train.POLICY_FILE).exists():  # the final export: the run is finished
+            _call(train.main, [*argv, "--resume"], "train")  # resumes, or starts a new run
         rows = [r for r in read_jsonl(run / "log.jsonl") if "train_s" in r]
         last = rows[-1]
         run_info = json.loads((run / "run.json").read_text())
