@@ -529,7 +529,7 @@ def main(argv: list[str] | None = None) -> int:
         metavar="KEY=VALUE",
         help="override PolicyConfig fields, e.g. --set depth=2 flow_steps=4",
     )
-    from fovit_robot.data.lerobot import add_key_arguments, keys_from_args
+    from fovit_robot.data.lerobot import add_key_arguments
 
     add_key_arguments(parser)
     args = parser.parse_args(argv)
@@ -540,6 +540,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from fovit_robot.data.lerobot import keys_from_args
+
     train_policy(
         args.data, args.out, args.steps, policy_variant=args.policy, preset=args.preset,
         gaze_model=args.gaze_model, vit_weights=args.vit_weights,

@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         "--data", default=None, help="dataset folder (default: the training data)"
     )
     evaluate.add_argument("--device", default="cpu")
-    from fovit_robot.data.lerobot import add_key_arguments, keys_from_args
+    from fovit_robot.data.lerobot import add_key_arguments
 
     add_key_arguments(train)
     add_key_arguments(evaluate)
@@ -77,6 +77,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from fovit_robot.data.lerobot import keys_from_args
     from fovit_robot.gaze.train import evaluate_gaze_run, train_gaze
 
     if args.command == "train":
