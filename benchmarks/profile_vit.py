@@ -21,6 +21,7 @@ import sys
 import torch
 
 from fovit import profile as fp
+from fovit.profile.inputs import parse_device, parse_dtype
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -59,8 +60,8 @@ def main(argv: list[str] | None = None) -> int:
             num_registers=1,
             final_norm=False,
             batch=args.batch,
-            dtype=fp._parse_dtype(args.dtype),
-            device=fp._parse_device(args.device),
+            dtype=parse_dtype(args.dtype),
+            device=parse_device(args.device),
             warmup=args.warmup,
             iters=args.iters,
             clock=args.clock,

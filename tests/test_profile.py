@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -10,6 +15,8 @@ import torch.nn.functional as F
 
 import fovit
 from fovit import profile as fp
+from fovit.profile import builtin, timing, workloads
+from fovit.registry import Registry
 
 
 @pytest.fixture(autouse=True)
@@ -93,7 +100,7 @@ def test_vit_count_matches_closed_form_exactly(name: str) -> None:
     spec = fp.WorkloadSpec(
         item=name, label=name, model="vit_tiny", batch=3, device=torch.device("meta")
     )
-    workload = fp._build_vit_forward(spec)
+    workload = builtin.build_vit_forward(spec)
     with torch.inference_mode():
         count = fp.count_flops(workload.step)
     vit = fovit.create_vit("vit_tiny", pattern=name, final_norm=False)
@@ -212,14 +219,118 @@ def test_custom_workload_registers_and_profiles() -> None:
     assert records[0].gmacs == 5 * 64 / 1e9 and records[0].params_m == 72e-6
 
 
+def _plugin(name: str, value: str) -> importlib.metadata.EntryPoint:
+    return importlib.metadata.EntryPoint(name, value, workloads.ENTRY_POINT_GROUP)
+
+
 def test_policy_mode_without_provider_says_what_is_missing(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.delitem(fp._WORKLOADS, "policy", raising=False)
-    monkeypatch.setitem(fp._PROVIDERS, "policy", "fovit_robot.no_such_policy_module")
+    monkeypatch.setattr(workloads, "_WORKLOADS", Registry("workload"))  # "policy" not loaded yet
+    missing = _plugin("policy", "fovit_robot.no_such_policy_module:register")
+    monkeypatch.setattr(workloads, "_plugins", lambda: {"policy": missing})
     with pytest.raises(fp.WorkloadUnavailableError, match="could not be imported.*pip install"):
         fp.profile("policy", flops_only=True)
-    monkeypatch.setitem(fp._PROVIDERS, "policy", "json")  # importable, registers nothing
+    silent = _plugin("policy", "gc:collect")  # importable, callable, registers nothing
+    monkeypatch.setattr(workloads, "_plugins", lambda: {"policy": silent})
     with pytest.raises(fp.WorkloadUnavailableError, match="register_workload\\('policy'"):
         fp.profile("policy", flops_only=True)
+
+
+# -- plugins (entry points) ------------------------------------------------------------------------
+
+REPO = Path(__file__).resolve().parents[1]
+
+PROBE_PLUGIN = """
+import torch
+
+from fovit import profile
+
+
+def register():
+    def build(spec):
+        layer = torch.nn.Linear(4, 4).to(spec.device)
+        x = torch.randn(spec.batch, 4, device=spec.device)
+        return profile.Workload(step=lambda: layer(x), tokens=1, params=20, images=spec.batch)
+
+    profile.register_workload("probe", build, default_items=("one",))
+"""
+
+
+def _declared_plugins() -> dict[str, str]:
+    """The workload entry points that this checkout's pyproject.toml declares."""
+    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    return project["entry-points"][workloads.ENTRY_POINT_GROUP]
+
+
+def test_installed_plugin_is_listed_unimported_and_loaded_on_first_use(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # a distribution on sys.path declaring two workloads, as pip would install it
+    (tmp_path / "fovit_probe_plugin.py").write_text(PROBE_PLUGIN)
+    info = tmp_path / "fovit_probe_plugin-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text(
+        "Metadata-Version: 2.1\nName: fovit-probe-plugin\nVersion: 0.1\n"
+    )
+    (info / "entry_points.txt").write_text(
+        f"[{workloads.ENTRY_POINT_GROUP}]\n"
+        "probe = fovit_probe_plugin:register\n"
+        "probe-broken = fovit_probe_no_such_module:register\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(workloads, "_WORKLOADS", Registry("workload"))
+    try:
+        assert {"probe", "probe-broken"} <= set(fp.list_workloads())
+        assert "fovit_probe_plugin" not in sys.modules  # listed without importing it
+        records = fp.profile("probe", batch=3, flops_only=True)
+        assert "fovit_probe_plugin" in sys.modules
+        assert [r.pattern for r in records] == ["one"] and records[0].gmacs == 3 * 16 / 1e9
+        with pytest.raises(fp.WorkloadUnavailableError, match="fovit_probe_no_such_module"):
+            fp.profile("probe-broken", flops_only=True)
+    finally:
+        sys.modules.pop("fovit_probe_plugin", None)
+
+
+def test_policy_workload_comes_from_the_declared_entry_point(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    declared = _declared_plugins()
+    assert declared == {"policy": "fovit_robot.policy.profile:register"}
+    plugins = {name: _plugin(name, value) for name, value in declared.items()}
+    monkeypatch.setattr(workloads, "_plugins", lambda: plugins)
+    monkeypatch.setattr(workloads, "_WORKLOADS", Registry("workload"))  # nothing registered yet
+    argv = ["--what", "policy", "--patterns", "fov-act:infer", "--model", "vit_tiny"]
+    assert fp.main([*argv, "--batch", "2", "--flops-only", "--format", "json", "--quiet"]) == 0
+    (record,) = json.loads(capsys.readouterr().out)["records"]
+    assert record["what"] == "policy" and record["pattern"] == "fov-act:infer"
+    assert record["gmacs"] > 0 and record["tokens"] == fovit.get_pattern("foveated").num_tokens
+
+
+def test_installed_entry_points_are_the_declared_ones() -> None:
+    installed = importlib.metadata.distribution("fovit")
+    origin = json.loads(installed.read_text("direct_url.json") or "{}").get("url", "")
+    if origin != REPO.as_uri():
+        pytest.skip(f"fovit is installed from {origin or installed.locate_file('')}, not {REPO}")
+    found = {point.name: point.value for point in workloads._plugins().values()}
+    assert found == _declared_plugins(), (
+        "the installed metadata is stale: pip install -e . --no-deps"
+    )
+
+
+def test_profile_and_policy_imports_stay_light() -> None:
+    code = (
+        "import sys, fovit_robot.policy\n"
+        "assert 'fovit.profile' not in sys.modules\n"
+        "import fovit.profile\n"
+        "heavy = {'torch.utils.benchmark', 'torch.utils.cpp_extension'} & set(sys.modules)\n"
+        "assert not heavy, heavy\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert result.returncode == 0, result.stderr
+    assert "CUDA" not in result.stderr  # torch.utils.cpp_extension's "No CUDA runtime" warning
 
 
 # -- command line and output -----------------------------------------------------------------------
@@ -274,19 +385,19 @@ def test_busy_cpu_warning_only_for_multithreaded_wall_clock(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     cpu = torch.device("cpu")
-    monkeypatch.setattr(fp.os, "getloadavg", lambda: (50.0, 50.0, 50.0))
+    monkeypatch.setattr(os, "getloadavg", lambda: (50.0, 50.0, 50.0))
     monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
     torch.set_num_threads(2)
-    assert "OMP_WAIT_POLICY=PASSIVE" in fp._busy_cpu_warning(cpu, "wall")
-    assert fp._busy_cpu_warning(cpu, "cpu") is None
+    assert "OMP_WAIT_POLICY=PASSIVE" in timing.busy_cpu_warning(cpu, "wall")
+    assert timing.busy_cpu_warning(cpu, "cpu") is None
     monkeypatch.setenv("OMP_WAIT_POLICY", "passive")
-    assert fp._busy_cpu_warning(cpu, "wall") is None
+    assert timing.busy_cpu_warning(cpu, "wall") is None
     monkeypatch.delenv("OMP_WAIT_POLICY")
     torch.set_num_threads(1)
-    assert fp._busy_cpu_warning(cpu, "wall") is None
-    monkeypatch.setattr(fp.os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    assert timing.busy_cpu_warning(cpu, "wall") is None
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
     torch.set_num_threads(2)
-    assert fp._busy_cpu_warning(cpu, "wall") is None
+    assert timing.busy_cpu_warning(cpu, "wall") is None
 
 
 def test_work_without_counted_ops_is_zero() -> None:

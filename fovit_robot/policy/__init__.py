@@ -37,8 +37,3 @@ __all__ = [
     "modulate",
     "observation_to_batch",
 ]
-
-# ``python -m fovit.profile --what policy`` imports this package and finds the workload registered.
-from fovit_robot.policy import profile as _profile  # noqa: E402
-
-_profile.register()

@@ -6,7 +6,8 @@ GradScaler on CUDA, as in training) and ``VARIANT:infer`` (``predict_chunk``: th
 vit_base`` profiles the ``paper`` preset; other sizes the ``cpu`` preset with that ViT.
 
 ``python -m fovit.profile --what policy --batch 64`` prints all eight rows; pass e.g.
-``fine:train fov-act:train`` as patterns for a subset.
+``fine:train fov-act:train`` as patterns for a subset. ``fovit.profile`` finds this module through
+the ``fovit.profile.workloads`` entry point in ``pyproject.toml`` (:func:`register`).
 """
 
 from __future__ import annotations
@@ -125,23 +126,15 @@ def build_policy_workload(spec):
 def register() -> None:
     """Register the ``policy`` workload with ``fovit.profile`` (idempotent).
 
-    Under ``python -m fovit.profile`` the running module is ``__main__``, a second copy of
-    ``fovit.profile`` with its own registry: register there too.
+    The ``fovit.profile.workloads`` entry point of this package (``pyproject.toml``) names this
+    function: ``fovit.profile`` calls it the first time ``--what policy`` is asked for.
     """
-    import sys
-
     from fovit import profile
 
-    modules = [profile]
-    main = sys.modules.get("__main__")
-    spec = getattr(main, "__spec__", None)
-    if main is not None and getattr(spec, "name", None) == "fovit.profile":
-        modules.append(main)
-    for module in modules:
-        module.register_workload(
-            "policy",
-            build_policy_workload,
-            description="GazePolicy training step / chunk inference (paper Table I)",
-            default_items=DEFAULT_ITEMS,
-            overwrite=True,
-        )
+    profile.register_workload(
+        "policy",
+        build_policy_workload,
+        description="GazePolicy training step / chunk inference (paper Table I)",
+        default_items=DEFAULT_ITEMS,
+        overwrite=True,
+    )
