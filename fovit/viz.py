@@ -1,11 +1,12 @@
 """Pictures: a pattern's boxes over an image at a gaze, and what the ViT sees.
 
 All pictures are ``(H, W, 3)`` uint8 RGB numpy arrays. opencv is imported lazily (only here and in
-:mod:`fovit.show`), so ``import fovit`` stays light.
+:mod:`fovit.show`), and matplotlib only by :func:`line_chart`, so ``import fovit`` stays light.
 """
 
 from __future__ import annotations
 
+import numbers
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -38,7 +39,7 @@ __all__ = [
 LEVEL_COLOURS = [(255, 60, 60), (255, 200, 0), (60, 220, 60), (60, 160, 255), (220, 80, 255)]
 
 
-# line chart colours (RGB): blue, orange, green, red, purple
+# line chart colours (RGB): blue, orange, green, red, purple (matplotlib's first five)
 SERIES_COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189)]
 
 
@@ -381,14 +382,16 @@ def save_png(picture: np.ndarray, path: str | os.PathLike) -> Path:
     return atomic_write_bytes(encoded.tobytes(), path)
 
 
-def _nice_ticks(low: float, high: float, count: int = 5) -> np.ndarray:
-    """About ``count`` round tick values covering [low, high]."""
-    if high <= low:
-        high = low + 1.0
-    raw = (high - low) / max(1, count)
-    magnitude = 10 ** np.floor(np.log10(raw))
-    step = min((m * magnitude for m in (1, 2, 2.5, 5, 10) if m * magnitude >= raw), default=raw)
-    return np.arange(np.ceil(low / step) * step, high + step * 1e-6, step)
+def _matplotlib_canvas() -> tuple[Any, Any]:
+    """matplotlib's ``Figure`` and Agg canvas classes (no pyplot: no global figure state)."""
+    try:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+    except ImportError as error:
+        raise ImportError(
+            "fovit.viz.line_chart needs matplotlib: pip install 'fovit[robot]' (or matplotlib)"
+        ) from error
+    return Figure, FigureCanvasAgg
 
 
 def line_chart(
@@ -399,10 +402,11 @@ def line_chart(
     y_range: tuple[float, float] | None = None,
     size: tuple[int, int] = (360, 560),
 ) -> np.ndarray:
-    """A line chart with markers, axes, ticks and a legend, drawn with opencv.
+    """A line chart with markers, axes, ticks and a legend, drawn with matplotlib (imported here).
 
     Args:
-        series: ``{name: (xs, ys)}``; each series is drawn in its own colour, in order.
+        series: ``{name: (xs, ys)}``; each series is drawn in its own colour
+            (:data:`SERIES_COLOURS`, cycled), in order.
         title, x_label, y_label: captions.
         y_range: fixed (low, high) for the y axis; default: the data's range.
         size: (height, width) of the picture in pixels.
@@ -411,9 +415,9 @@ def line_chart(
         (height, width, 3) uint8 RGB.
 
     Raises:
-        ValueError: no series, or a series whose xs and ys differ in length or are empty.
+        ValueError: no series, a series whose xs and ys differ in length or are empty, or a size
+            that is not two positive integers.
     """
-    cv2 = _cv2()
     if not series:
         raise ValueError("line_chart needs at least one series")
     for name, (xs, ys) in series.items():
@@ -422,47 +426,34 @@ def line_chart(
                 f"line_chart: series {name!r} needs as many xs as ys (>= 1), "
                 f"got {len(xs)} and {len(ys)}"
             )
-    height, width = size
-    font, ink, grey = cv2.FONT_HERSHEY_SIMPLEX, (0, 0, 0), (215, 215, 215)
-    picture = np.full((height, width, 3), 255, np.uint8)
-    left, right, top, bottom = 58, width - 16, 42, height - 46
-    all_x = np.concatenate([np.asarray(xs, float) for xs, _ in series.values()])
-    all_y = np.concatenate([np.asarray(ys, float) for _, ys in series.values()])
-    x_ticks = _nice_ticks(min(0.0, all_x.min()), all_x.max())
-    y_low, y_high = y_range if y_range is not None else (all_y.min(), all_y.max())
-    y_ticks = _nice_ticks(y_low, y_high)
-    x0, x1 = x_ticks[0], max(x_ticks[-1], all_x.max())
-    y0, y1 = (y_low, y_high) if y_range is not None else (y_ticks[0], max(y_ticks[-1], y_high))
-    x1, y1 = (x1 if x1 > x0 else x0 + 1), (y1 if y1 > y0 else y0 + 1)
-
-    def to_pixel(x: float, y: float) -> tuple[int, int]:
-        u = left + (x - x0) / (x1 - x0) * (right - left)
-        v = bottom - (y - y0) / (y1 - y0) * (bottom - top)
-        return int(round(u)), int(round(v))
-
-    for y in y_ticks:
-        if y0 - 1e-9 <= y <= y1 + 1e-9:
-            _, v = to_pixel(x0, y)
-            cv2.line(picture, (left, v), (right, v), grey, 1)
-            cv2.putText(picture, f"{y:g}", (4, v + 4), font, 0.4, ink, 1, cv2.LINE_AA)
-    for x in x_ticks:
-        u, _ = to_pixel(x, y0)
-        cv2.line(picture, (u, bottom), (u, bottom + 4), ink, 1)
-        text = f"{x:g}"
-        cv2.putText(picture, text, (u - 4 * len(text), bottom + 17), font, 0.4, ink, 1, cv2.LINE_AA)
-    cv2.rectangle(picture, (left, top), (right, bottom), ink, 1)
-    cv2.putText(picture, title, (left, 18), font, 0.5, ink, 1, cv2.LINE_AA)
-    cv2.putText(picture, x_label, ((left + right) // 2 - 4 * len(x_label), height - 10), font,
-                0.45, ink, 1, cv2.LINE_AA)  # fmt: skip
-    cv2.putText(picture, y_label, (4, top - 6), font, 0.4, ink, 1, cv2.LINE_AA)
+    if len(size) != 2 or not all(
+        isinstance(n, numbers.Integral) and not isinstance(n, bool) and n > 0 for n in size
+    ):
+        raise ValueError(f"line_chart: size must be (height, width) in pixels, got {size!r}")
+    height, width = int(size[0]), int(size[1])
+    figure_class, canvas_class = _matplotlib_canvas()
+    dpi = 100
+    figure = figure_class(figsize=(width / dpi, height / dpi), dpi=dpi, layout="constrained")
+    canvas = canvas_class(figure)
+    axes = figure.add_subplot()
     for index, (name, (xs, ys)) in enumerate(series.items()):
-        colour = SERIES_COLOURS[index % len(SERIES_COLOURS)]
-        points = [to_pixel(float(x), float(y)) for x, y in zip(xs, ys, strict=True)]
-        for a, b in zip(points[:-1], points[1:], strict=True):
-            cv2.line(picture, a, b, colour, 2, cv2.LINE_AA)
-        for point in points:
-            cv2.circle(picture, point, 4, colour, -1, cv2.LINE_AA)
-        legend_y = top + 16 + 16 * index
-        cv2.line(picture, (left + 10, legend_y - 4), (left + 30, legend_y - 4), colour, 2)
-        cv2.putText(picture, name, (left + 36, legend_y), font, 0.42, ink, 1, cv2.LINE_AA)
-    return picture
+        colour = np.array(SERIES_COLOURS[index % len(SERIES_COLOURS)]) / 255
+        # not clipped: points on the frame (0% or 100% of a fixed range) stay whole
+        axes.plot(xs, ys, color=colour, linewidth=1.5, marker="o", markersize=5, clip_on=False,
+                  label=name)  # fmt: skip
+    smallest_x = min(min(float(x) for x in xs) for xs, _ in series.values())
+    axes.set_xlim(left=min(0.0, smallest_x))
+    if y_range is not None:
+        axes.set_ylim(*y_range)
+    axes.grid(axis="y", color=(0.85, 0.85, 0.85), linewidth=0.8)
+    axes.set_axisbelow(True)
+    axes.set_title(title, loc="left", fontsize=9)
+    axes.set_xlabel(x_label, fontsize=8)
+    axes.set_ylabel(y_label, fontsize=8)
+    axes.tick_params(labelsize=7)
+    axes.legend(loc="best", fontsize=7, frameon=False)
+    canvas.draw()
+    picture = np.asarray(canvas.buffer_rgba())[..., :3]
+    if picture.shape[:2] != (height, width):  # pragma: no cover - rounding of the figure size
+        picture = _cv2().resize(picture, (width, height), interpolation=_cv2().INTER_AREA)
+    return np.ascontiguousarray(picture)

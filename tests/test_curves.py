@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -73,3 +77,23 @@ def test_line_chart_places_points_and_rejects_bad_series():
         viz.line_chart({"bad": ([1, 2], [1])})
     with pytest.raises(ValueError, match="at least one"):
         viz.line_chart({})
+
+
+def test_matplotlib_is_imported_by_line_chart_only():
+    code = (
+        "import sys, fovit, fovit.viz, fovit_robot.curves\n"
+        "assert 'matplotlib' not in sys.modules\n"
+        "chart = fovit.viz.line_chart({'s': ([0, 1], [2, 3])}, size=(50, 80))\n"
+        "assert chart.shape == (50, 80, 3) and 'matplotlib' in sys.modules\n"
+        "assert 'matplotlib.pyplot' not in sys.modules  # no global figure state\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert result.returncode == 0, result.stderr
+
+
+def test_line_chart_rejects_a_bad_size():
+    with pytest.raises(ValueError, match="size must be"):
+        viz.line_chart({"s": ([0], [1])}, size=(0, 100))
