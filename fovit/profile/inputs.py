@@ -25,6 +25,7 @@ DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch
 
 
 def parse_device(device: str | torch.device | None) -> torch.device:
+    """ "cpu", "cuda", "cuda:N" (or None: CUDA if available) -> a device that exists here."""
     if device is None:
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     try:
@@ -49,6 +50,7 @@ def parse_device(device: str | torch.device | None) -> torch.device:
 
 
 def parse_dtype(dtype: str | torch.dtype) -> torch.dtype:
+    """A name in :data:`DTYPES` or one of those torch dtypes -> the torch dtype."""
     if isinstance(dtype, torch.dtype) and dtype in DTYPES.values():
         return dtype
     if isinstance(dtype, str) and dtype in DTYPES:
@@ -57,6 +59,7 @@ def parse_dtype(dtype: str | torch.dtype) -> torch.dtype:
 
 
 def positive_int(value: Any, what: str, minimum: int = 1) -> int:
+    """``value`` if it is an int >= ``minimum`` (not a bool); ``what`` names it in the error."""
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise ValueError(f"{what} must be an integer >= {minimum}, got {value!r}")
     return value
@@ -88,6 +91,7 @@ def resolve_item(item: Any) -> tuple[str, Any]:
 
 
 def check_patterns(items: Sequence[tuple[str, Any]]) -> None:
+    """Every pattern given by name (from :func:`resolve_item`) is registered."""
     import fovit
 
     known = fovit.list_patterns()

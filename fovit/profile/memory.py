@@ -140,6 +140,7 @@ _SDPA_BACKENDS = {
 
 
 def sdpa_backend(ops: set[str]) -> str:
+    """The attention kernel(s) among the aten ops that ran, e.g. "flash (CPU)", "math", "none"."""
     names = sorted({_SDPA_BACKENDS[op] for op in ops if op in _SDPA_BACKENDS})
     if names:
         return "+".join(names)
