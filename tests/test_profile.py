@@ -307,10 +307,10 @@ def test_policy_workload_comes_from_the_declared_entry_point(
 
 
 def test_installed_entry_points_are_the_declared_ones() -> None:
-    installed = importlib.metadata.distribution("fovit")
-    origin = json.loads(installed.read_text("direct_url.json") or "{}").get("url", "")
-    if origin != REPO.as_uri():
-        pytest.skip(f"fovit is installed from {origin or installed.locate_file('')}, not {REPO}")
+    try:
+        importlib.metadata.distribution("fovit")
+    except importlib.metadata.PackageNotFoundError:
+        pytest.skip("fovit is not installed (its entry points come from the installed metadata)")
     found = {point.name: point.value for point in workloads._plugins().values()}
     assert found == _declared_plugins(), (
         "the installed metadata is stale: pip install -e . --no-deps"
