@@ -97,12 +97,38 @@ def test_observation_layout_and_home_pose() -> None:
     np.testing.assert_allclose(obs["agent_pos"], env.home_action(), atol=2e-3)
 
 
-def test_left_eye_pose_and_projection_match_the_render() -> None:
-    """The left eye is where REFERENCE puts it, and info's intrinsics project into the image."""
+#: The upstream AV-ALOHA simulator's left eye at the AV arm's home pose: position (m) and
+#: rotation (MuJoCo's cam_xmat, rows), i.e. looking along +y pitched 22.9 deg down.
+UPSTREAM_LEFT_EYE_POSITION = (-0.030, -0.205, 0.477)
+UPSTREAM_LEFT_EYE_ROTATION = ((1, 0, 0), (0, 0.389, -0.921), (0, 0.921, 0.389))
+
+
+@pytest.mark.parametrize("task", ["CubeTransfer", "HookPackage"])
+def test_left_eye_has_the_upstream_pose_at_home(task: str) -> None:
+    env = fovit_robot.make(task, image_size=SMALL)
+    _, info = env.reset(seed=0)
+    cam = info["cameras"]["left_eye"]
+    assert np.linalg.norm(cam["position"] - UPSTREAM_LEFT_EYE_POSITION) < 0.01
+    relative = np.asarray(UPSTREAM_LEFT_EYE_ROTATION) @ cam["rotation"].T
+    angle = np.degrees(np.arccos(np.clip((np.trace(relative) - 1) / 2, -1, 1)))
+    assert angle < 2.0, angle
+    look = -cam["rotation"][:, 2]  # MuJoCo cameras look along -z
+    assert np.degrees(np.arcsin(-look[2])) == pytest.approx(22.9, abs=1.0)
+    # The kinematic model the experts use gives the same head pose (no renderer involved).
+    from fovit_robot.experts.gaze import eye_camera
+    from fovit_robot.kinematics import av_kinematics
+
+    head_position, head_rotation = av_kinematics().forward(env.home_action()[14:21])
+    fk = eye_camera(head_position[0].numpy(), head_rotation[0].numpy(), "left_eye", SMALL)
+    np.testing.assert_allclose(fk["position"], cam["position"], atol=1e-6)
+    np.testing.assert_allclose(fk["rotation"], cam["rotation"], atol=1e-6)
+
+
+def test_left_eye_projection_matches_the_render() -> None:
+    """info's intrinsics project into the image: grippers, table and backdrop where expected."""
     env = fovit_robot.make("CubeTransfer", image_size=(120, 160))
     obs, info = env.reset(seed=5)
     cam = info["cameras"]["left_eye"]
-    np.testing.assert_allclose(cam["position"], (-0.03, -0.205, 0.477), atol=2e-3)
     assert cam["fovy"] == pytest.approx(95.0)
     assert cam["f"] == pytest.approx(60 / np.tan(np.radians(47.5)))
 
@@ -110,18 +136,25 @@ def test_left_eye_pose_and_projection_match_the_render() -> None:
         x, y, z = cam["rotation"].T @ (point - cam["position"])
         return cam["cx"] + cam["f"] * x / -z, cam["cy"] - cam["f"] * y / -z
 
-    # Both grippers and every object range corner of every task are in view.
+    # Both grippers, the table from in front of the grippers to its far edge, are in view.
     for side in ("left", "right"):
         u, v = project(env.site_pose(workcell.GRIP_SITES[side])[0])
         assert 0 < u < 160 and 0 < v < 120
     for x in (-0.25, 0.25):
-        for y in (-0.12, 0.3):
+        for y in (0.0, workcell.TABLE_HALF[1]):
             u, v = project(np.array([x, y, 0.0]))
             assert 0 < u < 160 and 0 < v < 120, (x, y)
+    image = obs["pixels"]["left_eye"].astype(int)
     # The cube's projected centre is rendered red.
     u, v = project(env.object_pose("cube")[0])
-    r, g, b = obs["pixels"]["left_eye"][int(v), int(u)].astype(int)
+    r, g, b = image[int(v), int(u)]
     assert r > 120 and g < 80 and b < 80
+    # Above the table's far edge: the blue backdrop; just in front of it: the (brown) table top.
+    _, far_edge = project(np.array([0.0, workcell.TABLE_HALF[1], 0.0]))
+    r, g, b = image[: int(far_edge) - 10].reshape(-1, 3).mean(0)
+    assert b > g > r and b > 60
+    r, g, b = image[int(far_edge) + 3, 70:90].mean(0)
+    assert r > g > b and r > 100
 
 
 def test_fps_sets_ticks_and_episode_limit() -> None:

@@ -41,14 +41,12 @@ DISTRACTORS = (
         "distractor_box",
         "box",
         (0.015, 0.015, 0.01),
-        (1.0, 0.85, 0.05, 1),
+        (1, 1, 0, 1),
         0.01,
         math.hypot(0.015, 0.015),
     ),
-    Distractor("distractor_cylinder", "cylinder", (0.015, 0.01), (0.9, 0.1, 0.8, 1), 0.01, 0.015),
-    Distractor(
-        "distractor_ellipsoid", "ellipsoid", (0.02, 0.02, 0.01), (0.1, 0.85, 0.9, 1), 0.01, 0.02
-    ),
+    Distractor("distractor_cylinder", "cylinder", (0.015, 0.01), (1, 0, 1, 1), 0.01, 0.015),
+    Distractor("distractor_ellipsoid", "ellipsoid", (0.02, 0.02, 0.01), (0, 1, 1, 1), 0.01, 0.02),
 )
 PARKED_POSITION = (0.0, 0.0, -0.5)  # under the table, out of every camera's view
 

@@ -49,6 +49,7 @@ from fovit_robot.sim._deps import gl_help, import_gymnasium, import_mujoco, load
 from fovit_robot.sim.distractors import DISTRACTORS, PARKED_POSITION, sample_distractors
 from fovit_robot.sim.tasks import TASKS, ContactQuery, Task
 from fovit_robot.sim.tasks.base import yaw_quat
+from fovit_robot.sim.textures import paint_textures
 from fovit_robot.sim.workcell import (
     ACTION_DIM,
     ACTION_SLICES,
@@ -182,6 +183,7 @@ class AlohaEnv(gym.Env):
         self.antialias = bool(antialias)
         self.mjcf = build_mjcf(self.task, self.image_size, antialias=self.antialias)
         self.model = self._mj.MjModel.from_xml_string(self.mjcf)
+        paint_textures(self._mj, self.model)  # before any renderer uploads the textures
         self.data = self._mj.MjData(self.model)
         self._index_model()
         self._contacts = ContactQuery(self._mj, self.model)
@@ -555,7 +557,7 @@ class AlohaEnv(gym.Env):
             flags = self._renderer.scene.flags
             flags[self._mj.mjtRndFlag.mjRND_SHADOW] = self.shadows
             flags[self._mj.mjtRndFlag.mjRND_REFLECTION] = False
-            flags[self._mj.mjtRndFlag.mjRND_SKYBOX] = False
+            flags[self._mj.mjtRndFlag.mjRND_SKYBOX] = True  # the blue gradient backdrop
         return self._renderer
 
 

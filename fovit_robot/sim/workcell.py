@@ -3,8 +3,17 @@
 Table top at z = 0, two 6-DoF ViperX-300s-like arms ("left", "right") with parallel slide-finger
 grippers, and a 7-DoF active-vision arm ("av") carrying a stereo camera (``left_eye``,
 ``right_eye``, 6 cm baseline, fovy 95 deg). Base poses, link offsets, joint ranges and home poses
-are the ones in REFERENCE.md section 6; the AV arm's wrist offsets are chosen here so that from its
-home pose the left eye sits at about (-0.03, -0.205, 0.477) and looks down at the work area.
+are the ones in REFERENCE.md section 6; the AV arm's wrist offsets and the camera mount are chosen
+here so that at its home pose the left eye has the upstream simulator's pose: position
+(-0.030, -0.205, 0.477) m, looking along +y pitched 22.9 deg below the horizontal (the eyes look
+along the last link, ``EYE_MOUNT_PITCH`` = 0).
+
+The look follows the upstream AV-ALOHA simulator (``WORKCELL_VERSION`` 2): a 1.21 x 0.76 m
+wood-grain table top (a numpy-generated texture, ``fovit_robot.sim.textures``) with a black
+aluminium frame, in front of a dark blue gradient sky box (MuJoCo's builtin gradient), black arms
+whose grippers have a 12 cm rail, triangular fingers and a wrist camera, and the upstream object
+colours. Every shape is a primitive geom; parts that only give the robot its look are in the
+``visual`` class: no collisions, no mass, so they do not change the physics.
 
 Names the rest of fovit_robot relies on (joint / actuator / site / camera / body names) are module
 constants below. The MJCF is plain XML text (``build_mjcf``) so it can be compiled by MuJoCo,
@@ -15,7 +24,8 @@ Collision classes (``contype`` / ``conaffinity``):
 * table, task objects, distractors, hook and walls: 1 / 1 (collide with everything physical);
 * left and right arm links, palms and finger pads: 2 / 1 (hit the table and objects, never each
   other or themselves);
-* the AV arm and its camera housing: 0 / 0 (purely visual);
+* the AV arm and its camera housing, the frame and every ``visual`` geom: 0 / 0 (purely visual,
+  massless where they sit on a moving body);
 * sensor "pin" geoms: 0 / 0, geom group 4 (hidden in renders), density 0: they exert no force and
   add no mass; tasks test them for overlap geometrically with ``mujoco.mj_geomDistance``.
 """
@@ -26,8 +36,19 @@ import math
 import xml.etree.ElementTree as ET
 from typing import TYPE_CHECKING, Any
 
+from fovit_robot.sim.textures import TABLE_TEXTURE
+
 if TYPE_CHECKING:
     from fovit_robot.sim.tasks.base import Task
+
+#: Version of the workcell's look and geometry, stored in every recorded dataset's metadata
+#: (``fovit_robot.data``; datasets without it were recorded with version 1).
+#:
+#: 1: grey table on black, eyes pitched 45.8 deg down at home, thin light-grey finger pads.
+#: 2: the upstream look: eyes 22.9 deg down at home, wood-grain table, blue gradient sky box,
+#:    aluminium frame, ViperX-like grippers and wrists (visual parts only: the collision geoms, and
+#:    so the physics, are those of version 1), upstream object colours.
+WORKCELL_VERSION = 2
 
 # --------------------------------------------------------------------------------------------------
 # Timing
@@ -112,19 +133,24 @@ BASE_BODIES = {"left": "left_base_link", "right": "right_base_link", "av": "av_b
 AV_CAMERA_SITE = "av_camera_center"
 EYE_FOVY = 95.0
 EYE_BASELINE = 0.06
-#: Downward pitch (rad) of the stereo camera relative to the AV arm's last link.
-EYE_MOUNT_PITCH = 0.4
+#: Downward pitch (rad) of the stereo camera relative to the AV arm's last link. With ``AV_HOME``
+#: the last link already points 22.9 deg below the horizontal, the upstream eye pitch.
+EYE_MOUNT_PITCH = 0.0
 CAMERA_NAMES = ("left_eye", "right_eye", "overhead", "left_wrist", "right_wrist", "worms_eye")
 
 TABLE_GEOM = "table"
+#: Half sizes (m) of the table top, whose upper face is z = 0: the upstream 1.21 x 0.76 m table.
+TABLE_HALF = (0.605, 0.38, 0.02)
 MAIN_LIGHT = "main_light"
 
-# Colours
-_ARM_RGBA = (0.16, 0.17, 0.19, 1.0)
-_JOINT_RGBA = (0.35, 0.36, 0.4, 1.0)
-_PAD_RGBA = (0.75, 0.75, 0.78, 1.0)
-_AV_RGBA = (0.55, 0.57, 0.6, 1.0)
-_TABLE_RGBA = (0.48, 0.5, 0.53, 1.0)
+# Colours: the arms are the upstream's black, the sky box its blue-to-black gradient.
+_ARM_RGBA = (0.15, 0.15, 0.15, 1.0)
+_JOINT_RGBA = (0.2, 0.2, 0.21, 1.0)
+_PAD_RGBA = (0.11, 0.11, 0.11, 1.0)
+_FRAME_RGBA = (0.13, 0.13, 0.14, 1.0)
+_AV_RGBA = _ARM_RGBA
+_SKY_TOP_RGB = (0.3, 0.5, 0.7)
+_SKY_BOTTOM_RGB = (0.0, 0.0, 0.0)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -181,14 +207,22 @@ def build_mjcf(
     visual = sub(root, "visual")
     sub(visual, "global", offwidth=max(640, width), offheight=max(480, height))
     # offsamples: multisample anti-aliasing; costs ~3x render time on CPU (Mesa llvmpipe), so off
-    # by default and switched on by the env's ``antialias`` option.
-    sub(visual, "quality", shadowsize=shadow_size, offsamples=4 if antialias else 0)
+    # by default and switched on by the env's ``antialias`` option. numslices / numstacks: 16 / 8
+    # facets per round geom (MuJoCo's default 28 / 16 costs a quarter of a CPU frame and shows
+    # no difference at 240 x 320).
     sub(
-        visual, "headlight", ambient=(0.3, 0.3, 0.3), diffuse=(0.35, 0.35, 0.35), specular=(0, 0, 0)
+        visual,
+        "quality",
+        shadowsize=shadow_size,
+        offsamples=4 if antialias else 0,
+        numslices=16,
+        numstacks=8,
     )
+    sub(visual, "headlight", ambient=(0.3, 0.3, 0.3), diffuse=(0.6, 0.6, 0.6), specular=(0, 0, 0))
     sub(visual, "map", znear=0.01, zfar=20)
     sub(root, "statistic", center=(0, 0, 0.2), extent=1.0)
 
+    _add_assets(root)
     _add_defaults(root)
     worldbody = sub(root, "worldbody")
     sub(
@@ -200,19 +234,8 @@ def build_mjcf(
         dir=(0, 0, -1),
         diffuse=(0.7, 0.7, 0.7),
         ambient=(0, 0, 0),
-        specular=(0.2, 0.2, 0.2),
+        specular=(0.3, 0.3, 0.3),
         castshadow=True,
-    )
-    sub(
-        worldbody,
-        "geom",
-        name="floor",
-        type="plane",
-        pos=(0, 0, -0.75),
-        size=(4, 4, 0.1),
-        rgba=(0.22, 0.22, 0.24, 1),
-        contype=0,
-        conaffinity=0,
     )
     sub(
         worldbody,
@@ -220,10 +243,11 @@ def build_mjcf(
         name=TABLE_GEOM,
         class_="object",
         type="box",
-        pos=(0, -0.05, -0.02),
-        size=(0.75, 0.6, 0.02),
-        rgba=_TABLE_RGBA,
+        pos=(0, 0, -TABLE_HALF[2]),
+        size=TABLE_HALF,
+        material=TABLE_TEXTURE.name,
     )
+    _add_frame(worldbody)
     _add_fixed_cameras(worldbody)
     equality = ET.Element("equality")
     actuator = ET.Element("actuator")
@@ -238,6 +262,65 @@ def build_mjcf(
     root.append(actuator)
     ET.indent(root)
     return ET.tostring(root, encoding="unicode")
+
+
+def _add_assets(root: ET.Element) -> None:
+    asset = sub(root, "asset")
+    # The sky box: MuJoCo's builtin gradient, light blue at the zenith to black at the nadir (the
+    # dark blue backdrop behind the table). Height = 6 x width: the six faces of the cube map.
+    sub(
+        asset,
+        "texture",
+        name="sky",
+        type="skybox",
+        builtin="gradient",
+        rgb1=_SKY_TOP_RGB,
+        rgb2=_SKY_BOTTOM_RGB,
+        width=128,
+        height=768,
+    )
+    # The wood grain: declared flat here, painted by fovit_robot.sim.textures.paint_textures.
+    wood = TABLE_TEXTURE
+    sub(
+        asset,
+        "texture",
+        name=wood.name,
+        type="2d",
+        builtin="flat",
+        width=wood.width,
+        height=wood.height,
+        rgb1=wood.base_rgb,
+    )
+    sub(asset, "material", name=wood.name, texture=wood.name, specular=0.15, shininess=0.2)
+
+
+def _add_frame(worldbody: ET.Element) -> None:
+    """Black 2 x 2 cm aluminium extrusions: along the table's back and sides, and the two beams
+    (on two rails from the table's front edge) that the AV arm's base stands on."""
+    half = 0.01
+    x_edge, y_edge = TABLE_HALF[0], TABLE_HALF[1]
+    av_y = AV_BASE[0][1]
+    beams = (
+        ("frame_back", (0, y_edge - half, half), (x_edge, half, half)),
+        ("frame_left", (-x_edge + half, -half, half), (half, y_edge - half, half)),
+        ("frame_right", (x_edge - half, -half, half), (half, y_edge - half, half)),
+        ("frame_front", (0, -y_edge - half, -half), (x_edge, half, half)),
+        ("frame_av_near", (0, av_y + 0.095, half), (0.42, half, half)),
+        ("frame_av_far", (0, av_y - 0.087, half), (0.42, half, half)),
+    )
+    for name, pos, size in beams:
+        sub(worldbody, "geom", name=name, class_="frame", type="box", pos=pos, size=size)
+    rail_start, rail_end = av_y - 0.13, -y_edge - 2 * half
+    for name, x in (("frame_av_left", -0.43), ("frame_av_right", 0.43)):
+        sub(
+            worldbody,
+            "geom",
+            name=name,
+            class_="frame",
+            type="box",
+            pos=(x, (rail_start + rail_end) / 2, -half),
+            size=(half, (rail_end - rail_start) / 2, half),
+        )
 
 
 def _add_defaults(root: ET.Element) -> None:
@@ -257,6 +340,11 @@ def _add_defaults(root: ET.Element) -> None:
         friction=(1.5, 0.02, 0.001),
         rgba=_PAD_RGBA,
     )
+    # Parts that only give the robot its look: no collisions, no mass.
+    visual = sub(default, "default", class_="visual")
+    sub(visual, "geom", contype=0, conaffinity=0, group=1, density=0, rgba=_ARM_RGBA)
+    frame = sub(default, "default", class_="frame")
+    sub(frame, "geom", contype=0, conaffinity=0, group=1, rgba=_FRAME_RGBA)
     av = sub(default, "default", class_="av")
     sub(av, "geom", contype=0, conaffinity=0, group=1, rgba=_AV_RGBA)
     obj = sub(default, "default", class_="object")
@@ -298,6 +386,65 @@ def _hinge(body: ET.Element, name: str, axis: tuple[int, int, int], rng, damping
     )
 
 
+def _visual(parent: ET.Element, **attrs: Any) -> ET.Element:
+    """A geom of the ``visual`` class: seen in renders, no collisions, no mass."""
+    return sub(parent, "geom", class_="visual", **attrs)
+
+
+def _add_gripper_look(grip: ET.Element, side: str) -> None:
+    """ViperX-like details on a gripper link (x approach, y closing, z the back of the palm).
+
+    The palm box is the gripper's housing; on its front run the two rods of the 12 cm finger
+    rail, and above it sits the wrist camera (a RealSense D405-sized box behind the lens of the
+    ``<side>_wrist`` camera), on a short bracket.
+    """
+    for name, z in (("top", 0.015), ("bottom", -0.015)):
+        _visual(
+            grip,
+            name=f"{side}_rail_{name}",
+            type="cylinder",
+            pos=(0.077, 0, z),
+            euler=(math.pi / 2, 0, 0),
+            size=(0.0035, 0.06),
+            rgba=_JOINT_RGBA,
+        )
+    pitch = _WRIST_CAMERA_PITCH
+    lens = _WRIST_CAMERA_POS
+    half_depth = 0.0115
+    centre = (lens[0] - half_depth * math.cos(pitch), 0, lens[2] + half_depth * math.sin(pitch))
+    _visual(
+        grip,
+        name=f"{side}_wrist_camera",
+        type="box",
+        pos=centre,
+        euler=(0, pitch, 0),
+        size=(half_depth, 0.021, 0.021),
+    )
+    _visual(grip, type="box", pos=(0.05, 0, 0.021), size=(0.014, 0.012, 0.004), rgba=_JOINT_RGBA)
+
+
+def _add_finger_look(finger: ET.Element, name: str, sign: int) -> None:
+    """A triangular ViperX-like finger plate around the finger's pad (finger body frame).
+
+    The plate stands in the finger's outer half (it never reaches between the fingers): a base
+    5.6 cm tall at the rail and two struts from its ends to the pad's tip, around the pad (the
+    collision geom), leaving the real finger's triangular cut-outs.
+    """
+    y = sign * 0.008
+    _visual(finger, name=f"{name}_plate", type="box", pos=(0.081, y, 0), size=(0.006, 0.004, 0.028))
+    for strut, side in (("upper", 1), ("lower", -1)):
+        start, end = (0.081, side * 0.024), (0.128, side * 0.008)
+        dx, dz = end[0] - start[0], end[1] - start[1]
+        _visual(
+            finger,
+            name=f"{name}_{strut}_strut",
+            type="box",
+            pos=((start[0] + end[0]) / 2, y, (start[1] + end[1]) / 2),
+            euler=(0, math.atan2(-dz, dx), 0),
+            size=(math.hypot(dx, dz) / 2, 0.004, 0.0045),
+        )
+
+
 # Joint dynamics: (kp, damping, armature, force limit) per ViperX joint. Arm links are gravity
 # compensated (body gravcomp) so position targets are tracked without steady-state droop.
 _ARM_DRIVE = (
@@ -309,6 +456,8 @@ _ARM_DRIVE = (
     (150.0, 3.0, 0.02, 10.0),
 )
 _AV_DRIVE = (*_ARM_DRIVE[:5], (150.0, 3.0, 0.02, 10.0), (150.0, 3.0, 0.02, 10.0))
+_WRIST_CAMERA_POS = (0.07, 0.0, 0.04)  # on the gripper link
+_WRIST_CAMERA_PITCH = 0.6
 _GRIPPER_KP = 1000.0  # N/m on the finger travel
 _GRIPPER_KV = 8.0
 _GRIPPER_FORCE = 40.0
@@ -322,6 +471,7 @@ def _add_viperx(
     axes = ((0, 0, 1), (0, 1, 0), (0, 1, 0), (1, 0, 0), (0, 1, 0), (1, 0, 0))
     base = sub(worldbody, "body", name=f"{side}_base_link", pos=pos, euler=(0, 0, yaw))
     sub(base, "geom", class_="arm", type="box", pos=(0, 0, 0.02), size=(0.06, 0.06, 0.04))
+    _visual(base, type="cylinder", pos=(0, 0, 0.025), size=(0.072, 0.035))  # round housing
 
     link = sub(base, "body", name=f"{side}_shoulder_link", pos=(0, 0, 0.079), gravcomp=1)
     _hinge(link, names[0], axes[0], ARM_JOINT_RANGES[0], *_ARM_DRIVE[0][1:3])
@@ -372,6 +522,7 @@ def _add_viperx(
         mass=0.3,
         rgba=_JOINT_RGBA,
     )
+    _visual(link, type="box", pos=(0.075, 0, 0), size=(0.025, 0.024, 0.021))  # wrist-angle servo
 
     link = sub(link, "body", name=f"{side}_wrist_link", pos=(0.1, 0, 0), gravcomp=1)
     _hinge(link, names[4], axes[4], ARM_JOINT_RANGES[4], *_ARM_DRIVE[4][1:3])
@@ -384,6 +535,7 @@ def _add_viperx(
         size=0.02,
         mass=0.2,
     )
+    _visual(link, type="box", pos=(0.026, 0, 0), size=(0.026, 0.024, 0.021))  # wrist-rotate servo
 
     grip = sub(link, "body", name=f"{side}_gripper_link", pos=(0.069744, 0, 0), gravcomp=1)
     _hinge(grip, names[5], axes[5], ARM_JOINT_RANGES[5], *_ARM_DRIVE[5][1:3])
@@ -413,10 +565,11 @@ def _add_viperx(
         grip,
         "camera",
         name=f"{side}_wrist",
-        pos=(0.07, 0, 0.04),
-        xyaxes=_pitched_camera_axes(0.6),
+        pos=_WRIST_CAMERA_POS,
+        xyaxes=_pitched_camera_axes(_WRIST_CAMERA_PITCH),
         fovy=75,
     )
+    _add_gripper_look(grip, side)
 
     left_finger, right_finger = FINGER_JOINTS[side]
     for finger, sign in ((left_finger, 1), (right_finger, -1)):
@@ -450,6 +603,7 @@ def _add_viperx(
             size=(0.006, 0.008, 0.014),
             mass=0.01,
         )
+        _add_finger_look(body, finger, sign)
     sub(
         equality,
         "joint",

@@ -36,7 +36,7 @@ class CubeTransfer(Task):
 
     def add_objects(self, worldbody: Any) -> None:
         body = add_free_body(worldbody, "cube", (0, 0, CUBE_HALF))
-        add_object_geom(body, "cube", (CUBE_HALF,) * 3, (0.85, 0.1, 0.1, 1), mass=0.03)
+        add_object_geom(body, "cube", (CUBE_HALF,) * 3, (1, 0, 0, 1), mass=0.03)
 
     def sample_layout(self, rng: np.random.Generator) -> dict[str, Pose]:
         position = uniform_position(rng, (-0.05, 0.05), (0.05, 0.15), CUBE_HALF)

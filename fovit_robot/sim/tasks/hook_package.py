@@ -56,12 +56,12 @@ class HookPackage(Task):
     description = "lift the package with both arms and hang its loop on the hook"
 
     def add_objects(self, worldbody: Any) -> None:
-        wall_rgba = (0.78, 0.74, 0.66, 1)
+        wall_rgba = (0.4, 0.4, 0.4, 1)
         wall_pos = (0, WALL_Y + 0.01, 0.3)
         add_object_geom(worldbody, "hook_wall", (0.4, 0.01, 0.3), wall_rgba, pos=wall_pos)
         hook = sub(worldbody, "body", name="hook", mocap=True, pos=(0, HOOK_Y, 0.25))
         mount_half = (WALL_Y - HOOK_Y) / 2
-        mount_rgba = (0.3, 0.3, 0.32, 1)
+        mount_rgba = (0.35, 0.35, 0.35, 1)
         add_object_geom(
             hook, "hook_mount", (0.02, mount_half, 0.02), mount_rgba, pos=(0, mount_half, 0)
         )
@@ -76,7 +76,7 @@ class HookPackage(Task):
             pos=tuple(axis * HOOK_LENGTH / 2),
             quat=quat,
             size=(HOOK_RADIUS, HOOK_LENGTH / 2),
-            rgba=(0.75, 0.75, 0.8, 1),
+            rgba=(0, 0, 1, 1),
         )
         sub(
             hook,
@@ -90,11 +90,11 @@ class HookPackage(Task):
         )
 
         package = add_free_body(worldbody, "package", (0, 0.07, PACKAGE_HALF[2]))
-        add_object_geom(package, "package", PACKAGE_HALF, (0.72, 0.55, 0.35, 1), mass=0.2)
+        add_object_geom(package, "package", PACKAGE_HALF, (1, 0, 0, 1), mass=0.2)
         top = PACKAGE_HALF[2]
         post_half_height = (LOOP_OPENING + 2 * LOOP_BAR) / 2
         post_x = LOOP_OPENING / 2 + LOOP_BAR
-        loop_rgba = (0.25, 0.2, 0.15, 1)
+        loop_rgba = (1, 0, 0, 1)
         for name, x in (("package_loop_left", -post_x), ("package_loop_right", post_x)):
             post_half = (LOOP_BAR, LOOP_HALF_DEPTH, post_half_height)
             post_pos = (x, 0, top + post_half_height)

@@ -48,7 +48,7 @@ class PegInsertion(Task):
 
     def add_objects(self, worldbody: Any) -> None:
         peg = add_free_body(worldbody, "peg", (0.15, 0, PEG_HALF[2]))
-        add_object_geom(peg, "peg", PEG_HALF, (0.9, 0.25, 0.15, 1), mass=0.05)
+        add_object_geom(peg, "peg", PEG_HALF, (1, 0, 0, 1), mass=0.05)
 
         socket = add_free_body(worldbody, "socket", (-0.15, 0, SOCKET_OUTER_HALF))
         offset = BORE_HALF + PLATE_HALF_THICKNESS
@@ -61,7 +61,7 @@ class PegInsertion(Task):
             ("socket_right", (0, -offset, 0), vertical),
         )
         for name, pos, size in plates:
-            add_object_geom(socket, name, size, (0.2, 0.45, 0.85, 1), mass=0.025, pos=pos)
+            add_object_geom(socket, name, size, (0, 0, 1, 1), mass=0.025, pos=pos)
         sub(socket, "geom", name="socket_pin", class_="sensor", type="box", size=PIN_HALF)
 
     def sample_layout(self, rng: np.random.Generator) -> dict[str, Pose]:

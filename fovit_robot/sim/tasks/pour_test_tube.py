@@ -69,8 +69,8 @@ class PourTestTube(Task):
     description = "lift both test tubes and pour the ball from tube 1 into tube 2"
 
     def add_objects(self, worldbody: Any) -> None:
-        _add_tube(worldbody, "tube1", (0.55, 0.75, 0.95, 0.55), 0.075)
-        tube2 = _add_tube(worldbody, "tube2", (0.6, 0.95, 0.6, 0.55), -0.075)
+        _add_tube(worldbody, "tube1", (1, 1, 1, 0.5), 0.075)
+        tube2 = _add_tube(worldbody, "tube2", (1, 1, 1, 0.5), -0.075)
         pin_half_height = (2 * TUBE_HALF_HEIGHT - 2 * TUBE_FLOOR_HALF) / 2 - 0.001
         sub(
             tube2,
@@ -82,7 +82,7 @@ class PourTestTube(Task):
             size=(TUBE_INNER_HALF - 0.0005, TUBE_INNER_HALF - 0.0005, pin_half_height),
         )
         ball = add_free_body(worldbody, "ball", (0.075, 0, 2 * TUBE_FLOOR_HALF + BALL_RADIUS))
-        ball_rgba = (0.9, 0.15, 0.1, 1)
+        ball_rgba = (1, 0, 0, 1)
         add_object_geom(ball, "ball", (BALL_RADIUS,), ball_rgba, mass=0.005, type="sphere")
 
     def sample_layout(self, rng: np.random.Generator) -> dict[str, Pose]:

@@ -51,7 +51,7 @@ class SlotInsertion(Task):
 
     def add_objects(self, worldbody: Any) -> None:
         stick = add_free_body(worldbody, "stick", (0, -0.05, STICK_HALF[2]))
-        add_object_geom(stick, "stick", STICK_HALF, (0.95, 0.55, 0.1, 1), mass=0.1)
+        add_object_geom(stick, "stick", STICK_HALF, (0.4, 0.8, 0.4, 1), mass=0.1)
         sub(
             stick,
             "geom",
@@ -65,7 +65,7 @@ class SlotInsertion(Task):
         slot = add_free_body(worldbody, "slot", (0, 0.12, BLOCK_HALF[2]))
         offset = SLOT_HALF_WIDTH + BLOCK_HALF[1]
         for name, y in (("slot_block_near", -offset), ("slot_block_far", offset)):
-            add_object_geom(slot, name, BLOCK_HALF, (0.3, 0.6, 0.35, 1), mass=0.3, pos=(0, y, 0))
+            add_object_geom(slot, name, BLOCK_HALF, (0.8, 0.4, 0.4, 1), mass=0.3, pos=(0, y, 0))
         sub(
             slot,
             "geom",

@@ -49,7 +49,7 @@ class ThreadNeedle(Task):
 
     def add_objects(self, worldbody: Any) -> None:
         needle = add_free_body(worldbody, "needle", (0.175, 0, NEEDLE_HALF[2]))
-        add_object_geom(needle, "needle", NEEDLE_HALF, (0.85, 0.85, 0.2, 1), mass=0.03)
+        add_object_geom(needle, "needle", NEEDLE_HALF, (0.4, 0.8, 0.4, 1), mass=0.03)
         sub(
             needle,
             "geom",
@@ -85,7 +85,7 @@ class ThreadNeedle(Task):
         )
         for name, pos, size in pieces:
             mass = WALL_MASS / len(pieces)
-            add_object_geom(wall, name, size, (0.45, 0.3, 0.7, 1), mass=mass, pos=pos)
+            add_object_geom(wall, name, size, (0.8, 0.4, 0.4, 1), mass=mass, pos=pos)
         sub(
             wall,
             "geom",
