@@ -53,12 +53,9 @@ def read_png(path: Path) -> np.ndarray:
 
 
 def label(image: np.ndarray, text: str) -> np.ndarray:
-    """A copy of ``image`` with ``text`` in its top-left corner (white on a dark outline)."""
+    """A copy of ``image`` with ``text`` in its top-left corner."""
     out = np.ascontiguousarray(image.copy())
-    for colour, thickness in (((0, 0, 0), 3), ((255, 255, 255), 1)):
-        cv2.putText(
-            out, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, thickness, cv2.LINE_AA
-        )
+    cv2.putText(out, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
     return out
 
 

@@ -75,11 +75,18 @@ __all__ = [
     "load_episode",
     "verify_dataset",
     "sha256_bytes",
+    "WORKCELL_VERSION_KEY",
+    "workcell_version",
 ]
 
 FORMAT_NAME = "fovit-episodes"
 FORMAT_VERSION = 1
 META_FILE = "meta.json"
+#: Key, in ``meta.json``'s ``info`` and in each episode's index entry, of the simulator workcell
+#: version the images were rendered with (``fovit_robot.sim.workcell.WORKCELL_VERSION``).
+WORKCELL_VERSION_KEY = "workcell_version"
+#: The workcell version of datasets that do not store one (recorded before it was stored).
+UNVERSIONED_WORKCELL = 1
 EPISODES_DIR = "episodes"
 
 IMAGE_KEY = "observation.images.left_eye"
@@ -232,6 +239,11 @@ class DatasetMeta:
         return len(self.episodes)
 
     @property
+    def workcell_version(self) -> int:
+        """The simulator workcell version of the dataset (``workcell_version``; 1 when unstored)."""
+        return workcell_version(self)
+
+    @property
     def num_frames(self) -> int:
         return sum(int(e["num_frames"]) for e in self.episodes)
 
@@ -266,6 +278,26 @@ class DatasetMeta:
         data.pop("num_frames", None)
         data["stats"] = {k: RunningStats.from_dict(v) for k, v in data.get("stats", {}).items()}
         return cls(**data)
+
+
+def workcell_version(record: DatasetMeta | dict[str, Any]) -> int:
+    """The simulator workcell version of a dataset or of one of its episodes.
+
+    Args:
+        record: a dataset's ``DatasetMeta`` (reads ``info``) or an episode's index entry.
+
+    Returns:
+        The stored version, or ``UNVERSIONED_WORKCELL`` (1) when none is stored: the dataset was
+        recorded before versions were stored.
+
+    Raises:
+        ValueError: the stored value is not an int >= 1.
+    """
+    values = record.info if isinstance(record, DatasetMeta) else record
+    version = values.get(WORKCELL_VERSION_KEY, UNVERSIONED_WORKCELL)
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise ValueError(f"{WORKCELL_VERSION_KEY} must be an int >= 1, got {version!r}")
+    return version
 
 
 def read_meta(root: str | os.PathLike) -> DatasetMeta:

@@ -53,6 +53,7 @@ from fovit_robot.data.format import (
     DatasetMeta,
     RunningStats,
 )
+from fovit_robot.sim.workcell import WORKCELL_VERSION
 
 __all__ = ["DatasetWriter"]
 
@@ -82,10 +83,15 @@ class DatasetWriter:
         image_codec: "png" (lossless, default), "jpeg" (smaller, lossy) or "raw" (no compression).
         jpeg_quality: 1..100 for "jpeg".
         info: extra JSON-serialisable dataset information stored in ``meta.json`` (e.g. options).
+        workcell_version: the simulator workcell the images are rendered with (default: the
+            current ``fovit_robot.sim.workcell.WORKCELL_VERSION``), stored in ``meta.json``'s
+            ``info`` and in every episode's index entry under ``"workcell_version"``; None for data
+            not rendered by the simulator (nothing is stored).
 
     Raises:
         FileExistsError: ``out_dir`` holds a dataset and ``resume`` is False.
-        ValueError: on resume, when ``task``, ``fps`` or ``image_codec`` differ from the dataset's.
+        ValueError: on resume, when ``task``, ``fps``, ``image_codec`` or ``workcell_version``
+            differ from the dataset's (a dataset without a stored version has version 1).
     """
 
     def __init__(
@@ -99,6 +105,7 @@ class DatasetWriter:
         image_codec: str = "png",
         jpeg_quality: int = 95,
         info: dict[str, Any] | None = None,
+        workcell_version: int | None = WORKCELL_VERSION,
     ) -> None:
         if not isinstance(task, str) or not task:
             raise ValueError(f"task must be a non-empty string, got {task!r}")
@@ -109,6 +116,9 @@ class DatasetWriter:
             raise ValueError(f"image_codec must be one of {fmt.IMAGE_CODECS}, got {image_codec!r}")
         if not 1 <= int(jpeg_quality) <= 100:
             raise ValueError(f"jpeg_quality must be in 1..100, got {jpeg_quality!r}")
+        if workcell_version is not None:  # the reader's check: an int >= 1
+            fmt.workcell_version({fmt.WORKCELL_VERSION_KEY: workcell_version})
+        self.workcell_version = workcell_version
         self.root = Path(out_dir)
         self.keep_failed = keep_failed
         self.jpeg_quality = int(jpeg_quality)
@@ -134,14 +144,22 @@ class DatasetWriter:
                         f"cannot resume {self.root}: it was recorded with {name}={theirs!r}, "
                         f"not {ours!r}"
                     )
+            recorded = fmt.workcell_version(self.meta)
+            if workcell_version is not None and recorded != workcell_version:
+                raise ValueError(
+                    f"cannot resume {self.root}: its images were rendered with workcell version "
+                    f"{recorded}, this simulator renders version {workcell_version}; record into "
+                    "a new directory"
+                )
             if info:
                 self.meta.info.update(info)
             self._recover()
         else:
             (self.root / EPISODES_DIR).mkdir(parents=True, exist_ok=True)
-            self.meta = DatasetMeta(
-                task=task, fps=fps, image_codec=image_codec, info=dict(info or {})
-            )
+            info = dict(info or {})
+            if workcell_version is not None:
+                info[fmt.WORKCELL_VERSION_KEY] = workcell_version
+            self.meta = DatasetMeta(task=task, fps=fps, image_codec=image_codec, info=info)
             fmt.write_meta(self.root, self.meta)
 
     # -- what is there -----------------------------------------------------------------------------
@@ -313,6 +331,8 @@ class DatasetWriter:
             "fps": self.meta.fps,
             **extra,
         }
+        if self.workcell_version is not None:
+            entry[fmt.WORKCELL_VERSION_KEY] = self.workcell_version
         data = fmt.encode_episode(arrays, entry, self.meta.image_codec, self.jpeg_quality)
         from fovit.utils import atomic_write_bytes
 

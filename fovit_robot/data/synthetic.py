@@ -113,7 +113,12 @@ def make_synthetic_dataset(
     if episodes < 1 or frames < 1:
         raise ValueError(f"episodes and frames must be >= 1, got {episodes} and {frames}")
     with DatasetWriter(
-        root, task=task, fps=fps, image_codec=image_codec, info={"synthetic": True}
+        root,
+        task=task,
+        fps=fps,
+        image_codec=image_codec,
+        info={"synthetic": True},
+        workcell_version=None,  # drawn here, not rendered by the simulator
     ) as writer:
         for i in range(episodes):
             rng = np.random.default_rng(seed + i)

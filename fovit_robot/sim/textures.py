@@ -59,8 +59,8 @@ def wood_grain(
     height: int,
     width: int,
     seed: int = 0,
-    base: tuple[float, float, float] = (0.75, 0.56, 0.38),
-    dark: tuple[float, float, float] = (0.55, 0.38, 0.23),
+    base: tuple[float, float, float] = (0.76, 0.6, 0.42),
+    dark: tuple[float, float, float] = (0.6, 0.44, 0.29),
     planks: int = 5,
 ) -> np.ndarray:
     """A wood-grain table top: ``planks`` boards along the image's x, each with its own grain.
@@ -142,7 +142,7 @@ def _wood_pixels(
 
 
 #: The table top: 5 boards along x, 1024 x 640 texels for the 1.21 x 0.76 m top (1.2 mm/texel).
-TABLE_TEXTURE = ProceduralTexture("table_wood", 640, 1024, seed=13, base_rgb=(0.75, 0.56, 0.38))
+TABLE_TEXTURE = ProceduralTexture("table_wood", 640, 1024, seed=13, base_rgb=(0.76, 0.6, 0.42))
 PROCEDURAL_TEXTURES = (TABLE_TEXTURE,)
 
 

@@ -145,7 +145,7 @@ MAIN_LIGHT = "main_light"
 
 # Colours: the arms are the upstream's black, the sky box its blue-to-black gradient.
 _ARM_RGBA = (0.15, 0.15, 0.15, 1.0)
-_JOINT_RGBA = (0.2, 0.2, 0.21, 1.0)
+_JOINT_RGBA = (0.18, 0.18, 0.18, 1.0)
 _PAD_RGBA = (0.11, 0.11, 0.11, 1.0)
 _FRAME_RGBA = (0.13, 0.13, 0.14, 1.0)
 _AV_RGBA = _ARM_RGBA
@@ -431,9 +431,9 @@ def _add_finger_look(finger: ET.Element, name: str, sign: int) -> None:
     collision geom), leaving the real finger's triangular cut-outs.
     """
     y = sign * 0.008
-    _visual(finger, name=f"{name}_plate", type="box", pos=(0.081, y, 0), size=(0.006, 0.004, 0.028))
+    _visual(finger, name=f"{name}_plate", type="box", pos=(0.081, y, 0), size=(0.006, 0.004, 0.03))
     for strut, side in (("upper", 1), ("lower", -1)):
-        start, end = (0.081, side * 0.024), (0.128, side * 0.008)
+        start, end = (0.081, side * 0.025), (0.128, side * 0.008)
         dx, dz = end[0] - start[0], end[1] - start[1]
         _visual(
             finger,
@@ -441,7 +441,7 @@ def _add_finger_look(finger: ET.Element, name: str, sign: int) -> None:
             type="box",
             pos=((start[0] + end[0]) / 2, y, (start[1] + end[1]) / 2),
             euler=(0, math.atan2(-dz, dx), 0),
-            size=(math.hypot(dx, dz) / 2, 0.004, 0.0045),
+            size=(math.hypot(dx, dz) / 2, 0.004, 0.006),
         )
 
 
@@ -509,6 +509,7 @@ def _add_viperx(
         size=0.022,
         mass=0.5,
     )
+    _visual(link, type="box", pos=(0.1, 0, 0), size=(0.085, 0.027, 0.024))  # forearm beam
 
     link = sub(link, "body", name=f"{side}_lower_forearm_link", pos=(0.2, 0, 0), gravcomp=1)
     _hinge(link, names[3], axes[3], ARM_JOINT_RANGES[3], *_ARM_DRIVE[3][1:3])
