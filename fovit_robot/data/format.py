@@ -220,7 +220,8 @@ class DatasetMeta:
             task, fps, sha256, bytes (and whatever extra the writer was given).
         discarded: episodes that were recorded and not kept: seed, num_frames, success, reason.
         stats: key -> :class:`RunningStats` over every committed frame (keys in ``STATS_KEYS``).
-        info: free-form dataset information (e.g. recording options).
+        info: free-form dataset information (e.g. recording options; ``"workcell_version"``, the
+            simulator workcell the images were rendered with, see ``workcell_version``).
     """
 
     task: str

@@ -45,9 +45,10 @@ if TYPE_CHECKING:
 #: (``fovit_robot.data``; datasets without it were recorded with version 1).
 #:
 #: 1: grey table on black, eyes pitched 45.8 deg down at home, thin light-grey finger pads.
-#: 2: the upstream look: eyes 22.9 deg down at home, wood-grain table, blue gradient sky box,
-#:    aluminium frame, ViperX-like grippers and wrists (visual parts only: the collision geoms, and
-#:    so the physics, are those of version 1), upstream object colours.
+#: 2: the upstream look: eyes 22.9 deg down at home, the upstream's 1.21 x 0.76 m table with a
+#:    wood-grain top, blue gradient sky box, aluminium frame, ViperX-like grippers and wrists
+#:    (visual parts only: the robot's collision geoms, and so the grasps, are those of version 1),
+#:    upstream object colours.
 WORKCELL_VERSION = 2
 
 # --------------------------------------------------------------------------------------------------
@@ -207,9 +208,9 @@ def build_mjcf(
     visual = sub(root, "visual")
     sub(visual, "global", offwidth=max(640, width), offheight=max(480, height))
     # offsamples: multisample anti-aliasing; costs ~3x render time on CPU (Mesa llvmpipe), so off
-    # by default and switched on by the env's ``antialias`` option. numslices / numstacks: 16 / 8
-    # facets per round geom (MuJoCo's default 28 / 16 costs a quarter of a CPU frame and shows
-    # no difference at 240 x 320).
+    # by default and switched on by the env's ``antialias`` option. Coarser tessellation than
+    # MuJoCo's defaults (round geoms 28 x 16 facets, box faces 4 x 4 quads) saves a third of the
+    # CPU time per 240 x 320 frame here and looks the same (box quads only shape spot lights).
     sub(
         visual,
         "quality",
@@ -217,6 +218,7 @@ def build_mjcf(
         offsamples=4 if antialias else 0,
         numslices=16,
         numstacks=8,
+        numquads=2,
     )
     sub(visual, "headlight", ambient=(0.3, 0.3, 0.3), diffuse=(0.6, 0.6, 0.6), specular=(0, 0, 0))
     sub(visual, "map", znear=0.01, zfar=20)
@@ -396,16 +398,15 @@ def _add_gripper_look(grip: ET.Element, side: str) -> None:
 
     The palm box is the gripper's housing; on its front run the two rods of the 12 cm finger
     rail, and above it sits the wrist camera (a RealSense D405-sized box behind the lens of the
-    ``<side>_wrist`` camera), on a short bracket.
+    ``<side>_wrist`` camera).
     """
-    for name, z in (("top", 0.015), ("bottom", -0.015)):
+    for name, z in (("top", 0.012), ("bottom", -0.012)):
         _visual(
             grip,
             name=f"{side}_rail_{name}",
-            type="cylinder",
-            pos=(0.077, 0, z),
-            euler=(math.pi / 2, 0, 0),
-            size=(0.0035, 0.06),
+            type="box",
+            pos=(0.0755, 0, z),
+            size=(0.0025, 0.06, 0.003),
             rgba=_JOINT_RGBA,
         )
     pitch = _WRIST_CAMERA_PITCH
@@ -420,7 +421,6 @@ def _add_gripper_look(grip: ET.Element, side: str) -> None:
         euler=(0, pitch, 0),
         size=(half_depth, 0.021, 0.021),
     )
-    _visual(grip, type="box", pos=(0.05, 0, 0.021), size=(0.014, 0.012, 0.004), rgba=_JOINT_RGBA)
 
 
 def _add_finger_look(finger: ET.Element, name: str, sign: int) -> None:
