@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import math
 import random
+import re
 
 import numpy as np
 import pytest
@@ -314,16 +315,23 @@ def test_progress_bar_lines_when_not_a_terminal():
     for _ in range(10):
         bar.update(1, items=32, loss=0.123456)
     bar.close()
+    assert "\r" not in stream.getvalue()  # full lines for a log, never carriage-return redraws
     lines = stream.getvalue().strip().splitlines()
     assert len(lines) == 11  # a line per update (interval 0) and the final one
-    assert lines[-1].startswith("mae 10/10 [") and "loss=0.1235" in lines[-1]
-    assert "img/s" in lines[-1] and "ETA" in lines[-1] and "elapsed" in lines[-1]
+    assert lines[-1].startswith("mae") and "10/10" in lines[-1] and "loss=0.1235" in lines[-1]
+    assert "img/s" in lines[-1] and "it/s" in lines[-1]
+    assert re.search(r"\[\d\d:\d\d<\d\d:\d\d", lines[-1])  # [elapsed<remaining
     quiet = io.StringIO()
     bar = ProgressBar(10, stream=quiet, enabled=True, line_interval_s=3600)
     bar.update(5)
     assert quiet.getvalue() == ""  # no terminal: only periodic lines
     bar.close()
-    assert quiet.getvalue().startswith("5/10")
+    assert len(quiet.getvalue().splitlines()) == 1 and "5/10" in quiet.getvalue()
+    silent = io.StringIO()
+    with ProgressBar(4, stream=silent, enabled=False, line_interval_s=0) as bar:
+        bar.update(3, items=6, loss=1.0)
+        bar.write("not shown")
+    assert silent.getvalue() == "" and bar.count == 3
 
 
 def test_progress_bar_redraws_on_a_terminal():
