@@ -19,6 +19,7 @@ fovit's checkpoint format (:mod:`fovit.checkpoint`).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
@@ -41,9 +42,10 @@ CLOCKS = {"wall": time.monotonic, "cpu": time.process_time}
 BEST_FILE = "best.safetensors"  # EMA weights of the best evaluation
 SNAPSHOT_FILE = "eval_snapshot.safetensors"  # what an evaluation during training loads
 
-# What may change when a policy run is resumed, by run.json name: the steps (the cosine is
-# re-planned to end there), the learning rates (from the resume step on) and the names below.
-# The model's config (--policy, --preset, --set) is the architecture; everything else is fixed.
+# What may change when a policy run is resumed, by setting (a PolicyTrainConfig field or a derived
+# value, as run.json records it): the steps (the cosine is re-planned to end there), the learning
+# rates (from the resume step on) and the names below. The model's config (--policy, --preset,
+# --set) is the architecture; everything else is fixed.
 RESUME_RULES = training.ResumeRules(
     steps="steps",
     lrs=("lr", "vit_lr"),
@@ -155,177 +157,226 @@ def _to_device(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]
     }
 
 
-def train_policy(
-    data: str | os.PathLike,
-    out: str | os.PathLike,
-    steps: int,
-    *,
-    policy_variant: str = "fov-unet",
-    preset: str = "cpu",
-    gaze_model: str | os.PathLike | None = None,
-    vit_weights: str | None = None,
-    overrides: Mapping[str, Any] | None = None,
-    batch_size: int = 64,
-    lr: float = 1e-4,
-    vit_lr: float | None = None,
-    weight_decay: float = 1e-6,
-    warmup: int | None = None,
-    grad_clip: float = 1.0,
-    ema_decay: float = 0.99,
-    amp: bool = True,
-    gaze_cache: bool = True,
-    eval_every: int = 0,
-    eval_episodes: int = 50,
-    eval_workers: int = 1,
-    eval_task: str | None = None,
-    checkpoint_every: int = 500,
-    log_every: int = 10,
-    seed: int = 0,
-    num_workers: int = 0,
-    device: str | None = None,
-    resume: bool = False,
-    time_limit_min: float | None = None,
-    time_clock: str = "wall",
-    schedule: str = "steps",
-    data_keys: Any = None,
-) -> Path:
-    """Train a policy; returns the path of the exported EMA policy (``OUT/policy.safetensors``).
+@dataclasses.dataclass
+class PolicyTrainConfig(training.RunConfig):
+    """Settings of a policy training run (the options of ``python -m fovit_robot.train``).
 
-    Args:
+    The run records every field but ``out``, ``resume``, ``vit_weights`` and ``overrides``
+    (:meth:`settings`; the last two shape the model, recorded as ``config``, the PolicyConfig
+    built from them) in ``run.json``, with the defaults it resolved, and checks them on resume by
+    :data:`RESUME_RULES`.
+
+    Attributes:
         data: dataset folder: a fovit dataset, or a LeRobot root (v3.0 or v2.1, read directly).
         out: run directory.
-        steps: optimizer steps.
-        policy_variant: ``fine``, ``coarse``, ``fov-unet`` or ``fov-act``.
+        steps: optimizer steps (with ``schedule="time"`` an upper bound).
+        data_keys: for a LeRobot root, a :class:`fovit_robot.data.lerobot.KeyMap` (or its dict)
+            naming its image, state, action, gaze and stage features (default: fovit's names).
+        policy: ``fine``, ``coarse``, ``fov-unet`` or ``fov-act``.
         preset: ``paper`` or ``cpu`` size.
+        vit_weights: pretrained encoder (``python -m fovit.mae export``); the ViT then trains at
+            ``vit_lr``.
+        overrides: PolicyConfig fields to override (``--set KEY=VALUE``).
         gaze_model: GazeUNet run (or its gaze.safetensors) for fov-unet; required there,
             refused elsewhere.
-        vit_weights: pretrained encoder (``python -m fovit.mae export``); the ViT then trains
-            at ``vit_lr``.
-        overrides: PolicyConfig fields to override.
+        batch_size: samples per step and process (``run.json`` records the global batch).
+        lr: learning rate of everything but the ViT.
         vit_lr: learning rate of the ViT; default 1e-5 with ``vit_weights``, else ``lr``.
-        warmup: warm-up steps; default min(500, steps // 10).
+        weight_decay: AdamW weight decay.
+        warmup: warm-up steps; default min(500, steps // 10) (a resumed run keeps its own).
+        grad_clip: max total gradient norm.
+        ema_decay: decay of the EMA of the weights (what is evaluated and exported).
+        amp: fp16 autocast on CUDA.
+        seed: initial weights, data order and per-sample randomness.
         gaze_cache: fov-unet: compute the frozen UNet's gaze once per frame before training.
         eval_every: evaluate in the simulator every this many steps (0: never).
         eval_episodes: episodes per evaluation (seeded, the same for every policy).
         eval_workers: parallel environment processes during evaluation.
         eval_task: task to evaluate on; default the dataset's task.
+        checkpoint_every: steps between checkpoints (0: only at the end).
+        log_every: steps between log rows.
+        num_workers: DataLoader worker processes.
+        device: "cpu", "cuda", or None for CUDA when available.
         resume: continue the run in ``out`` from its newest intact checkpoint; settings may
             change only as :data:`RESUME_RULES` says (:class:`fovit.training.RunFolder`).
-        time_limit_min: stop (checkpoint, evaluate, export) once this many minutes of optimisation
-            (evaluations excluded) have passed, even before ``steps``.
-        time_clock: ``wall`` (seconds waited) or ``cpu`` (this process's CPU seconds, all threads:
-            on a machine shared with other jobs, the compute the run actually got).
+        time_limit_min: stop (checkpoint, evaluate, export) once this many minutes of
+            optimisation (evaluations excluded) have passed, even before ``steps``; None or 0: no
+            limit.
+        time_clock: ``wall`` (seconds waited) or ``cpu`` (this process's CPU seconds, all
+            threads: on a machine shared with other jobs, the compute the run actually got).
         schedule: ``steps`` (warm-up + cosine over ``steps``) or ``time`` (the cosine spans
             ``time_limit_min`` on ``time_clock``: runs of different cost per step all finish
-            their schedule at the same budget; ``steps`` is then only an upper bound).
-        data_keys: for a LeRobot root, a :class:`fovit_robot.data.lerobot.KeyMap` naming its
-            image, state, action, gaze and stage features (default: fovit's key names).
+            their schedule at the same budget).
+    """
+
+    NOT_SETTINGS = ("out", "resume", "vit_weights", "overrides")
+
+    data: str
+    out: str
+    steps: int
+    data_keys: Any = None
+    policy: str = "fov-unet"
+    preset: str = "cpu"
+    vit_weights: str | None = None
+    overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
+    gaze_model: str | None = None
+    batch_size: int = 64
+    lr: float = 1e-4
+    vit_lr: float | None = None
+    weight_decay: float = 1e-6
+    warmup: int | None = None
+    grad_clip: float = 1.0
+    ema_decay: float = 0.99
+    amp: bool = True
+    seed: int = 0
+    gaze_cache: bool = True
+    eval_every: int = 0
+    eval_episodes: int = 50
+    eval_workers: int = 1
+    eval_task: str | None = None
+    checkpoint_every: int = 500
+    log_every: int = 10
+    num_workers: int = 0
+    device: str | None = None
+    resume: bool = False
+    time_limit_min: float | None = None
+    time_clock: str = "wall"
+    schedule: str = "steps"
+
+    def __post_init__(self) -> None:
+        name = type(self).__name__
+        self.check_path("data")
+        self.check_path("out")
+        self.check_int("steps", minimum=1)
+        if self.data_keys is not None:
+            from fovit_robot.data.lerobot import KeyMap
+
+            self.check_instance("data_keys", KeyMap)
+        for field in ("policy", "preset"):
+            if not isinstance(getattr(self, field), str):
+                self._fail(field, "a name", TypeError)
+        self.check_path("vit_weights", optional=True)
+        if not isinstance(self.overrides, Mapping) or not all(
+            isinstance(key, str) for key in self.overrides
+        ):
+            self._fail("overrides", "a mapping of PolicyConfig field names to values", TypeError)
+        self.overrides = dict(self.overrides)
+        self.check_path("gaze_model", optional=True)
+        if self.policy == "fov-unet" and self.gaze_model is None:
+            raise ValueError(
+                f"{name}: policy 'fov-unet' needs --gaze-model (gaze_model: a gaze training run)"
+            )
+        if self.policy != "fov-unet" and self.gaze_model is not None:
+            raise ValueError(
+                f"{name}: gaze_model (--gaze-model) is only for fov-unet, not {self.policy!r}"
+            )
+        self.check_int("batch_size", minimum=1)
+        self.check_number("lr", above=0.0)
+        self.check_number("vit_lr", minimum=0.0, optional=True)
+        self.check_number("weight_decay", minimum=0.0)
+        self.check_int("warmup", minimum=0, optional=True)
+        self.check_number("grad_clip", above=0.0)
+        self.check_number("ema_decay", minimum=0.0, below=1.0)
+        self.check_bool("amp")
+        self.check_int("seed", minimum=0)
+        self.check_bool("gaze_cache")
+        self.check_int("eval_every", minimum=0)
+        self.check_int("eval_episodes", minimum=1)
+        self.check_int("eval_workers", minimum=1)
+        if self.eval_task is not None and not isinstance(self.eval_task, str):
+            self._fail("eval_task", "None or a task name", TypeError)
+        self.check_int("checkpoint_every", minimum=0)
+        self.check_int("log_every", minimum=1)
+        self.check_int("num_workers", minimum=0)
+        self.check_device("device")
+        self.check_bool("resume")
+        self.check_number("time_limit_min", minimum=0.0, optional=True)
+        self.check_choice("time_clock", sorted(CLOCKS))
+        self.check_choice("schedule", ("steps", "time"))
+        if self.schedule == "time" and not self.time_limit_min:
+            raise ValueError(
+                f"{name}: schedule 'time' needs a time limit (time_limit_min, --time-limit MIN)"
+            )
+
+
+def train_policy(cfg: PolicyTrainConfig) -> Path:
+    """Train a policy as ``cfg`` says; returns the path of the exported EMA policy
+    (``OUT/policy.safetensors``).
 
     Raises:
-        fovit.training.RunError: ``out`` holds a run and ``resume`` is False, or a setting
-            that is fixed for a run changed on resume (see :data:`RESUME_RULES`).
-        ValueError: inconsistent arguments.
+        fovit.training.RunError: ``cfg.out`` holds a run and ``cfg.resume`` is False, or a
+            setting that is fixed for a run changed on resume (see :data:`RESUME_RULES`).
+        TypeError: ``cfg`` is not a PolicyTrainConfig.
+        ValueError: the model config (``cfg.policy``, ``cfg.preset``, ``cfg.overrides``) is
+            invalid.
     """
     from fovit_robot.policy import GazePolicy, make_config
 
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-        raise ValueError(f"train_policy: steps must be a positive int, got {steps!r}")
-    if policy_variant == "fov-unet" and gaze_model is None:
-        raise ValueError("train_policy: --policy fov-unet needs --gaze-model (a gaze training run)")
-    if policy_variant != "fov-unet" and gaze_model is not None:
-        raise ValueError(f"train_policy: --gaze-model is only for fov-unet, not {policy_variant!r}")
-    for name, value in (("lr", lr), ("grad_clip", grad_clip)):
-        if not value > 0:
-            raise ValueError(f"train_policy: {name} must be > 0, got {value}")
-    if time_clock not in CLOCKS:
-        raise ValueError(
-            f"train_policy: time_clock must be one of {sorted(CLOCKS)}, got {time_clock!r}"
-        )
-    clock = CLOCKS[time_clock]
-    if schedule not in ("steps", "time"):
-        raise ValueError(f"train_policy: schedule must be 'steps' or 'time', got {schedule!r}")
-    if schedule == "time" and not time_limit_min:
-        raise ValueError("train_policy: schedule 'time' needs a time limit (--time-limit MIN)")
-    if eval_every < 0 or checkpoint_every < 0:
-        raise ValueError("train_policy: eval_every and checkpoint_every must be >= 0")
-    vit_lr = (1e-5 if vit_weights else lr) if vit_lr is None else vit_lr
+    if not isinstance(cfg, PolicyTrainConfig):
+        raise TypeError(f"train_policy: expected a PolicyTrainConfig, got {type(cfg).__name__}")
+    clock = CLOCKS[cfg.time_clock]
+    vit_lr = (1e-5 if cfg.vit_weights else cfg.lr) if cfg.vit_lr is None else cfg.vit_lr
 
-    info = training.init_distributed(device)
+    info = training.init_distributed(cfg.device)
     run = training.RunFolder(
-        out,
-        resume=resume,
+        cfg.out,
+        resume=cfg.resume,
         logs=("log.jsonl", "evals.jsonl"),
         exports=(POLICY_FILE, BEST_FILE, LEGACY_POLICY_FILE, "best.pt"),
         scratch=(SNAPSHOT_FILE, "eval_snapshot.pt"),
     )
+    warmup = cfg.warmup
     if warmup is None:  # a resumed run keeps its warm-up when extended
-        warmup = run.saved("warmup", min(DEFAULT_WARMUP, steps // 10))
-    training.seed_everything(seed)  # the same initial weights on every rank
+        warmup = run.saved("warmup", min(DEFAULT_WARMUP, cfg.steps // 10))
+    training.seed_everything(cfg.seed)  # the same initial weights on every rank
 
-    config = make_config(policy_variant, preset, vit_weights=vit_weights, **dict(overrides or {}))
+    policy_config = make_config(
+        cfg.policy, cfg.preset, vit_weights=cfg.vit_weights, **cfg.overrides
+    )
     unet = None
-    if gaze_model is not None:
+    if cfg.gaze_model is not None:
         from fovit_robot.gaze import load_gaze_model
 
-        unet = load_gaze_model(gaze_model)
-    dataset = _make_dataset(data, None, config.chunk_size, data_keys)
+        unet = load_gaze_model(cfg.gaze_model)
+    dataset = _make_dataset(cfg.data, None, policy_config.chunk_size, cfg.data_keys)
     data_task = dataset.task
-    eval_task = eval_task or data_task
-    policy = GazePolicy(config, stats=dataset.stats, gaze_model=unet).to(info.device)
-    settings = {
-        "data": str(Path(data).resolve()),
-        "data_keys": None if data_keys is None else data_keys.to_dict(),
-        "task": data_task,
-        "samples": len(dataset),
-        "policy": policy_variant,
-        "preset": preset,
-        "config": config.to_dict(),
-        "gaze_model": None if gaze_model is None else str(Path(gaze_model).resolve()),
-        "steps": steps,
-        "batch_size": batch_size * info.world_size,
-        "lr": lr,
-        "vit_lr": vit_lr,
-        "weight_decay": weight_decay,
-        "warmup": warmup,
-        "grad_clip": grad_clip,
-        "ema_decay": ema_decay,
-        "amp": amp,
-        "seed": seed,
-        "gaze_cache": gaze_cache,
-        "eval_every": eval_every,
-        "eval_episodes": eval_episodes,
-        "eval_workers": eval_workers,
-        "eval_task": eval_task,
-        "checkpoint_every": checkpoint_every,
-        "log_every": log_every,
-        "num_workers": num_workers,
-        "device": device,
-        "time_limit_min": time_limit_min,
-        "time_clock": time_clock,
-        "schedule": schedule,
-    }
+    eval_task = cfg.eval_task or data_task
+    policy = GazePolicy(policy_config, stats=dataset.stats, gaze_model=unet).to(info.device)
+    settings = cfg.settings(
+        data=str(Path(cfg.data).resolve()),
+        task=data_task,
+        samples=len(dataset),
+        config=policy_config.to_dict(),
+        gaze_model=None if cfg.gaze_model is None else str(Path(cfg.gaze_model).resolve()),
+        batch_size=cfg.batch_size * info.world_size,
+        vit_lr=vit_lr,
+        warmup=warmup,
+        eval_task=eval_task,
+    )
     run.check_settings(settings, RESUME_RULES)
-    training.seed_everything(seed + info.rank)
-    if config.gaze_source == "unet" and gaze_cache:
-        gaze = compute_unet_gaze(policy.gaze_model, dataset, config.image_key, info.device)
+    training.seed_everything(cfg.seed + info.rank)
+    if policy_config.gaze_source == "unet" and cfg.gaze_cache:
+        gaze = compute_unet_gaze(policy.gaze_model, dataset, policy_config.image_key, info.device)
         dataset = GazeCacheDataset(dataset, gaze)
-    loader = training.ResumableLoader(dataset, batch_size, seed=seed, num_workers=num_workers)
+    loader = training.ResumableLoader(
+        dataset, cfg.batch_size, seed=cfg.seed, num_workers=cfg.num_workers
+    )
 
-    optimizer = build_optimizer(policy, lr, vit_lr, weight_decay)
-    time_limit_s = 60.0 * time_limit_min if time_limit_min else 0.0
+    optimizer = build_optimizer(policy, cfg.lr, vit_lr, cfg.weight_decay)
+    time_limit_s = 60.0 * cfg.time_limit_min if cfg.time_limit_min else 0.0
     elapsed = {"train_s": 0.0}  # read by the time schedule; restored on resume
-    if schedule == "time":
+    if cfg.schedule == "time":
         scheduler = training.BudgetCosine(
             optimizer, warmup, time_limit_s, elapsed=lambda: elapsed["train_s"]
         )
     else:
-        scheduler = training.cosine_schedule(optimizer, warmup, steps)
-    scaler = training.grad_scaler(info.device, enabled=amp)
-    ema = training.EMA(policy, ema_decay)
+        scheduler = training.cosine_schedule(optimizer, warmup, cfg.steps)
+    scaler = training.grad_scaler(info.device, enabled=cfg.amp)
+    ema = training.EMA(policy, cfg.ema_decay)
     model = training.wrap_ddp(policy, info)
     manager = training.CheckpointManager(
         run.checkpoint_dir,
-        every=checkpoint_every,
+        every=cfg.checkpoint_every,
         policy=policy,
         optimizer=optimizer,
         scheduler=scheduler,
@@ -336,7 +387,7 @@ def train_policy(
     start = run.restore(manager)
     restored = run.checkpoint["extra"] if run.checkpoint is not None else {}
     best = restored.get("best", {"success_rate": -1.0, "step": None})
-    train_seconds = float(restored.get("train_seconds", 0.0))  # on ``time_clock``, evals excluded
+    train_seconds = float(restored.get("train_seconds", 0.0))  # on cfg.time_clock, evals excluded
     elapsed["train_s"] = train_seconds
     wall_seconds = float(restored.get("wall_seconds", 0.0))
     params_m = sum(p.numel() for p in policy.parameters()) / 1e6
@@ -344,23 +395,23 @@ def train_policy(
     log = training.JsonlLogger(run.directory / "log.jsonl")
     evals_log = training.JsonlLogger(run.directory / "evals.jsonl")
 
-    bar = training.ProgressBar(steps, initial=start, desc=f"train {policy_variant}", unit="step",
+    bar = training.ProgressBar(cfg.steps, initial=start, desc=f"train {cfg.policy}", unit="step",
                                item_unit="sample")  # fmt: skip
     trainable = [p for group in optimizer.param_groups for p in group["params"]]
     model.train()
     batches = iter(loader)
     last = start
     tic, wall_tic = clock(), time.monotonic()
-    for step in range(start + 1, steps + 1):
+    for step in range(start + 1, cfg.steps + 1):
         if time_limit_s and train_seconds >= time_limit_s:
             break  # resumed after the budget was spent: export, no further step
         batch = _to_device(next(batches), info.device)
-        with training.autocast(info.device, enabled=amp):
+        with training.autocast(info.device, enabled=cfg.amp):
             loss, metrics = model(batch)
         if not math.isfinite(loss.item()):
             raise FloatingPointError(f"train: loss is {loss.item()} at step {step}")
         grad_norm = training.optimizer_step(
-            loss, optimizer, scaler, parameters=trainable, clip_grad_norm=grad_clip,
+            loss, optimizer, scaler, parameters=trainable, clip_grad_norm=cfg.grad_clip,
             scheduler=scheduler,
         )  # fmt: skip
         ema.update(policy)
@@ -371,9 +422,9 @@ def train_policy(
         stop = bool(time_limit_s) and train_seconds >= time_limit_s
         if time_limit_s and info.is_distributed:
             stop = training.broadcast_object(stop)
-        final = step == steps or stop
-        bar.update(1, items=batch_size * info.world_size, loss=metrics["loss"])
-        if step % log_every == 0 or final:
+        final = step == cfg.steps or stop
+        bar.update(1, items=cfg.batch_size * info.world_size, loss=metrics["loss"])
+        if step % cfg.log_every == 0 or final:
             log.log(
                 step=step,
                 **metrics,
@@ -383,9 +434,16 @@ def train_policy(
                 train_s=train_seconds,
                 wall_s=wall_seconds,
             )
-        if eval_every and (step % eval_every == 0 or final):
+        if cfg.eval_every and (step % cfg.eval_every == 0 or final):
             result = _evaluate_during_training(
-                policy, ema, run.directory, step, eval_task, eval_episodes, eval_workers, info
+                policy,
+                ema,
+                run.directory,
+                step,
+                eval_task,
+                cfg.eval_episodes,
+                cfg.eval_workers,
+                info,
             )
             if result is not None:
                 evals_log.log(step=step, train_s=train_seconds, **result)
@@ -409,7 +467,7 @@ def train_policy(
         )
         if stop:
             bar.write(
-                f"train: time limit reached after {train_seconds / 60:.1f} min ({time_clock}) "
+                f"train: time limit reached after {train_seconds / 60:.1f} min ({cfg.time_clock}) "
                 f"at step {step}"
             )
             break
@@ -419,8 +477,8 @@ def train_policy(
     export = run.directory / POLICY_FILE
     if info.is_main:
         with ema.swapped_in(policy):
-            policy.save(export, extra={"step": last, "ema_decay": ema_decay, "best": best,
-                                       "train_seconds": train_seconds, "time_clock": time_clock,
+            policy.save(export, extra={"step": last, "ema_decay": cfg.ema_decay, "best": best,
+                                       "train_seconds": train_seconds, "time_clock": cfg.time_clock,
                                        "wall_seconds": wall_seconds})  # fmt: skip
         bar.write(f"train: wrote {export} (EMA weights, step {last})")
     log.close()
@@ -542,19 +600,20 @@ def main(argv: list[str] | None = None) -> int:
 def _run(args: argparse.Namespace) -> int:
     from fovit_robot.data.lerobot import keys_from_args
 
-    train_policy(
-        args.data, args.out, args.steps, policy_variant=args.policy, preset=args.preset,
-        gaze_model=args.gaze_model, vit_weights=args.vit_weights,
-        overrides=_parse_overrides(args.set), batch_size=args.batch, lr=args.lr, vit_lr=args.vit_lr,
-        weight_decay=args.weight_decay, warmup=args.warmup, grad_clip=args.grad_clip,
-        ema_decay=args.ema, amp=not args.no_amp, gaze_cache=not args.no_gaze_cache,
-        eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-        eval_workers=args.eval_workers,
-        eval_task=args.eval_task, checkpoint_every=args.checkpoint_every, log_every=args.log_every,
-        seed=args.seed, num_workers=args.workers, device=args.device, resume=args.resume,
-        time_limit_min=args.time_limit, time_clock=args.time_clock, schedule=args.schedule,
-        data_keys=keys_from_args(args),
+    config = PolicyTrainConfig(
+        data=args.data, out=args.out, steps=args.steps, data_keys=keys_from_args(args),
+        policy=args.policy, preset=args.preset, vit_weights=args.vit_weights,
+        overrides=_parse_overrides(args.set), gaze_model=args.gaze_model, batch_size=args.batch,
+        lr=args.lr, vit_lr=args.vit_lr, weight_decay=args.weight_decay, warmup=args.warmup,
+        grad_clip=args.grad_clip, ema_decay=args.ema, amp=not args.no_amp, seed=args.seed,
+        gaze_cache=not args.no_gaze_cache, eval_every=args.eval_every,
+        eval_episodes=args.eval_episodes, eval_workers=args.eval_workers,
+        eval_task=args.eval_task, checkpoint_every=args.checkpoint_every,
+        log_every=args.log_every, num_workers=args.workers, device=args.device,
+        resume=args.resume, time_limit_min=args.time_limit, time_clock=args.time_clock,
+        schedule=args.schedule,
     )  # fmt: skip
+    train_policy(config)
     return 0
 
 

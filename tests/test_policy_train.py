@@ -35,7 +35,7 @@ def train_args(data, out, variant="fov-act", steps=4, extra=()):
 
 def test_train_resumes_exactly_and_exports_ema(data, tmp_path):
     from fovit_robot.policy import GazePolicy
-    from fovit_robot.train import main, train_policy
+    from fovit_robot.train import PolicyTrainConfig, main, train_policy
 
     out = tmp_path / "run"
     assert main(train_args(data, out)) == 0
@@ -63,7 +63,7 @@ def test_train_resumes_exactly_and_exports_ema(data, tmp_path):
         torch.testing.assert_close(again.state_dict()[key], value, rtol=0, atol=0)
 
     with pytest.raises(RunError, match="already holds a run.*--resume"):
-        train_policy(data, out, 4, policy_variant="fov-act")
+        train_policy(PolicyTrainConfig(data=data, out=out, steps=4, policy="fov-act"))
 
 
 def test_fov_unet_training_needs_a_gaze_model_and_others_refuse_one(data, tmp_path):

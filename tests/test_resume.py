@@ -193,7 +193,7 @@ def _rows(run: Path, key: str = "loss") -> list[dict]:
 
 def test_policy_resume_with_more_steps_and_a_new_lr_applies_both(data, tmp_path, capsys):
     """The issue's case: --steps 40 --lr 0.5 --resume on a finished 30-step run trained at lr 0."""
-    from fovit_robot.train import main
+    from fovit_robot.train import PolicyTrainConfig, main
 
     out = tmp_path / "run"
     assert main(policy_args(data, out, steps=4)) == 0
@@ -208,6 +208,18 @@ def test_policy_resume_with_more_steps_and_a_new_lr_applies_both(data, tmp_path,
     settings = json.loads((out / "run.json").read_text())
     assert settings["steps"] == 6 and settings["lr"] == 0.5 and settings["vit_lr"] == 0.5
     assert settings["resumed"][0]["changed"]["steps"] == [4, 6]
+    # One list of settings: the config's fields (less where/how to start and the model's inputs,
+    # recorded as "config"), what the run derived, and facts that are not settings.
+    config = PolicyTrainConfig(
+        data=data, out=out, steps=6, policy="fov-act", batch_size=4, lr=0.5,
+        checkpoint_every=2, log_every=1, overrides={"depth": 1},
+    )  # fmt: skip
+    recorded = config.settings()
+    assert set(settings) == {*recorded, "task", "samples", "config", "kind", "params_m", "resumed"}
+    derived = {"data", "vit_lr", "warmup", "eval_task"}
+    assert {k: v for k, v in recorded.items() if k not in derived} == {
+        k: settings[k] for k in recorded if k not in derived
+    }
     capsys.readouterr()
 
     assert (
@@ -263,8 +275,8 @@ def test_policy_resume_falls_back_to_the_newest_intact_checkpoint(data, tmp_path
 
 
 def test_the_three_trainers_refuse_an_existing_run_alike(data, tmp_path):
-    from fovit_robot.gaze.train import train_gaze
-    from fovit_robot.train import train_policy
+    from fovit_robot.gaze.train import GazeTrainConfig, train_gaze
+    from fovit_robot.train import PolicyTrainConfig, train_policy
 
     for name in ("mae", "gaze", "policy"):
         (tmp_path / name).mkdir()
@@ -273,13 +285,16 @@ def test_the_three_trainers_refuse_an_existing_run_alike(data, tmp_path):
     with pytest.raises(RunError, match=expected):
         mae.train(mae.TrainConfig(out=str(tmp_path / "mae"), size="vit_tiny", steps=1))
     with pytest.raises(RunError, match=expected):
-        train_gaze(data, tmp_path / "gaze", 1)
+        train_gaze(GazeTrainConfig(data=data, out=tmp_path / "gaze", steps=1))
     with pytest.raises(RunError, match=expected):
-        train_policy(data, tmp_path / "policy", 1, policy_variant="fov-act")
+        train_policy(
+            PolicyTrainConfig(data=data, out=tmp_path / "policy", steps=1, policy="fov-act")
+        )
 
 
 def test_gaze_resume_applies_a_new_lr_and_refuses_another_unet(data, tmp_path, capsys):
     from fovit_robot.gaze.__main__ import main
+    from fovit_robot.gaze.train import GazeTrainConfig
 
     out = tmp_path / "gaze"
     assert main(gaze_args(data, out, steps=2)) == 0
@@ -288,6 +303,13 @@ def test_gaze_resume_applies_a_new_lr_and_refuses_another_unet(data, tmp_path, c
     assert [r["step"] for r in rows] == [2, 3] and rows[-1]["lr"] == 1e-2
     settings = json.loads((out / "run.json").read_text())
     assert settings["steps"] == 3 and settings["lr"] == 1e-2
+    config = GazeTrainConfig(
+        data=data, out=out, steps=3, batch_size=4, lr=1e-2, input_size=(48, 64),
+        decoder_channels=(8, 8, 8, 8, 8), checkpoint_every=1,
+    )  # fmt: skip
+    recorded = config.settings(data=str(Path(data).resolve()))
+    assert set(settings) == {*recorded, "train_episodes", "val_episodes", "kind", "resumed"}
+    assert {k: settings[k] for k in recorded} == recorded  # the config's settings, no other list
     capsys.readouterr()
     changed = gaze_args(data, out, steps=3, extra=("--resume",))
     changed[changed.index("8,8,8,8,8")] = "16,8,8,8,8"
@@ -309,3 +331,59 @@ def test_mae_resume_extends_the_schedule_and_applies_a_new_lr(tmp_path, capsys):
     capsys.readouterr()
     assert mae.main(mae_args(out, "--steps", "5", "--decoder-depth", "2", "--resume")) == 2
     assert "the model changed (mae.decoder_depth 1 -> 2)" in capsys.readouterr().err
+
+
+def test_resume_rules_name_only_settings_the_trainers_record():
+    from fovit_robot import train
+    from fovit_robot.gaze import train as gaze_train
+
+    for config, rules, derived in (
+        (
+            gaze_train.GazeTrainConfig(data="d", out="o", steps=1),
+            gaze_train.RESUME_RULES,
+            {"train_episodes", "val_episodes"},
+        ),
+        (
+            train.PolicyTrainConfig(data="d", out="o", steps=1, policy="fov-act"),
+            train.RESUME_RULES,
+            {"task", "samples", "config"},
+        ),
+    ):
+        names = {*config.settings(), *derived}
+        for name in (rules.steps, *rules.lrs, *rules.free, *rules.model):
+            assert name.split(".")[0] in names, (type(config).__name__, name)
+
+
+def test_trainer_configs_validate_by_field_and_round_trip():
+    from fovit_robot.data.lerobot import KeyMap
+    from fovit_robot.gaze.train import GazeTrainConfig
+    from fovit_robot.train import PolicyTrainConfig
+
+    keys = KeyMap(image="observation.images.top", gaze=None)
+    gaze = GazeTrainConfig(data="d", out="o", steps=2, data_keys=keys, input_size=[48, 64])
+    assert gaze.input_size == (48, 64)
+    assert GazeTrainConfig.from_dict(json.loads(json.dumps(gaze.to_dict()))) == gaze
+    policy = PolicyTrainConfig(
+        data="d", out="o", steps=2, policy="fov-act", overrides={"depth": 2}, data_keys=keys
+    )
+    assert PolicyTrainConfig.from_dict(json.loads(json.dumps(policy.to_dict()))) == policy
+    assert {"overrides", "vit_weights", "out", "resume"}.isdisjoint(policy.settings())
+    bad = [
+        (GazeTrainConfig, {"steps": 0}, ValueError, "GazeTrainConfig: steps must be an int >= 1"),
+        (GazeTrainConfig, {"val_fraction": 1.0}, ValueError, "val_fraction must be a number"),
+        (GazeTrainConfig, {"decoder_channels": (8, 8)}, ValueError, "decoder_channels must be 5"),
+        (GazeTrainConfig, {"data_keys": {"camera": "x"}}, TypeError, "data_keys: .*camera"),
+        (PolicyTrainConfig, {"policy": "fov-unet"}, ValueError, "needs --gaze-model"),
+        (PolicyTrainConfig, {"gaze_model": "g"}, ValueError, "only for fov-unet"),
+        (PolicyTrainConfig, {"time_clock": "gpu"}, ValueError, "time_clock must be one of"),
+        (PolicyTrainConfig, {"schedule": "time"}, ValueError, "schedule 'time' needs a time"),
+        (PolicyTrainConfig, {"ema_decay": 1.0}, ValueError, "ema_decay must be a number"),
+        (PolicyTrainConfig, {"log_every": 0}, ValueError, "log_every must be an int >= 1"),
+        (PolicyTrainConfig, {"overrides": ["depth=2"]}, TypeError, "overrides must be a mapping"),
+    ]
+    for kind, changes, error, message in bad:
+        base = {"data": "d", "out": "o", "steps": 1}
+        if kind is PolicyTrainConfig:
+            base["policy"] = "fov-act"
+        with pytest.raises(error, match=message):
+            kind(**{**base, **changes})

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
+import json
 import math
 import random
 import re
+from typing import Any
 
 import numpy as np
 import pytest
@@ -282,6 +285,82 @@ def test_checkpoint_errors(tmp_path):
         CheckpointManager(tmp_path, thing=object())
     with pytest.raises(ValueError, match="keep"):
         CheckpointManager(tmp_path, keep=0)
+
+
+# -- trainer configs -------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class _Shape:
+    height: int
+    width: int
+
+    def to_dict(self) -> dict[str, int]:
+        return {"height": self.height, "width": self.width}
+
+
+@dataclasses.dataclass
+class _TinyConfig(training.RunConfig):
+    out: str
+    steps: int
+    lr: float = 1e-3
+    sizes: tuple[int, ...] = (8, 8)
+    shape: Any = None
+    device: str | None = None
+    resume: bool = False
+
+    def __post_init__(self) -> None:
+        self.check_path("out")
+        self.check_int("steps", minimum=1)
+        self.check_number("lr", above=0.0, below=2.0)
+        self.check_ints("sizes", 2, minimum=1)
+        self.check_instance("shape", _Shape, optional=True)
+        self.check_device("device")
+        self.check_bool("resume")
+
+
+def test_run_config_round_trips_and_gives_the_run_settings(tmp_path):
+    config = _TinyConfig(out=tmp_path / "run", steps=3, lr=1, sizes=[4, 5], shape=_Shape(2, 3))
+    assert config.out == str(tmp_path / "run") and config.sizes == (4, 5)
+    assert isinstance(config.lr, float)  # an int lr is stored as the float it stands for
+    values = config.to_dict()
+    assert values["sizes"] == [4, 5] and values["shape"] == {"height": 2, "width": 3}
+    assert json.loads(json.dumps(values)) == values  # JSON data
+    assert _TinyConfig.from_dict(values) == config
+    settings = config.settings(steps=6, samples=10)
+    assert "out" not in settings and "resume" not in settings  # where and how, not what
+    assert settings["steps"] == 6 and settings["samples"] == 10 and settings["lr"] == 1.0
+
+
+@pytest.mark.parametrize(
+    ("changes", "error", "message"),
+    [
+        ({"steps": 0}, ValueError, "_TinyConfig: steps must be an int >= 1, got 0"),
+        ({"steps": True}, TypeError, "steps must be an int >= 1, got True"),
+        ({"lr": 2.5}, ValueError, "lr must be a number > 0.0 and < 2.0, got 2.5"),
+        ({"lr": float("nan")}, ValueError, "lr must be a number"),
+        ({"lr": "0.1"}, TypeError, "lr must be a number"),
+        ({"sizes": (1, 2, 3)}, ValueError, "sizes must be 2 ints >= 1, got \\(1, 2, 3\\)"),
+        ({"sizes": "ab"}, TypeError, "sizes must be 2 ints"),
+        ({"shape": {"height": 1}}, TypeError, "shape: .*width"),
+        ({"shape": 3}, TypeError, "shape must be a _Shape, got 3"),
+        ({"device": "gpu0"}, ValueError, "device must be None or a device name"),
+        ({"resume": 1}, TypeError, "resume must be True or False"),
+        ({"out": ""}, TypeError, "out must be a path"),
+    ],
+)
+def test_run_config_validation_names_the_field(changes, error, message):
+    with pytest.raises(error, match=message):
+        _TinyConfig(**{"out": "run", "steps": 1, **changes})
+
+
+def test_run_config_from_dict_refuses_unknown_and_missing_fields():
+    with pytest.raises(ValueError, match="unknown fields \\['step'\\]"):
+        _TinyConfig.from_dict({"out": "run", "step": 1})
+    with pytest.raises(TypeError, match="missing required fields \\['steps'\\]"):
+        _TinyConfig.from_dict({"out": "run"})
+    with pytest.raises(TypeError, match="expected a mapping"):
+        _TinyConfig.from_dict([("out", "run")])
 
 
 # -- logs and progress -----------------------------------------------------------------------------

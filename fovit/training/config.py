@@ -30,6 +30,8 @@ import os
 from collections.abc import Iterable, Mapping
 from typing import Any, ClassVar, TypeVar
 
+import torch
+
 __all__ = ["RunConfig"]
 
 ConfigT = TypeVar("ConfigT", bound="RunConfig")
@@ -162,10 +164,52 @@ class RunConfig:
         if value not in choices:
             self._fail(name, f"one of {list(choices)}")
 
+    def check_device(self, name: str) -> None:
+        """Field ``name`` is None (CUDA when available) or a device name such as "cpu", "cuda",
+        "cuda:1"."""
+        value = getattr(self, name)
+        if value is None:
+            return
+        if not isinstance(value, str):
+            self._fail(name, 'None or a device name ("cpu", "cuda", "cuda:1")', TypeError)
+        try:
+            torch.device(value)
+        except RuntimeError:
+            self._fail(name, 'None or a device name ("cpu", "cuda", "cuda:1")')
+
     def check_bool(self, name: str) -> None:
         """Field ``name`` is True or False."""
         if not isinstance(getattr(self, name), bool):
             self._fail(name, "True or False", TypeError)
+
+    def check_ints(self, name: str, length: int, *, minimum: int | None = None) -> None:
+        """Field ``name`` is ``length`` ints >= ``minimum`` (stored as a tuple)."""
+        value = getattr(self, name)
+        bound = "" if minimum is None else f" >= {minimum}"
+        expected = f"{length} ints{bound}"
+        if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, Iterable):
+            self._fail(name, expected, TypeError)
+        items = tuple(value)
+        if any(isinstance(item, bool) or not isinstance(item, int) for item in items):
+            self._fail(name, expected, TypeError)
+        if len(items) != length or (minimum is not None and min(items) < minimum):
+            self._fail(name, expected)
+        setattr(self, name, items)
+
+    def check_instance(self, name: str, kind: type, *, optional: bool = False) -> None:
+        """Field ``name`` is a ``kind``, or a mapping of its fields (as ``to_dict`` wrote it,
+        then stored as a ``kind``); None too when ``optional``."""
+        value = getattr(self, name)
+        if value is None and optional:
+            return
+        if isinstance(value, Mapping):
+            try:
+                value = kind(**value)
+            except TypeError as error:
+                raise TypeError(f"{type(self).__name__}: {name}: {error}") from None
+            setattr(self, name, value)
+        if not isinstance(value, kind):
+            self._fail(name, f"a {kind.__name__}", TypeError)
 
     def check_path(self, name: str, *, optional: bool = False) -> None:
         """Field ``name`` is a non-empty path (stored as a string); None too when ``optional``."""

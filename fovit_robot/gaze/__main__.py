@@ -78,17 +78,19 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from fovit_robot.data.lerobot import keys_from_args
-    from fovit_robot.gaze.train import evaluate_gaze_run, train_gaze
+    from fovit_robot.gaze.train import GazeTrainConfig, evaluate_gaze_run, train_gaze
 
     if args.command == "train":
-        train_gaze(
-            args.data, args.out, args.steps, batch_size=args.batch, lr=args.lr,
-            pretrained=args.pretrained, decoder_channels=args.decoder_channels,
-            input_size=tuple(args.input_size), val_fraction=args.val_fraction,
-            heatmap_loss=args.heatmap_loss, heatmap_sigma=args.heatmap_sigma,
-            checkpoint_every=args.checkpoint_every, seed=args.seed, num_workers=args.workers,
-            device=args.device, resume=args.resume, data_keys=keys_from_args(args),
+        config = GazeTrainConfig(
+            data=args.data, out=args.out, steps=args.steps, data_keys=keys_from_args(args),
+            batch_size=args.batch, lr=args.lr, heatmap_loss=args.heatmap_loss,
+            heatmap_sigma=args.heatmap_sigma, pretrained=args.pretrained,
+            decoder_channels=args.decoder_channels, input_size=tuple(args.input_size),
+            seed=args.seed, val_fraction=args.val_fraction,
+            checkpoint_every=args.checkpoint_every, num_workers=args.workers,
+            device=args.device, resume=args.resume,
         )  # fmt: skip
+        train_gaze(config)
         return 0
     result = evaluate_gaze_run(
         args.run, args.data, device=args.device, data_keys=keys_from_args(args)

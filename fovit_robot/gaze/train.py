@@ -7,6 +7,7 @@ alone, what policies load). Files are in fovit's checkpoint format (:mod:`fovit.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -115,10 +116,11 @@ def gaze_errors(
     }
 
 
-# What may change when a gaze run is resumed, by run.json name: the steps (Adam at a constant lr:
-# nothing to re-plan), the lr (applies from the resume step on) and the names below. The UNet's
-# shape (decoder_channels, input_size) is the model; everything else is fixed, the episode split
-# included (a dataset that grew since gives another split).
+# What may change when a gaze run is resumed, by setting (a GazeTrainConfig field or a derived
+# value, as run.json records it): the steps (Adam at a constant lr: nothing to re-plan), the lr
+# (applies from the resume step on) and the names below. The UNet's shape (decoder_channels,
+# input_size) is the model; everything else is fixed, the episode split included (a dataset that
+# grew since gives another split).
 RESUME_RULES = training.ResumeRules(
     steps="steps",
     lrs=("lr",),
@@ -127,92 +129,122 @@ RESUME_RULES = training.ResumeRules(
 )
 
 
-def train_gaze(
-    data: str | os.PathLike,
-    out: str | os.PathLike,
-    steps: int,
-    *,
-    batch_size: int = 64,
-    lr: float = 1e-4,
-    pretrained: str | None = None,
-    decoder_channels: tuple[int, ...] = DEFAULT_DECODER_CHANNELS,
-    input_size: tuple[int, int] = DEFAULT_INPUT_SIZE,
-    val_fraction: float = 0.1,
-    heatmap_loss: float = 0.0,
-    heatmap_sigma: float = 2.0,
-    checkpoint_every: int = 500,
-    log_every: int = 10,
-    seed: int = 0,
-    num_workers: int = 0,
-    device: str | None = None,
-    resume: bool = False,
-    data_keys: Any = None,
-) -> Path:
-    """Train a GazeUNet; returns the path of the exported ``gaze.safetensors``.
+@dataclasses.dataclass
+class GazeTrainConfig(training.RunConfig):
+    """Settings of a gaze training run (the options of ``python -m fovit_robot.gaze train``).
 
-    ``data`` is a fovit dataset or a LeRobot root; for the latter ``data_keys`` (a
-    :class:`fovit_robot.data.lerobot.KeyMap`) names its camera and gaze features.
+    The run records every field but ``out`` and ``resume`` (:meth:`settings`) in ``run.json`` and
+    checks them on resume by :data:`RESUME_RULES`.
 
-    The loss is the MSE on the gaze plus ``heatmap_loss`` times the heatmap cross-entropy against
-    a Gaussian of ``heatmap_sigma`` pixels at the gaze (see ``heatmap_cross_entropy``). The run
-    folder, resume and changed settings follow :class:`fovit.training.RunFolder` and
+    Attributes:
+        data: a fovit dataset or a LeRobot root.
+        out: the run directory.
+        steps: optimizer steps.
+        data_keys: for a LeRobot root, a :class:`fovit_robot.data.lerobot.KeyMap` (or its dict)
+            naming its camera and gaze features.
+        batch_size: frames per step and process.
+        lr: Adam learning rate.
+        heatmap_loss: weight of the heatmap cross-entropy against a Gaussian of ``heatmap_sigma``
+            UNet pixels at the gaze, added to the MSE on the gaze (see ``heatmap_cross_entropy``).
+        heatmap_sigma: that Gaussian's width.
+        pretrained: a torchvision-format ResNet18 state dict file for the encoder.
+        decoder_channels: five decoder widths, coarse to fine.
+        input_size: the UNet's (H, W) input.
+        seed: initial weights, data order and the episode split.
+        val_fraction: episodes held out, in [0, 1).
+        checkpoint_every: steps between checkpoints (0: only at the end).
+        log_every: steps between log rows.
+        num_workers: DataLoader worker processes.
+        device: "cpu", "cuda", or None for CUDA when available.
+        resume: continue the run in ``out`` from its newest intact checkpoint.
+    """
+
+    data: str
+    out: str
+    steps: int
+    data_keys: Any = None
+    batch_size: int = 64
+    lr: float = 1e-4
+    heatmap_loss: float = 0.0
+    heatmap_sigma: float = 2.0
+    pretrained: str | None = None
+    decoder_channels: tuple[int, ...] = DEFAULT_DECODER_CHANNELS
+    input_size: tuple[int, int] = DEFAULT_INPUT_SIZE
+    seed: int = 0
+    val_fraction: float = 0.1
+    checkpoint_every: int = 500
+    log_every: int = 10
+    num_workers: int = 0
+    device: str | None = None
+    resume: bool = False
+
+    def __post_init__(self) -> None:
+        self.check_path("data")
+        self.check_path("out")
+        self.check_int("steps", minimum=1)
+        if self.data_keys is not None:
+            from fovit_robot.data.lerobot import KeyMap
+
+            self.check_instance("data_keys", KeyMap)
+        self.check_int("batch_size", minimum=1)
+        self.check_number("lr", above=0.0)
+        self.check_number("heatmap_loss", minimum=0.0)
+        self.check_number("heatmap_sigma", above=0.0)
+        self.check_path("pretrained", optional=True)
+        self.check_ints("decoder_channels", 5, minimum=1)
+        self.check_ints("input_size", 2, minimum=1)
+        self.check_int("seed", minimum=0)
+        self.check_number("val_fraction", minimum=0.0, below=1.0)
+        self.check_int("checkpoint_every", minimum=0)
+        self.check_int("log_every", minimum=1)
+        self.check_int("num_workers", minimum=0)
+        self.check_device("device")
+        self.check_bool("resume")
+
+
+def train_gaze(cfg: GazeTrainConfig) -> Path:
+    """Train a GazeUNet as ``cfg`` says; returns the path of the exported ``gaze.safetensors``.
+
+    The loss is the MSE on the gaze plus ``cfg.heatmap_loss`` times the heatmap cross-entropy.
+    The run folder, resume and changed settings follow :class:`fovit.training.RunFolder` and
     :data:`RESUME_RULES`.
 
     Raises:
-        fovit.training.RunError: ``out`` already holds a run and ``resume`` is False, or a
-            setting that is fixed for a run changed on resume.
-        ValueError: bad arguments.
+        fovit.training.RunError: ``cfg.out`` already holds a run and ``cfg.resume`` is False,
+            or a setting that is fixed for a run changed on resume.
+        TypeError: ``cfg`` is not a GazeTrainConfig.
     """
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-        raise ValueError(f"train_gaze: steps must be a positive int, got {steps!r}")
-    if not lr > 0:
-        raise ValueError(f"train_gaze: lr must be > 0, got {lr}")
-    if not 0.0 <= val_fraction < 1.0:
-        raise ValueError(f"train_gaze: val_fraction must be in [0, 1), got {val_fraction}")
-    if not heatmap_loss >= 0:
-        raise ValueError(f"train_gaze: heatmap_loss must be >= 0, got {heatmap_loss}")
-    if not heatmap_sigma > 0:
-        raise ValueError(f"train_gaze: heatmap_sigma must be > 0, got {heatmap_sigma}")
+    if not isinstance(cfg, GazeTrainConfig):
+        raise TypeError(f"train_gaze: expected a GazeTrainConfig, got {type(cfg).__name__}")
     from fovit_robot.data import read_dataset_meta, split_episodes
 
-    info = training.init_distributed(device)
-    run = training.RunFolder(out, resume=resume, exports=(GAZE_FILE, LEGACY_GAZE_FILE))
-    training.seed_everything(seed + info.rank)
+    info = training.init_distributed(cfg.device)
+    run = training.RunFolder(cfg.out, resume=cfg.resume, exports=(GAZE_FILE, LEGACY_GAZE_FILE))
+    training.seed_everything(cfg.seed + info.rank)
 
-    count = read_dataset_meta(data, data_keys).num_episodes
-    train_episodes, val_episodes = split_episodes(count, held_out=val_fraction, seed=seed)
-    settings = {
-        "data": str(Path(data).resolve()),
-        "data_keys": None if data_keys is None else data_keys.to_dict(),
-        "steps": steps,
-        "batch_size": batch_size,
-        "lr": lr,
-        "heatmap_loss": heatmap_loss,
-        "heatmap_sigma": heatmap_sigma,
-        "pretrained": pretrained,
-        "decoder_channels": list(decoder_channels),
-        "input_size": list(input_size),
-        "seed": seed,
-        "val_fraction": val_fraction,
-        "train_episodes": list(train_episodes),
-        "val_episodes": list(val_episodes),
-        "checkpoint_every": checkpoint_every,
-        "log_every": log_every,
-        "num_workers": num_workers,
-        "device": device,
-    }
+    count = read_dataset_meta(cfg.data, cfg.data_keys).num_episodes
+    train_episodes, val_episodes = split_episodes(count, held_out=cfg.val_fraction, seed=cfg.seed)
+    settings = cfg.settings(
+        data=str(Path(cfg.data).resolve()),
+        train_episodes=list(train_episodes),
+        val_episodes=list(val_episodes),
+    )
     run.check_settings(settings, RESUME_RULES)
 
-    model = GazeUNet(input_size, decoder_channels, pretrained=pretrained).to(info.device)
+    model = GazeUNet(cfg.input_size, cfg.decoder_channels, pretrained=cfg.pretrained).to(
+        info.device
+    )
     ddp_model = training.wrap_ddp(model, info)
-    optimizer = torch.optim.Adam(model.parameters(), lr=lr)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     scaler = training.grad_scaler(info.device)
-    train_set = _frame_dataset(data, list(train_episodes), model.input_size, data_keys)
+    train_set = _frame_dataset(cfg.data, list(train_episodes), model.input_size, cfg.data_keys)
     frame_hw = _frame_hw(train_set)
-    loader = training.ResumableLoader(train_set, batch_size, seed=seed, num_workers=num_workers)
+    loader = training.ResumableLoader(
+        train_set, cfg.batch_size, seed=cfg.seed, num_workers=cfg.num_workers
+    )
     manager = training.CheckpointManager(
         run.checkpoint_dir,
-        every=checkpoint_every,
+        every=cfg.checkpoint_every,
         model=model,
         optimizer=optimizer,
         scaler=scaler,
@@ -222,35 +254,35 @@ def train_gaze(
     run.write_settings(settings, info={"kind": "gaze_unet_run"})
     log = training.JsonlLogger(run.directory / "log.jsonl")
 
-    bar = training.ProgressBar(steps, initial=start, desc="gaze", unit="step", item_unit="img")
+    bar = training.ProgressBar(cfg.steps, initial=start, desc="gaze", unit="step", item_unit="img")
     ddp_model.train()
     batches = iter(loader)
-    for step in range(start + 1, steps + 1):
+    for step in range(start + 1, cfg.steps + 1):
         images, gaze = _batch_to(next(batches), info.device)
         with training.autocast(info.device):
             predicted, heatmap = ddp_model(images, return_heatmap=True)
         loss = F.mse_loss(predicted.float(), gaze)
-        if heatmap_loss > 0:
-            loss = loss + heatmap_loss * heatmap_cross_entropy(heatmap, gaze, heatmap_sigma)
+        if cfg.heatmap_loss > 0:
+            loss = loss + cfg.heatmap_loss * heatmap_cross_entropy(heatmap, gaze, cfg.heatmap_sigma)
         if not math.isfinite(loss.item()):
             raise FloatingPointError(f"gaze training: loss is {loss.item()} at step {step}")
         training.optimizer_step(loss, optimizer, scaler)
         half = gaze.new_tensor([frame_hw[1] / 2, frame_hw[0] / 2])
         px = float(((predicted.detach().float() - gaze) * half).norm(dim=-1).mean())
         bar.update(1, items=images.shape[0] * info.world_size, loss=loss.item(), px=px)
-        if step % log_every == 0 or step == steps:
+        if step % cfg.log_every == 0 or step == cfg.steps:
             log.log(step=step, loss=loss.item(), train_px=px, lr=optimizer.param_groups[0]["lr"])
-        manager.maybe_save(step, final=step == steps, **run.checkpoint_extra())
+        manager.maybe_save(step, final=step == cfg.steps, **run.checkpoint_extra())
     bar.close()
 
     export = run.directory / GAZE_FILE
     if info.is_main:
-        extra: dict[str, Any] = {"steps": steps, "val_episodes": list(val_episodes)}
+        extra: dict[str, Any] = {"steps": cfg.steps, "val_episodes": list(val_episodes)}
         if val_episodes:
-            val_set = _frame_dataset(data, list(val_episodes), model.input_size, data_keys)
+            val_set = _frame_dataset(cfg.data, list(val_episodes), model.input_size, cfg.data_keys)
             errors = gaze_errors(model, val_set, frame_hw, device=info.device)
             extra["val"] = errors
-            log.log(step=steps, **{f"val_{k}": v for k, v in errors.items() if k != "image_hw"})
+            log.log(step=cfg.steps, **{f"val_{k}": v for k, v in errors.items() if k != "image_hw"})
             bar.write(
                 f"gaze: held-out mean error {errors['mean_px']:.2f} px "
                 f"over {errors['frames']} frames "
