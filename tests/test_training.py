@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
+import json
 import math
 import random
+import re
+from typing import Any
 
 import numpy as np
 import pytest
@@ -283,6 +287,82 @@ def test_checkpoint_errors(tmp_path):
         CheckpointManager(tmp_path, keep=0)
 
 
+# -- trainer configs -------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class _Shape:
+    height: int
+    width: int
+
+    def to_dict(self) -> dict[str, int]:
+        return {"height": self.height, "width": self.width}
+
+
+@dataclasses.dataclass
+class _TinyConfig(training.RunConfig):
+    out: str
+    steps: int
+    lr: float = 1e-3
+    sizes: tuple[int, ...] = (8, 8)
+    shape: Any = None
+    device: str | None = None
+    resume: bool = False
+
+    def __post_init__(self) -> None:
+        self.check_path("out")
+        self.check_int("steps", minimum=1)
+        self.check_number("lr", above=0.0, below=2.0)
+        self.check_ints("sizes", 2, minimum=1)
+        self.check_instance("shape", _Shape, optional=True)
+        self.check_device("device")
+        self.check_bool("resume")
+
+
+def test_run_config_round_trips_and_gives_the_run_settings(tmp_path):
+    config = _TinyConfig(out=tmp_path / "run", steps=3, lr=1, sizes=[4, 5], shape=_Shape(2, 3))
+    assert config.out == str(tmp_path / "run") and config.sizes == (4, 5)
+    assert isinstance(config.lr, float)  # an int lr is stored as the float it stands for
+    values = config.to_dict()
+    assert values["sizes"] == [4, 5] and values["shape"] == {"height": 2, "width": 3}
+    assert json.loads(json.dumps(values)) == values  # JSON data
+    assert _TinyConfig.from_dict(values) == config
+    settings = config.settings(steps=6, samples=10)
+    assert "out" not in settings and "resume" not in settings  # where and how, not what
+    assert settings["steps"] == 6 and settings["samples"] == 10 and settings["lr"] == 1.0
+
+
+@pytest.mark.parametrize(
+    ("changes", "error", "message"),
+    [
+        ({"steps": 0}, ValueError, "_TinyConfig: steps must be an int >= 1, got 0"),
+        ({"steps": True}, TypeError, "steps must be an int >= 1, got True"),
+        ({"lr": 2.5}, ValueError, "lr must be a number > 0.0 and < 2.0, got 2.5"),
+        ({"lr": float("nan")}, ValueError, "lr must be a number"),
+        ({"lr": "0.1"}, TypeError, "lr must be a number"),
+        ({"sizes": (1, 2, 3)}, ValueError, "sizes must be 2 ints >= 1, got \\(1, 2, 3\\)"),
+        ({"sizes": "ab"}, TypeError, "sizes must be 2 ints"),
+        ({"shape": {"height": 1}}, TypeError, "shape: .*width"),
+        ({"shape": 3}, TypeError, "shape must be a _Shape, got 3"),
+        ({"device": "gpu0"}, ValueError, "device must be None or a device name"),
+        ({"resume": 1}, TypeError, "resume must be True or False"),
+        ({"out": ""}, TypeError, "out must be a path"),
+    ],
+)
+def test_run_config_validation_names_the_field(changes, error, message):
+    with pytest.raises(error, match=message):
+        _TinyConfig(**{"out": "run", "steps": 1, **changes})
+
+
+def test_run_config_from_dict_refuses_unknown_and_missing_fields():
+    with pytest.raises(ValueError, match="unknown fields \\['step'\\]"):
+        _TinyConfig.from_dict({"out": "run", "step": 1})
+    with pytest.raises(TypeError, match="missing required fields \\['steps'\\]"):
+        _TinyConfig.from_dict({"out": "run"})
+    with pytest.raises(TypeError, match="expected a mapping"):
+        _TinyConfig.from_dict([("out", "run")])
+
+
 # -- logs and progress -----------------------------------------------------------------------------
 
 
@@ -314,16 +394,23 @@ def test_progress_bar_lines_when_not_a_terminal():
     for _ in range(10):
         bar.update(1, items=32, loss=0.123456)
     bar.close()
+    assert "\r" not in stream.getvalue()  # full lines for a log, never carriage-return redraws
     lines = stream.getvalue().strip().splitlines()
     assert len(lines) == 11  # a line per update (interval 0) and the final one
-    assert lines[-1].startswith("mae 10/10 [") and "loss=0.1235" in lines[-1]
-    assert "img/s" in lines[-1] and "ETA" in lines[-1] and "elapsed" in lines[-1]
+    assert lines[-1].startswith("mae") and "10/10" in lines[-1] and "loss=0.1235" in lines[-1]
+    assert "img/s" in lines[-1] and "it/s" in lines[-1]
+    assert re.search(r"\[\d\d:\d\d<\d\d:\d\d", lines[-1])  # [elapsed<remaining
     quiet = io.StringIO()
     bar = ProgressBar(10, stream=quiet, enabled=True, line_interval_s=3600)
     bar.update(5)
     assert quiet.getvalue() == ""  # no terminal: only periodic lines
     bar.close()
-    assert quiet.getvalue().startswith("5/10")
+    assert len(quiet.getvalue().splitlines()) == 1 and "5/10" in quiet.getvalue()
+    silent = io.StringIO()
+    with ProgressBar(4, stream=silent, enabled=False, line_interval_s=0) as bar:
+        bar.update(3, items=6, loss=1.0)
+        bar.write("not shown")
+    assert silent.getvalue() == "" and bar.count == 3
 
 
 def test_progress_bar_redraws_on_a_terminal():
