@@ -1,4 +1,5 @@
-"""Time the Foveator against a ViT-B forward on its tokens, and against a naive per-token loop.
+"""Time the Foveator against a ViT-B forward on its tokens, and against a naive per-token loop;
+measure what gradients to the pixels cost against the forward, for every built-in pattern.
 
 Same process, same inputs: a batch of 64 RGB 240x320 frames with random per-sample gaze, the
 foveated pattern. Prints the medians, the ratio foveation / ViT-B forward (target: at most 3%), and
@@ -6,9 +7,17 @@ the speed-up of the batched Foveator over a Python loop that crops and area-resi
 every sample. Timings interleave the measurements round by round, so load from other processes hits
 all of them alike.
 
+Then, for each pattern of ``--backward-patterns`` (default: every built-in) at the same batch, the
+backward/forward cost ratios of a Foveator whose input images require grad: time (median forward
+with autograd recording vs median ``backward`` of a random upstream gradient) and peak memory (the
+most bytes of tensors alive at once that each pass allocates: ``torch.cuda.max_memory_allocated`` on
+CUDA, :class:`fovit.profile.TensorMemoryTracker` on CPU). The whole-pixel and the sub-pixel modes
+are measured.
+
     python benchmarks/foveate.py                       # CPU, all cores torch uses
     python benchmarks/foveate.py --threads 2 --rounds 5 --out /tmp/foveate.json
     python benchmarks/foveate.py --device cuda --dtype bfloat16
+    python benchmarks/foveate.py --threads 1 --rounds 1 --naive-rounds 0 --backward-rounds 3
 """
 
 from __future__ import annotations
@@ -24,8 +33,11 @@ import torch
 import torch.nn.functional as F
 
 import fovit
+from fovit.profile import TensorMemoryTracker
 from fovit.training import ProgressBar
 from fovit.utils import atomic_write_text
+
+BUILT_IN_PATTERNS = ("foveated", "fine", "coarse", "stt")
 
 
 def naive_foveate(images: torch.Tensor, gaze: torch.Tensor, pattern: fovit.Pattern) -> torch.Tensor:
@@ -64,6 +76,69 @@ def _time(fn: Callable[[], object], device: torch.device) -> float:
     return time.perf_counter() - start
 
 
+def _peak_bytes(fn: Callable[[], object], device: torch.device) -> tuple[int, object]:
+    """(most bytes of new tensors alive at once while ``fn`` runs, what ``fn`` returned)."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+        before = torch.cuda.memory_allocated(device)
+        torch.cuda.reset_peak_memory_stats(device)
+        result = fn()
+        torch.cuda.synchronize(device)
+        return torch.cuda.max_memory_allocated(device) - before, result
+    with TensorMemoryTracker() as tracker:
+        result = fn()
+    return tracker.peak, result
+
+
+def backward_costs(
+    pattern: str,
+    images: torch.Tensor,
+    gaze: torch.Tensor,
+    subpixel: bool,
+    rounds: int,
+) -> dict[str, float]:
+    """Forward (with autograd) and backward of the Foveator w.r.t. the pixels: times and peaks.
+
+    Args:
+        pattern: a registered pattern name.
+        images: (B, C, H, W) float, not requiring grad (a leaf copy that does is made here).
+        gaze: (B, 2).
+        subpixel: the Foveator's mode; in sub-pixel mode the gaze requires grad too.
+        rounds: timed forward + backward pairs (medians reported).
+
+    Returns:
+        forward_ms, backward_ms, forward_peak_mb, backward_peak_mb and the two ratios.
+    """
+    device = images.device
+    foveator = fovit.Foveator(pattern, subpixel=subpixel).to(device)
+    leaf = images.detach().clone().requires_grad_()
+    gaze = gaze.detach().clone().requires_grad_(subpixel)
+    upstream = torch.randn(
+        foveator(leaf, gaze).patches.shape, generator=torch.Generator().manual_seed(1)
+    ).to(device, images.dtype)
+    # warm-up (and the Foveator's shape-only tables get built, so neither pass below counts them)
+    foveator(leaf, gaze).patches.backward(upstream)
+    forward_s, backward_s = [], []
+    holder: list[torch.Tensor] = []  # the forward's output, handed to the timed backward
+    for _ in range(rounds):
+        leaf.grad = gaze.grad = None
+        forward_s.append(_time(lambda: holder.append(foveator(leaf, gaze).patches), device))
+        backward_s.append(_time(lambda: holder.pop().backward(upstream), device))
+    leaf.grad = gaze.grad = None
+    forward_peak, patches = _peak_bytes(lambda: foveator(leaf, gaze).patches, device)
+    backward_peak, _ = _peak_bytes(lambda: patches.backward(upstream), device)
+    forward_ms = 1000 * statistics.median(forward_s)
+    backward_ms = 1000 * statistics.median(backward_s)
+    return {
+        "forward_ms": forward_ms,
+        "backward_ms": backward_ms,
+        "backward_over_forward_time": backward_ms / forward_ms,
+        "forward_peak_mb": forward_peak / 1e6,
+        "backward_peak_mb": backward_peak / 1e6,
+        "backward_over_forward_memory": backward_peak / forward_peak,
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pattern", default="foveated")
@@ -74,6 +149,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=5, help="timed rounds (median reported)")
     parser.add_argument("--foveate-iters", type=int, default=5, help="Foveator calls per round")
     parser.add_argument("--naive-rounds", type=int, default=2, help="rounds that also run the loop")
+    parser.add_argument(
+        "--backward-patterns",
+        default=",".join(BUILT_IN_PATTERNS),
+        help="comma-separated patterns whose backward/forward cost is measured",
+    )
+    parser.add_argument(
+        "--backward-rounds", type=int, default=3, help="timed backward rounds (0: skip)"
+    )
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--dtype", default="float32", choices=["float32", "bfloat16", "float16"])
     parser.add_argument("--threads", type=int, default=None)
@@ -82,6 +165,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if min(args.batch, args.height, args.width, args.rounds, args.foveate_iters) < 1:
         parser.error("--batch, --height, --width, --rounds and --foveate-iters must be >= 1")
+    if args.backward_rounds < 0 or args.naive_rounds < 0:
+        parser.error("--backward-rounds and --naive-rounds must be >= 0")
+    backward_patterns = [name for name in args.backward_patterns.split(",") if name]
+    for name in backward_patterns:
+        fovit.get_pattern(name)  # an unknown name fails before anything is timed
     if args.threads:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
@@ -145,6 +233,28 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  naive per-token loop     median {naive_ms:9.2f} ms")
         print(f"  speed-up over the loop   {naive_ms / foveate_ms:9.1f} x")
     print(f"  max |Foveator - naive|   {error:.2e}")
+    if args.backward_rounds:
+        print(
+            f"gradients to the pixels, batch {args.batch}: backward / forward (forward with "
+            "autograd recording; peak = most bytes of new tensors alive at once)"
+        )
+        print(
+            f"  {'pattern':<10} {'mode':<9} {'fwd ms':>8} {'bwd ms':>8} {'time x':>7} "
+            f"{'fwd MB':>8} {'bwd MB':>8} {'memory x':>8}"
+        )
+        backward: list[dict[str, object]] = []
+        for name in backward_patterns:
+            for subpixel in (False, True):
+                costs = backward_costs(name, images, gaze, subpixel, args.backward_rounds)
+                mode = "subpixel" if subpixel else "whole"
+                backward.append({"pattern": name, "mode": mode, **costs})
+                print(
+                    f"  {name:<10} {mode:<9} {costs['forward_ms']:8.1f} "
+                    f"{costs['backward_ms']:8.1f} {costs['backward_over_forward_time']:7.2f} "
+                    f"{costs['forward_peak_mb']:8.1f} {costs['backward_peak_mb']:8.1f} "
+                    f"{costs['backward_over_forward_memory']:8.2f}"
+                )
+        results["backward"] = backward
     if args.out:
         atomic_write_text(json.dumps(results, indent=2) + "\n", args.out)
     return 0

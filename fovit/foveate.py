@@ -31,8 +31,10 @@ Implementation: shift, zero padding and box pooling are linear and separable, so
 boxes sharing a pool factor ``f = size / p`` and phase, the group's pooled canvas is
 ``rows_b @ image_b @ cols_b^T`` with small per-sample 0/1 (bilinear in sub-pixel mode) weight
 matrices built from the shift: two batched matmuls per group, no padded copy of the image and no
-prefix sums (which lose precision in float32). Where a group spans fewer canvas rows than the image
-has, only that band of image rows is gathered first. Tokens are then picked from the pooled maps
+prefix sums (which lose precision in float32). Where a group spans a small part of the image, only
+that window of image pixels is gathered first, whole rows then columns, so that the backward to the
+pixels only scatters into image-sized gradients (it costs about what the forward costs; a test
+bounds it at batch 64 for every built-in pattern). Tokens are then picked from the pooled maps
 with precomputed index buffers, whole ``C x p x p`` cells at a time when the boxes sit on the
 group's token grid (rings and grids do), pixel by pixel otherwise. No Python loop over tokens or
 samples runs in ``forward`` and nothing branches on tensor values, so it runs on meta tensors and
@@ -151,6 +153,28 @@ def _windows(table: Tensor, first_row: Tensor, rows: int) -> Tensor:
     num_rows, width = table.shape
     overlapping = table.as_strided((num_rows - rows + 1, rows * width), (width, 1))
     return overlapping.index_select(0, first_row).view(-1, rows, width)
+
+
+def _gather_window(images: Tensor, rows: Tensor, cols: Tensor) -> Tensor:
+    """Per-sample pixel windows: ``out[b, c, i, j] = images[b, c, rows[b, i], cols[b, j]]``.
+
+    Whole rows are gathered first (an embedding lookup), then columns (``gather``), so the backward
+    is two scatters into tensors no larger than the image: no overlapping strided views, whose
+    backward would materialise a gradient the size of the view.
+
+    Args:
+        images: (B, C, H, W) contiguous.
+        rows: (B, h) int64 row indices in ``[0, H)``.
+        cols: (B, w) int64 column indices in ``[0, W)``.
+
+    Returns:
+        (B, C, h, w).
+    """
+    batch, channels, height, width = images.shape
+    planes = torch.arange(batch * channels, device=images.device).view(batch, channels, 1) * height
+    picked_rows = F.embedding(planes + rows[:, None], images.reshape(-1, width))  # (B, C, h, W)
+    cols = cols[:, None, None, :].expand(-1, channels, rows.shape[1], -1)
+    return picked_rows.gather(3, cols)
 
 
 class Foveator(nn.Module):
@@ -393,20 +417,16 @@ class Foveator(nn.Module):
         band_h = min(group.y1 - group.y0 + extra, height)
         band_w = min(group.x1 - group.x0 + extra, width)
         images = images.contiguous()
-        # Only a window of image pixels can reach the group's region. Clamped into the image, each
-        # (sample, channel) window is a block of rows at a fixed stride: one gather of whole blocks
-        # from an overlapping strided view fetches them all. Skipped when it would save little.
+        # Only a window of image pixels can reach the group's region: clamped into the image, it is
+        # gathered first (whole rows, then columns). Skipped when it would save little.
         first_row = (group.y0 - extra - whole[:, 0]).clamp(0, height - band_h)  # (B,)
         first_col = (group.x0 - extra - whole[:, 1]).clamp(0, width - band_w)
         if band_h * band_w <= 0.6 * height * width:
-            plane = torch.arange(batch * channels, device=device).view(batch, channels)
-            starts = plane * (height * width) + (first_row * width + first_col)[:, None]
-            flat = images.view(-1)
-            blocks = flat.as_strided(
-                (flat.numel() - (band_h - 1) * width - band_w + 1, band_h, band_w), (1, width, 1)
-            )
-            source = blocks.index_select(0, starts.reshape(-1))
-            source = source.view(batch, channels * band_h, band_w)
+            source = _gather_window(
+                images,
+                first_row[:, None] + torch.arange(band_h, device=device),
+                first_col[:, None] + torch.arange(band_w, device=device),
+            ).view(batch, channels * band_h, band_w)
         else:
             band_h, band_w = height, width
             first_row = torch.zeros_like(first_row)
@@ -463,12 +483,7 @@ class Foveator(nn.Module):
         inside = ((rows >= 0) & (rows < height))[:, :, None] & ((cols >= 0) & (cols < width))[
             :, None
         ]
-        planes = torch.arange(batch * channels, device=device).view(batch, channels, 1) * height
-        picked_rows = F.embedding(  # (B, C, h, W): whole-row copies
-            planes + rows.clamp(0, height - 1)[:, None], images.reshape(-1, width)
-        )
-        cols = cols.clamp(0, width - 1)[:, None, None, :].expand(-1, channels, rows.shape[1], -1)
-        region = picked_rows.gather(3, cols)
+        region = _gather_window(images, rows.clamp(0, height - 1), cols.clamp(0, width - 1))
         return region * inside[:, None].to(images.dtype)
 
     def _region(self, images: Tensor, shift: Tensor, group: _Group) -> Tensor:

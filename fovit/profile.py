@@ -168,13 +168,16 @@ def count_flops(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> FlopCount:
 # Memory
 
 
-def _storage_key(tensor: torch.Tensor) -> tuple[str, int] | None:
-    """(device, storage address), or None for tensors without real storage (meta, empty, sparse)."""
-    if tensor.device.type == "meta" or tensor.layout != torch.strided:
+def _storage_key(tensor: torch.Tensor, meta: bool = False) -> tuple[str, int] | None:
+    """(device, storage address), or None for tensors without real storage (empty, sparse, and meta
+    unless ``meta``: a meta storage is keyed by its storage object, all sit at address 0)."""
+    if tensor.layout != torch.strided or (tensor.device.type == "meta" and not meta):
         return None
     storage = tensor.untyped_storage()
     if storage.nbytes() == 0:
         return None
+    if tensor.device.type == "meta":
+        return "meta", storage._cdata
     return str(tensor.device), storage.data_ptr()
 
 
@@ -220,10 +223,15 @@ class TensorMemoryTracker(TorchDispatchMode):
     is freed. Storages that existed before the context (parameters, inputs) are never counted. Also
     records the kernels that ran (:attr:`ops`, :attr:`attention_ops`). Allocations that kernels make
     internally and never hand out as tensors are not seen.
+
+    Args:
+        meta: also count ``meta`` tensors by the bytes they would take, so that the memory a
+            computation needs (a backward, say) is measured without allocating any of it.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, meta: bool = False) -> None:
         super().__init__()
+        self.meta = meta
         self.current = 0
         self.peak = 0
         self.ops: set[str] = set()
@@ -234,7 +242,7 @@ class TensorMemoryTracker(TorchDispatchMode):
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         kwargs = kwargs or {}
         for tensor in _flat_tensors((args, kwargs)):
-            key = _storage_key(tensor)
+            key = _storage_key(tensor, self.meta)
             if key is not None and key not in self._sizes:
                 self._preexisting.add(key)
         # composite ops (linear, layer_norm, SDPA under inference_mode): run their decomposition
@@ -249,7 +257,7 @@ class TensorMemoryTracker(TorchDispatchMode):
         return out
 
     def _track(self, tensor: torch.Tensor) -> None:
-        key = _storage_key(tensor)
+        key = _storage_key(tensor, self.meta)
         if key is None or key in self._preexisting:
             return
         if key not in self._sizes:

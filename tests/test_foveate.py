@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 import fovit
 from fovit import Foveator
 from fovit.patterns import from_boxes, grid, rings
+from fovit.profile import TensorMemoryTracker
 
 BUILT_INS = ["foveated", "fine", "coarse", "stt"]
 
@@ -206,6 +207,41 @@ def test_gradcheck_subpixel_gaze_and_pixels():
         lambda im: exact(im, gaze.detach()).patches, (images,), fast_mode=True
     )
     assert exact(images, gaze).patches.grad_fn is not None
+
+
+@pytest.mark.parametrize("subpixel", [False, True])
+@pytest.mark.parametrize("name", BUILT_INS)
+def test_backward_to_pixels_costs_about_the_forward_in_memory(name, subpixel):
+    """Batch 64 of 240x320 frames, measured on meta tensors (nothing is allocated): the backward's
+    peak is a few image-sized gradients at most. It used to try 1.6 TB for ``foveated``, through
+    the backward of a gather from an overlapping strided view."""
+    fov = Foveator(name, subpixel=subpixel).to("meta")
+    images = torch.empty(64, 3, 240, 320, device="meta", requires_grad=True)
+    gaze = torch.empty(64, 2, device="meta", requires_grad=subpixel)
+    with TensorMemoryTracker(meta=True) as forward:
+        patches = fov(images, gaze).patches
+    with TensorMemoryTracker(meta=True) as backward:
+        patches.backward(torch.empty_like(patches))
+    image_bytes = images.numel() * images.element_size()
+    assert images.grad.shape == images.shape
+    assert 0 < backward.peak <= 3 * max(forward.peak, image_bytes), (
+        f"{name}: backward peak {backward.peak / 1e6:.0f} MB, forward {forward.peak / 1e6:.0f} MB"
+    )
+
+
+def test_backward_memory_on_meta_matches_real_tensors():
+    """The meta measurement above sees what a real CPU backward allocates (the foveated pattern's
+    rings at a quarter of the size, so that a regression stays small here)."""
+    generator = torch.Generator().manual_seed(0)
+    peaks = {}
+    for device in ("cpu", "meta"):
+        fov = Foveator(rings(4, [1, 2, 6], [2, 3, 3])).to(device)
+        images = torch.rand(2, 3, 60, 80, generator=generator).to(device).requires_grad_()
+        patches = fov(images, torch.zeros(2, 2, device=device)).patches
+        with TensorMemoryTracker(meta=True) as backward:
+            patches.backward(torch.ones_like(patches))
+        peaks[device] = backward.peak
+    assert peaks["cpu"] > 0 and 0.5 <= peaks["meta"] / peaks["cpu"] <= 2
 
 
 def test_gaze_gradient_is_nonzero_and_points_the_right_way():
