@@ -187,7 +187,10 @@ class Foveator(nn.Module):
             gaze.
 
     Forward:
-        images: (B, C, H, W) float, any H, W; finite.
+        images: (B, C, H, W) float, any H, W; finite. Channels-first only: a tensor whose last
+            dimension is 1, 3 or 4 while its second is larger than 4 is taken for a channels-last
+            (B, H, W, C) frame and refused with a ValueError (convert with
+            ``frames.permute(0, 3, 1, 2).float() / 255``); uint8 is refused with a TypeError.
         gaze: (B, 2) float ``(x, y)`` in ``[-1, 1]`` (x right, y down), or None for the image
             centre.
 
@@ -269,6 +272,12 @@ class Foveator(nn.Module):
         if images.ndim != 4:
             raise ValueError(
                 f"images must have shape (B, C, H, W), got shape {tuple(images.shape)}"
+            )
+        if images.shape[-1] in (1, 3, 4) and images.shape[1] > 4:
+            raise ValueError(
+                f"images of shape {tuple(images.shape)} look channels-last (B, H, W, C), the "
+                "layout of simulator and OpenCV frames; the Foveator takes channels-first "
+                "(B, C, H, W): pass images.permute(0, 3, 1, 2) (and .float() / 255 for uint8)"
             )
         if not images.is_floating_point():
             raise TypeError(

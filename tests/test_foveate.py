@@ -328,6 +328,15 @@ def test_gaze_on_another_device_type_is_moved():
             r"float tensor .* torch.uint8",
         ),
         (torch.zeros(1, 3, 0, 8), None, ValueError, r"non-empty"),
+        # channels-last frames (simulators, OpenCV) once came out as (2, 20, 240, 16, 16)
+        (torch.rand(2, 240, 320, 3), None, ValueError, r"\(2, 240, 320, 3\) look channels-last"),
+        (torch.rand(1, 48, 64, 1), None, ValueError, r"channels-last .*\.permute\(0, 3, 1, 2\)"),
+        (
+            torch.zeros(1, 240, 320, 4, dtype=torch.uint8),
+            None,
+            ValueError,
+            r"channels-last .*\.float\(\) / 255",
+        ),
         (torch.zeros(2, 3, 8, 8), torch.zeros(3, 2), ValueError, r"batch size mismatch.*\(2, 2\)"),
         (torch.zeros(2, 3, 8, 8), torch.zeros(2, 3), ValueError, r"gaze must have shape \(B, 2\)"),
         (torch.zeros(2, 3, 8, 8), torch.zeros(2), ValueError, r"gaze must have shape \(B, 2\)"),
@@ -345,6 +354,14 @@ def test_gaze_on_another_device_type_is_moved():
 def test_bad_inputs(images, gaze, error, message):
     with pytest.raises(error, match=message):
         Foveator("foveated")(images, gaze)
+
+
+def test_channels_first_with_many_channels_still_works():
+    """Feature maps with more than 4 channels are channels-first as long as W > 4."""
+    tokens = Foveator("foveated")(torch.rand(2, 16, 24, 5), None)
+    assert tokens.patches.shape == (2, 20, 16, 16, 16)
+    tokens = Foveator("foveated")(torch.rand(1, 3, 8, 3), None)  # 3 channels, 3 wide
+    assert tokens.patches.shape == (1, 20, 3, 16, 16)
 
 
 def test_bad_options():
