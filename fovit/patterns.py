@@ -18,6 +18,8 @@ Named patterns live in a registry (:func:`register_pattern`, :func:`get_pattern`
 
 from __future__ import annotations
 
+import bisect
+import heapq
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
@@ -25,6 +27,7 @@ import numpy as np
 import torch
 
 __all__ = [
+    "MAX_CANVAS_SIDE",
     "Pattern",
     "grid",
     "rings",
@@ -35,8 +38,15 @@ __all__ = [
 ]
 
 
-def _as_positive_int(value: Any, what: str) -> int:
-    """Return ``value`` as an int, or raise if it is not a positive whole number."""
+MAX_CANVAS_SIDE = 8192
+"""Largest canvas side in pixels (six times the largest built-in canvas, stt's 1280). The
+Foveator's index tables grow with the canvas, so a larger one is refused with a message rather
+than left to fail in an allocation."""
+
+
+def _as_positive_int(value: Any, what: str, limit: int | None = None) -> int:
+    """Return ``value`` as an int, or raise if it is not a positive whole number (at most
+    ``limit``)."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         if isinstance(value, (float, np.floating)) and float(value).is_integer():
             value = int(value)
@@ -45,21 +55,28 @@ def _as_positive_int(value: Any, what: str) -> int:
     value = int(value)
     if value <= 0:
         raise ValueError(f"{what} must be a positive int, got {value}")
+    if limit is not None and value > limit:
+        raise ValueError(f"{what} must be at most {limit} pixels, got {value}")
     return value
 
 
 def _as_canvas(canvas: Any) -> tuple[int, int]:
     if isinstance(canvas, (int, np.integer)) and not isinstance(canvas, bool):
         canvas = (canvas, canvas)
-    if not isinstance(canvas, Sequence) or len(canvas) != 2:
+    if isinstance(canvas, (str, bytes)) or not isinstance(canvas, Sequence) or len(canvas) != 2:
         raise ValueError(f"canvas must be (H, W), got {canvas!r}")
-    return (_as_positive_int(canvas[0], "canvas H"), _as_positive_int(canvas[1], "canvas W"))
+    return (
+        _as_positive_int(canvas[0], "canvas H", MAX_CANVAS_SIDE),
+        _as_positive_int(canvas[1], "canvas W", MAX_CANVAS_SIDE),
+    )
 
 
 def _as_box_array(boxes: Any) -> np.ndarray:
     """Boxes as an (N, 3) int64 array, or a clear error."""
     if isinstance(boxes, torch.Tensor):
         boxes = boxes.detach().cpu().numpy()
+    if isinstance(boxes, (str, bytes)):
+        raise TypeError(f"boxes must be an (N, 3) list of (y0, x0, size), got {boxes!r}")
     try:
         array = np.asarray(boxes)
     except (ValueError, TypeError) as error:  # ragged input
@@ -72,12 +89,26 @@ def _as_box_array(boxes: Any) -> np.ndarray:
         raise ValueError(
             f"boxes must have shape (N, 3) rows (y0, x0, size), got shape {array.shape}"
         )
-    if array.dtype.kind == "f":
-        if not np.all(np.isfinite(array)) or not np.all(array == np.round(array)):
-            bad = int(np.argmax(~np.isfinite(array).all(1) | (array != np.round(array)).any(1)))
-            raise ValueError(f"box {bad} {array[bad].tolist()} must hold whole pixel numbers")
-    elif array.dtype.kind not in "iu":
+    if array.dtype.kind == "O":  # Python ints beyond int64, or mixed objects
+        try:
+            array = array.astype(np.float64)
+        except (TypeError, ValueError, OverflowError) as error:
+            raise TypeError(f"boxes must be integers, got {boxes!r}") from error
+    if array.dtype.kind not in "iuf":
         raise TypeError(f"boxes must be integers, got dtype {array.dtype}")
+    if array.dtype.kind == "f":
+        whole = np.isfinite(array) & (array == np.round(array))
+        if not whole.all():
+            bad = int(np.argmax(~whole.all(1)))
+            raise ValueError(f"box {bad} {array[bad].tolist()} must hold whole pixel numbers")
+    # Compared before the cast to int64 (which would wrap or warn): no valid box reaches this far.
+    beyond = (array > MAX_CANVAS_SIDE) | (array < -MAX_CANVAS_SIDE)
+    if beyond.any():
+        bad = int(np.argmax(beyond.any(1)))
+        raise ValueError(
+            f"box {bad} {array[bad].tolist()} lies outside any canvas (coordinates and sizes "
+            f"are at most {MAX_CANVAS_SIDE} pixels)"
+        )
     return array.astype(np.int64)
 
 
@@ -85,7 +116,8 @@ class Pattern:
     """An immutable, validated tokenization pattern.
 
     Args:
-        canvas: ``(H, W)`` of the canvas in pixels (an int means square).
+        canvas: ``(H, W)`` of the canvas in pixels (an int means square); each side at most
+            :data:`MAX_CANVAS_SIDE`.
         token_size: side ``p`` of every token in pixels; each box is resampled to ``p x p``.
         boxes: ``(N, 3)`` integer rows ``(y0, x0, size)`` in canvas pixels; boxes are square, lie
             inside the canvas, do not overlap, and ``size`` is a positive multiple of
@@ -108,7 +140,9 @@ class Pattern:
         name: str | None = None,
     ) -> None:
         canvas_hw = _as_canvas(canvas)
-        token_size = _as_positive_int(token_size, "token_size")
+        token_size = _as_positive_int(token_size, "token_size", MAX_CANVAS_SIDE)
+        if name is not None and not isinstance(name, str):
+            raise TypeError(f"pattern name must be a str or None, got {name!r}")
         array = _as_box_array(boxes)
         if levels is None:
             level_array = np.zeros(len(array), dtype=np.int64)
@@ -207,9 +241,16 @@ class Pattern:
         """Inverse of :meth:`to_dict`; validates like the constructor."""
         if not isinstance(data, Mapping):
             raise TypeError(f"Pattern.from_dict expects a mapping, got {type(data).__name__}")
-        missing = {"canvas", "token_size", "boxes"} - set(data)
+        keys = {str(key) for key in data}
+        missing = {"canvas", "token_size", "boxes"} - keys
         if missing:
-            raise ValueError(f"pattern dict lacks keys {sorted(missing)}; got keys {sorted(data)}")
+            raise ValueError(f"pattern dict lacks keys {sorted(missing)}; got keys {sorted(keys)}")
+        unknown = keys - {"canvas", "token_size", "boxes", "levels", "name"}
+        if unknown:
+            raise ValueError(
+                f"pattern dict has unknown keys {sorted(unknown)}; expected canvas, token_size, "
+                "boxes and optionally levels, name"
+            )
         return cls(
             data["canvas"],
             data["token_size"],
@@ -257,22 +298,49 @@ def _validate_boxes(canvas: tuple[int, int], token_size: int, boxes: np.ndarray)
                 f"box {index} (y0={y0}, x0={x0}, size={size}) lies outside the canvas "
                 f"(H={height}, W={width})"
             )
-    # Overlap: count coverage per pixel with a 2-D difference array.
-    coverage = np.zeros((height + 1, width + 1), dtype=np.int32)
-    y0, x0, size = boxes[:, 0], boxes[:, 1], boxes[:, 2]
-    np.add.at(coverage, (y0, x0), 1)
-    np.add.at(coverage, (y0, x0 + size), -1)
-    np.add.at(coverage, (y0 + size, x0), -1)
-    np.add.at(coverage, (y0 + size, x0 + size), 1)
-    coverage = coverage.cumsum(0).cumsum(1)
-    if coverage.max() > 1:
-        py, px = np.unravel_index(int(np.argmax(coverage > 1)), coverage.shape)
-        inside = np.flatnonzero((y0 <= py) & (py < y0 + size) & (x0 <= px) & (px < x0 + size))
-        first, second = int(inside[0]), int(inside[1])
+    overlap = _overlapping_pair(boxes)
+    if overlap is not None:
+        first, second = sorted(overlap)
+        py = max(int(boxes[first, 0]), int(boxes[second, 0]))
+        px = max(int(boxes[first, 1]), int(boxes[second, 1]))
         raise ValueError(
             f"box {second} {boxes[second].tolist()} overlaps box {first} {boxes[first].tolist()} "
             f"(both cover canvas pixel y={py}, x={px}); boxes must not overlap"
         )
+
+
+def _overlapping_pair(boxes: np.ndarray) -> tuple[int, int] | None:
+    """Two overlapping boxes, or None: a sweep down the rows, O(N log N) in the number of boxes.
+
+    Boxes are half-open ``[y0, y0 + size) x [x0, x0 + size)``. Going down in order of ``y0``, the
+    boxes whose rows span the current one are active; as long as no overlap was found their column
+    intervals are disjoint, so a new box can only overlap its two neighbours in the sorted list of
+    active intervals. Every overlapping pair has a box that starts while the other is active.
+
+    Args:
+        boxes: (N, 3) int64 rows ``(y0, x0, size)``.
+    """
+    top, left, size = (boxes[:, k].tolist() for k in range(3))
+    order = sorted(range(len(top)), key=lambda i: (top[i], left[i]))
+    starts: list[int] = []  # left edges of the active boxes, sorted
+    members: list[int] = []  # their box indices, in the same order
+    ending: list[tuple[int, int]] = []  # heap of (bottom edge, box index) of the active boxes
+    for index in order:
+        while ending and ending[0][0] <= top[index]:
+            _, gone = heapq.heappop(ending)
+            position = bisect.bisect_left(starts, left[gone])
+            del starts[position], members[position]
+        position = bisect.bisect_left(starts, left[index])
+        if position > 0:
+            before = members[position - 1]
+            if left[before] + size[before] > left[index]:
+                return before, index
+        if position < len(starts) and starts[position] < left[index] + size[index]:
+            return members[position], index
+        starts.insert(position, left[index])
+        members.insert(position, index)
+        heapq.heappush(ending, (top[index] + size[index], index))
+    return None
 
 
 def from_boxes(
@@ -392,6 +460,11 @@ def rings(
             )
         holes.append(hole)
     canvas_tokens = blocks[-1]
+    if canvas_tokens * token_size > MAX_CANVAS_SIDE:  # before the loops below grow with it
+        raise ValueError(
+            f"rings: the canvas would be {canvas_tokens * token_size} pixels wide "
+            f"({canvas_tokens} tokens of {token_size}); at most {MAX_CANVAS_SIDE} are allowed"
+        )
     rows: list[tuple[int, int, int]] = []
     level_ids: list[int] = []
     for level, (stride, cells, hole) in enumerate(zip(strides, grids, holes, strict=True)):

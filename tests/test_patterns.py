@@ -1,8 +1,12 @@
 """Patterns: built-ins match the paper, constructors validate, registry and serialisation work."""
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import fovit
 from fovit.patterns import Pattern, from_boxes, grid, rings
@@ -152,3 +156,81 @@ def test_bad_rings(strides, grids, message):
         return
     with pytest.raises(ValueError, match=message):
         rings(16, strides, grids)
+
+
+# -- size limits and the overlap check ----------------------------------------------------------
+def _overlaps_brute_force(boxes) -> bool:
+    for i, (y0, x0, s0) in enumerate(boxes):
+        for y1, x1, s1 in boxes[i + 1 :]:
+            if y0 < y1 + s1 and y1 < y0 + s0 and x0 < x1 + s1 and x1 < x0 + s0:
+                return True
+    return False
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.integers(0, 12), st.integers(0, 12), st.integers(1, 4)),
+        min_size=1,
+        max_size=12,
+    )
+)
+def test_overlap_check_agrees_with_all_pairs(raw):
+    boxes = [(2 * y, 2 * x, 2 * s) for y, x, s in raw]  # token size 2, inside a 40 x 40 canvas
+    if _overlaps_brute_force(boxes):
+        with pytest.raises(ValueError, match=r"overlaps box .* \(both cover canvas pixel"):
+            from_boxes((40, 40), 2, boxes)
+    else:
+        assert from_boxes((40, 40), 2, boxes).num_tokens == len(boxes)
+
+
+def test_overlap_message_names_a_shared_pixel():
+    with pytest.raises(
+        ValueError, match=r"box 2 \[8, 12, 8\] overlaps box 0 \[4, 4, 12\] .*y=8, x=12"
+    ):
+        from_boxes((32, 32), 4, [(4, 4, 12), (0, 16, 4), (8, 12, 8)])
+
+
+def test_overlap_check_does_not_scale_with_the_canvas_area():
+    """The old check built an (H + 1, W + 1) coverage array: 268 MB here, 37 GiB at 100000^2."""
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        pattern = from_boxes((8192, 8192), 16, [(0, 0, 16), (8000, 8000, 192), (4096, 0, 4096)])
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert pattern.num_tokens == 3
+    assert peak < 5_000_000
+
+
+def test_huge_canvas_and_boxes_are_refused_with_a_message():
+    with pytest.raises(ValueError, match=r"canvas H must be at most 8192 pixels, got 100000"):
+        Pattern.from_dict({"canvas": [100000, 100000], "token_size": 16, "boxes": [[0, 0, 16]]})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "invalid value encountered in cast"
+        with pytest.raises(ValueError, match=r"box 0 .* lies outside any canvas"):
+            Pattern.from_dict({"canvas": [32, 32], "token_size": 4, "boxes": [[0, 0, 1e300]]})
+        with pytest.raises(ValueError, match=r"box 1 .* lies outside any canvas"):
+            from_boxes((32, 32), 4, np.array([[0, 0, 4], [2**63, 0, 4]], dtype=np.uint64))
+        with pytest.raises(ValueError, match=r"box 0 .* lies outside any canvas"):
+            from_boxes((32, 32), 4, [[0, 0, 10**30]])
+    with pytest.raises(ValueError, match="whole pixel"):
+        from_boxes((32, 32), 4, [[0, 0, float("nan")]])
+    with pytest.raises(ValueError, match=r"token_size must be at most 8192"):
+        from_boxes((32, 32), 10**12, [[0, 0, 4]])
+    with pytest.raises(ValueError, match=r"rings: the canvas would be 16000000000 pixels"):
+        rings(16, [1], [10**9])  # refused before building a billion rows
+    with pytest.raises(TypeError, match="canvas H must be a positive int"):
+        from_boxes(("32", 32), 4, [[0, 0, 4]])
+    with pytest.raises(TypeError, match="boxes must be integers"):
+        from_boxes((32, 32), 4, [[0, 0, True]] * 1 + [[0, 4, "x"]])
+
+
+def test_from_dict_refuses_unknown_keys_and_bad_names():
+    data = grid((32, 32), 16).to_dict()
+    with pytest.raises(ValueError, match=r"unknown keys \['strides'\]"):
+        Pattern.from_dict({**data, "strides": [1, 2]})
+    with pytest.raises(TypeError, match="pattern name must be a str or None, got 7"):
+        Pattern.from_dict({**data, "name": 7})
