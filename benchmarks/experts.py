@@ -17,6 +17,8 @@ import os
 import time
 from collections import defaultdict
 
+from fovit.utils import atomic_write_text
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 _CACHE: dict = {}
@@ -69,7 +71,10 @@ def main() -> None:
     parser.add_argument("--json", default=None, help="also write every episode's result here")
     parser.add_argument("--failures", action="store_true", help="list failed seeds")
     args = parser.parse_args()
-    tasks = [experts.resolve_task_name(t) for t in (args.tasks or experts.list_experts())]
+    try:  # CubeTransfer or cube_transfer
+        tasks = [experts.resolve_task_name(t) for t in (args.tasks or experts.list_experts())]
+    except (TypeError, ValueError) as error:
+        parser.error(str(error))
     jobs = [
         (task, condition == "distractors", seed)
         for task in tasks
@@ -128,8 +133,7 @@ def main() -> None:
                 label = "distractors" if distractors else "standard"
                 print(f"failed {task} {label}: (seed, max stage) {failed}")
     if args.json:
-        with open(args.json, "w") as handle:
-            json.dump(results, handle, indent=1)
+        atomic_write_text(json.dumps(results, indent=1) + "\n", args.json)
 
 
 if __name__ == "__main__":

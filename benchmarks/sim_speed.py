@@ -96,7 +96,10 @@ def main() -> None:
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = parser.parse_args()
     size = (args.height, args.width)
-    tasks = args.tasks or fovit_robot.list_tasks()
+    try:  # CubeTransfer or cube_transfer
+        tasks = [fovit_robot.resolve_task_name(t) for t in args.tasks or fovit_robot.list_tasks()]
+    except (TypeError, ValueError) as error:
+        parser.error(str(error))
 
     print(
         f"MUJOCO_GL={os.environ.get('MUJOCO_GL')} cpus={os.cpu_count()} "

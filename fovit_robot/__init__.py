@@ -1,9 +1,11 @@
 """fovit_robot: foveated vision transformers wired into robot learning (AV-ALOHA tasks).
 
 ``fovit_robot.make(task, ...)`` builds a simulated task (see ``fovit_robot.sim``);
-``fovit_robot.list_tasks()`` names them. When gymnasium is installed, importing this package
-registers the gymnasium ids ``fovit_robot/<Task>-v0``. MuJoCo is imported only when an environment
-is built; without it that raises an ImportError saying ``pip install 'fovit[robot]'``.
+``fovit_robot.list_tasks()`` names them; every entry point takes a task's name (``"CubeTransfer"``)
+or its snake-case form (``"cube_transfer"``), read by ``fovit_robot.resolve_task_name``. When
+gymnasium is installed, importing this package registers the gymnasium ids
+``fovit_robot/<Task>-v0``. MuJoCo is imported only when an environment is built; without it that
+raises an ImportError saying ``pip install 'fovit[robot]'``.
 """
 
 from __future__ import annotations
@@ -22,6 +24,14 @@ def make(task: str, **kwargs: Any) -> Any:
     return _make(task, **kwargs)
 
 
+def resolve_task_name(task: str) -> str:
+    """``"cube_transfer"`` or ``"CubeTransfer"`` -> ``"CubeTransfer"``; see
+    ``fovit_robot.sim.resolve_task_name``."""
+    from fovit_robot.sim.registry import resolve_task_name as _resolve
+
+    return _resolve(task)
+
+
 def list_tasks() -> list[str]:
     """Names of the simulated tasks, e.g. ``["CubeTransfer", "PegInsertion", ...]``."""
     from fovit_robot.sim.registry import list_tasks as _list_tasks
@@ -34,4 +44,4 @@ if importlib.util.find_spec("gymnasium") is not None:
 
     _register_envs()
 
-__all__ = ["list_tasks", "make"]
+__all__ = ["list_tasks", "make", "resolve_task_name"]

@@ -102,19 +102,6 @@ class EvalResult:
         )
 
 
-def resolve_task(task: str) -> str:
-    """Accept ``CubeTransfer`` or ``cube_transfer``; returns the simulator's task name."""
-    from fovit_robot import list_tasks
-
-    tasks = list_tasks()
-    if task in tasks:
-        return task
-    camel = "".join(part.capitalize() for part in task.split("_"))
-    if camel in tasks:
-        return camel
-    raise ValueError(f"unknown task {task!r}; known tasks: {', '.join(tasks)}")
-
-
 # ------------------------------------------------------------------------------ one episode
 
 
@@ -215,8 +202,10 @@ def evaluate_policy(
         path = path / "policy.pt"
     if not path.is_file():
         raise FileNotFoundError(f"evaluate_policy: no policy at {path}")
-    task = resolve_task(task)
+    from fovit_robot import resolve_task_name
     from fovit_robot.policy import GazePolicy
+
+    task = resolve_task_name(task)
 
     probe = GazePolicy.load(path)
     camera = probe.config.image_key.rsplit(".", 1)[-1]

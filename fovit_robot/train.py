@@ -214,6 +214,10 @@ def train_policy(
     clock = CLOCKS[time_clock]
     if eval_every < 0 or checkpoint_every < 0:
         raise ValueError("train_policy: eval_every and checkpoint_every must be >= 0")
+    if eval_task is not None:  # a misspelt task fails now, not at the first evaluation
+        from fovit_robot import resolve_task_name
+
+        eval_task = resolve_task_name(eval_task)
     warmup = min(DEFAULT_WARMUP, steps // 10) if warmup is None else warmup
     vit_lr = (1e-5 if vit_weights else lr) if vit_lr is None else vit_lr
 

@@ -15,43 +15,38 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
-import re
 from typing import Any
 
 __all__ = ["EpisodeResult", "get", "list_experts", "resolve_task_name", "run_episode"]
 
-_EXPERTS = {
-    "CubeTransfer": ("cube_transfer", "CubeTransferExpert"),
-    "PegInsertion": ("peg_insertion", "PegInsertionExpert"),
-    "SlotInsertion": ("slot_insertion", "SlotInsertionExpert"),
-    "HookPackage": ("hook_package", "HookPackageExpert"),
-    "PourTestTube": ("pour_test_tube", "PourTestTubeExpert"),
-    "ThreadNeedle": ("thread_needle", "ThreadNeedleExpert"),
-}
-
-
-def _snake(name: str) -> str:
-    return re.sub(r"(?<!^)(?=[A-Z])", "_", name).lower()
-
 
 def resolve_task_name(task: str) -> str:
-    """``"cube_transfer"`` / ``"CubeTransfer"`` -> ``"CubeTransfer"``.
+    """``"cube_transfer"`` / ``"CubeTransfer"`` -> ``"CubeTransfer"`` (the simulator's vocabulary:
+    ``fovit_robot.sim.resolve_task_name``).
 
     Raises:
+        TypeError: not a str.
         ValueError: not one of the six tasks (the message lists them).
     """
-    if isinstance(task, str):
-        for name in _EXPERTS:
-            if task in (name, _snake(name)):
-                return name
-    known = ", ".join(f"{n} ({_snake(n)})" for n in _EXPERTS)
-    raise ValueError(f"unknown task {task!r}; known tasks: {known}")
+    from fovit_robot.sim.registry import resolve_task_name as _resolve
+
+    return _resolve(task)
+
+
+def _expert_location(name: str) -> tuple[str, str]:
+    """(module, class) of a task's expert: ``experts/<snake_case>.py``, ``<Task>Expert``."""
+    from fovit_robot.sim.registry import snake_case
+
+    return snake_case(name), f"{name}Expert"
 
 
 def list_experts() -> list[str]:
     """Task names that have a scripted expert whose module exists."""
+    from fovit_robot.sim.registry import list_tasks
+
     available = []
-    for name, (module, _) in _EXPERTS.items():
+    for name in list_tasks():
+        module, _ = _expert_location(name)
         if importlib.util.find_spec(f"{__name__}.{module}") is not None:
             available.append(name)
     return available
@@ -70,7 +65,7 @@ def get(task: str, **options: Any) -> Any:
         gaze (2,))``; the right eye's gaze of the last step is ``expert.gaze_right``.
     """
     name = resolve_task_name(task)
-    module, cls = _EXPERTS[name]
+    module, cls = _expert_location(name)
     if name not in list_experts():
         raise NotImplementedError(f"no scripted expert for {name} yet")
     return getattr(importlib.import_module(f"{__name__}.{module}"), cls)(**options)

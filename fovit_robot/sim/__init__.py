@@ -9,6 +9,13 @@ Importing this package does not import MuJoCo; building an environment does.
 
 from __future__ import annotations
 
-from fovit_robot.sim.registry import gym_id, list_tasks, make, register_envs
+from fovit_robot.sim.registry import (
+    gym_id,
+    list_tasks,
+    make,
+    register_envs,
+    resolve_task_name,
+    snake_case,
+)
 
-__all__ = ["gym_id", "list_tasks", "make", "register_envs"]
+__all__ = ["gym_id", "list_tasks", "make", "register_envs", "resolve_task_name", "snake_case"]

@@ -47,6 +47,7 @@ import numpy as np
 
 from fovit_robot.sim._deps import gl_help, import_gymnasium, import_mujoco, load_triton_before_gl
 from fovit_robot.sim.distractors import DISTRACTORS, PARKED_POSITION, sample_distractors
+from fovit_robot.sim.registry import resolve_task_name
 from fovit_robot.sim.tasks import TASKS, ContactQuery, Task
 from fovit_robot.sim.tasks.base import yaw_quat
 from fovit_robot.sim.workcell import (
@@ -108,13 +109,12 @@ def resolve_task(task: str | Task) -> Task:
     """A fresh task instance from its name (or the instance itself).
 
     Raises:
-        ValueError: the name is not one of ``TASKS`` (the message lists them).
+        TypeError: neither a name nor a ``Task``.
+        ValueError: the name is not one of ``TASKS`` in either spelling (the message lists them).
     """
     if isinstance(task, Task):
         return task
-    if not isinstance(task, str) or task not in TASKS:
-        raise ValueError(f"unknown task {task!r}; known tasks: {', '.join(TASKS)}")
-    return TASKS[task]()
+    return TASKS[resolve_task_name(task)]()
 
 
 class AlohaEnv(gym.Env):
