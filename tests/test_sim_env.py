@@ -297,3 +297,67 @@ def test_missing_mujoco_says_how_to_install(monkeypatch: pytest.MonkeyPatch) -> 
     monkeypatch.setitem(sys.modules, "mujoco", None)
     with pytest.raises(ImportError, match=r"pip install 'fovit\[robot\]'"):
         _deps.import_mujoco()
+
+
+# -- API misuse: order and option types -------------------------------------------------------
+def test_step_before_reset_is_an_error() -> None:
+    import gymnasium
+
+    env = fovit_robot.make("CubeTransfer", cameras=())
+    qpos = env.data.qpos.copy()
+    with pytest.raises(gymnasium.error.ResetNeeded, match=r"step\(\) before reset\(\)"):
+        env.step(env.home_action())
+    np.testing.assert_array_equal(env.data.qpos, qpos)  # nothing ran
+    env.reset(seed=0)
+    state = env.get_state()
+    env.step(env.home_action())
+    fresh = fovit_robot.make("CubeTransfer", cameras=())
+    fresh.set_state(state)  # a restored snapshot may be stepped from
+    fresh.step(fresh.home_action())
+
+
+def test_reset_seed_accepts_numpy_integers_and_refuses_the_rest() -> None:
+    env = fovit_robot.make("CubeTransfer", cameras=())
+    reference, _ = env.reset(seed=3)
+    for seed in (np.int64(3), np.uint8(3), np.int32(3)):
+        observation, _ = env.reset(seed=seed)
+        assert _obs_equal(observation, reference)
+    for seed, error, message in (
+        (True, TypeError, "seed must be an int, got bool"),
+        (3.0, TypeError, "seed must be an int, got float"),
+        ("3", TypeError, "seed must be an int, got str"),
+        (-1, ValueError, "seed must be >= 0, got -1"),
+        (np.int64(-5), ValueError, "seed must be >= 0, got -5"),
+    ):
+        with pytest.raises(error, match=message):
+            env.reset(seed=seed)
+
+
+def test_reset_options_are_type_checked() -> None:
+    env = fovit_robot.make("CubeTransfer", cameras=())
+    for value in ("no", 0, 1, None, "False"):
+        with pytest.raises(TypeError, match=r"distractors must be a bool, got"):
+            env.reset(seed=0, options={"distractors": value})
+    with pytest.raises(TypeError, match="options must be a dict or None, got list"):
+        env.reset(seed=0, options=[("distractors", True)])
+    with pytest.raises(ValueError, match=r"unknown reset options \['distracters'\]"):
+        env.reset(seed=0, options={"distracters": True})
+    with pytest.raises(ValueError, match="lighting must be one of"):
+        env.reset(seed=0, options={"lighting": ["random"]})
+    env.reset(seed=0, options={"distractors": np.bool_(True)})
+    assert env._distractors_active
+
+
+def test_constructor_options_are_type_checked() -> None:
+    for kwargs, error, message in (
+        ({"distractors": "yes"}, TypeError, "distractors must be a bool"),
+        ({"shadows": 1}, TypeError, "shadows must be a bool"),
+        ({"image_size": (48.5, 64)}, TypeError, "image_size must be an int, got float"),
+        ({"image_size": (0, 0)}, ValueError, r"between 8 and 4096 pixels per side, got \(0, 0\)"),
+        ({"image_size": 48}, TypeError, "image_size must be"),
+        ({"max_episode_steps": 2.5}, TypeError, "max_episode_steps must be an int"),
+        ({"max_episode_steps": 0}, ValueError, "max_episode_steps must be >= 1"),
+        ({"cameras": 3}, TypeError, "cameras must be a tuple of camera names"),
+    ):
+        with pytest.raises(error, match=message):
+            fovit_robot.make("CubeTransfer", **{"cameras": (), **kwargs})

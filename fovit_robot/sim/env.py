@@ -161,25 +161,23 @@ class AlohaEnv(gym.Env):
     ) -> None:
         super().__init__()
         self.task = resolve_task(task)
-        self.distractors = bool(distractors)
+        self.distractors = _check_bool(distractors, "distractors")
         self.lighting = _check_lighting(lighting)
         self.cameras = _check_cameras(cameras)
-        self.image_size = _check_image_size(image_size)
+        self.image_size = check_image_size(image_size)
         self.ticks_per_step = _ticks_per_step(fps)
         self.fps = 1.0 / (self.ticks_per_step * CONTROL_DT)
-        self.shadows = bool(shadows)
+        self.shadows = _check_bool(shadows, "shadows")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": self.fps}
         if max_episode_steps is None:
             max_episode_steps = math.ceil(self.task.episode_steps * 3 / self.ticks_per_step)
-        if int(max_episode_steps) < 1:
-            raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
-        self.max_episode_steps = int(max_episode_steps)
+        self.max_episode_steps = _check_count(max_episode_steps, "max_episode_steps", minimum=1)
 
         self._mj = import_mujoco()
-        self.antialias = bool(antialias)
+        self.antialias = _check_bool(antialias, "antialias")
         self.mjcf = build_mjcf(self.task, self.image_size, antialias=self.antialias)
         self.model = self._mj.MjModel.from_xml_string(self.mjcf)
         self.data = self._mj.MjData(self.model)
@@ -189,6 +187,7 @@ class AlohaEnv(gym.Env):
         self._scene_option = self._mj.MjvOption()
         self._step_count = 0
         self._distractors_active = False
+        self._needs_reset = True  # step() before the first reset() (or set_state()) is an error
 
         low, high = self.model.actuator_ctrlrange[self._actuators].T
         self.action_space = gym.spaces.Box(low=low, high=high, dtype=np.float64)
@@ -213,20 +212,32 @@ class AlohaEnv(gym.Env):
         """Start an episode: robot at home, objects (and distractors) placed from the seed.
 
         Args:
-            seed: seeds the episode generator; the same seed gives the identical episode start.
+            seed: seeds the episode generator (a non-negative int, numpy integers included); the
+                same seed gives the identical episode start.
             options: ``{"distractors": bool, "lighting": "default" | "random"}`` for this reset.
 
         Returns:
             (observation, info).
+
+        Raises:
+            TypeError: a seed that is not an int (bools and floats included), options that are not
+                a dict, or an option of the wrong type (``distractors`` must be a bool).
+            ValueError: a negative seed, an unknown option or lighting mode.
         """
-        super().reset(seed=seed)
+        if seed is not None:
+            seed = _check_count(seed, "seed", minimum=0)
+        if options is not None and not isinstance(options, dict):
+            raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
         options = dict(options or {})
-        distractors = bool(options.pop("distractors", self.distractors))
-        lighting = _check_lighting(options.pop("lighting", self.lighting))
-        if options:
+        unknown = sorted(map(repr, set(options) - {"distractors", "lighting"}))
+        if unknown:
             raise ValueError(
-                f"unknown reset options {sorted(options)}; known: ['distractors', 'lighting']"
+                f"unknown reset options [{', '.join(unknown)}]; known: ['distractors', 'lighting']"
             )
+        distractors = _check_bool(options.get("distractors", self.distractors), "distractors")
+        lighting = _check_lighting(options.get("lighting", self.lighting))
+        super().reset(seed=seed)
+        self._needs_reset = False
         layout_seed, distractor_seed, light_seed = self.np_random.integers(0, 2**63, size=3)
 
         self._home_state()
@@ -251,8 +262,14 @@ class AlohaEnv(gym.Env):
         """Advance one control step towards the absolute joint targets ``action`` (21,).
 
         Raises:
+            gymnasium.error.ResetNeeded: ``reset()`` was never called.
             ValueError: the action has the wrong shape or contains NaN / inf (nothing is changed).
         """
+        if self._needs_reset:
+            raise gym.error.ResetNeeded(
+                f"{type(self).__name__}({self.task.name}).step() before reset(): call "
+                "env.reset(seed=...) first"
+            )
         target = self._check_action(action)
         start = self.data.ctrl[self._actuators].copy()
         for tick in range(1, self.ticks_per_step + 1):
@@ -383,6 +400,7 @@ class AlohaEnv(gym.Env):
         for key, value in (state.light or self._light_defaults).items():
             getattr(self.model, key)[self._light] = value
         self._mj.mj_forward(self.model, self.data)
+        self._needs_reset = False  # a restored snapshot is a state to step from
 
     def camera_info(self, name: str) -> dict[str, Any]:
         """Pinhole intrinsics and world pose of a camera at the current state.
@@ -559,8 +577,30 @@ class AlohaEnv(gym.Env):
         return self._renderer
 
 
+def _check_bool(value: Any, name: str) -> bool:
+    """A bool means a bool (numpy's included): ``"no"`` or ``1`` are refused, not read as true."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be a bool, got {type(value).__name__} {value!r}")
+    return bool(value)
+
+
+def _check_int(value: Any, name: str) -> int:
+    """An int, numpy integers included; bools and floats are refused."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an int, got {type(value).__name__} {value!r}")
+    return int(value)
+
+
+def _check_count(value: Any, name: str, minimum: int) -> int:
+    """An int (see :func:`_check_int`) of at least ``minimum``."""
+    value = _check_int(value, name)
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    return value
+
+
 def _check_lighting(lighting: Any) -> str:
-    if lighting not in LIGHTING_MODES:
+    if not isinstance(lighting, str) or lighting not in LIGHTING_MODES:
         raise ValueError(f"lighting must be one of {LIGHTING_MODES}, got {lighting!r}")
     return lighting
 
@@ -568,20 +608,34 @@ def _check_lighting(lighting: Any) -> str:
 def _check_cameras(cameras: Any) -> tuple[str, ...]:
     if isinstance(cameras, str):
         cameras = (cameras,)
-    cameras = tuple(cameras)
+    if not isinstance(cameras, (tuple, list)):
+        raise TypeError(f"cameras must be a tuple of camera names, got {cameras!r}")
     for camera in cameras:
-        if camera not in CAMERA_NAMES:
+        if not isinstance(camera, str) or camera not in CAMERA_NAMES:
             raise ValueError(f"unknown camera {camera!r}; known cameras: {', '.join(CAMERA_NAMES)}")
     return tuple(dict.fromkeys(cameras))
 
 
-def _check_image_size(image_size: Any) -> tuple[int, int]:
-    try:
-        height, width = (int(v) for v in image_size)
-    except (TypeError, ValueError):
-        raise ValueError(f"image_size must be (height, width), got {image_size!r}") from None
-    if not (8 <= height <= 4096 and 8 <= width <= 4096):
-        raise ValueError(f"image_size must be between 8 and 4096 pixels per side, got {image_size}")
+MIN_IMAGE_SIDE, MAX_IMAGE_SIDE = 8, 4096
+
+
+def check_image_size(image_size: Any) -> tuple[int, int]:
+    """``image_size`` as ``(height, width)`` ints in [8, 4096], or a ValueError/TypeError.
+
+    Shared by the env and the recording CLI, which checks it before writing anything.
+    """
+    if isinstance(image_size, (str, bytes)) or not isinstance(image_size, (tuple, list)):
+        raise TypeError(f"image_size must be (height, width), got {image_size!r}")
+    if len(image_size) != 2:
+        raise ValueError(f"image_size must be (height, width), got {image_size!r}")
+    height, width = (_check_int(v, "image_size") for v in image_size)
+    if not (
+        MIN_IMAGE_SIDE <= height <= MAX_IMAGE_SIDE and MIN_IMAGE_SIDE <= width <= MAX_IMAGE_SIDE
+    ):
+        raise ValueError(
+            f"image_size must be between {MIN_IMAGE_SIDE} and {MAX_IMAGE_SIDE} pixels per side, "
+            f"got {tuple(image_size)}"
+        )
     return height, width
 
 
