@@ -265,24 +265,26 @@ def evaluate_policy(
 
 
 def write_video(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: float = 8.33) -> Path:
-    """Write RGB frames (H, W, 3) uint8 to an mp4 (OpenCV, mp4v): a temporary name, then renamed."""
+    """Write RGB frames (H, W, 3) uint8 to an mp4 (OpenCV, mp4v): a unique temporary name beside
+    ``path``, then renamed (``fovit.utils.atomic_path``), so two evaluations never collide."""
     import cv2
+
+    from fovit.utils import atomic_path
 
     if not frames:
         raise ValueError("write_video: no frames")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.stem}.tmp{path.suffix}")
     height, width = frames[0].shape[:2]
-    writer = cv2.VideoWriter(str(temporary), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
-    if not writer.isOpened():
-        raise RuntimeError(f"write_video: OpenCV cannot write {path} (no mp4v encoder?)")
-    try:
-        for frame in frames:
-            writer.write(cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2BGR))
-    finally:
-        writer.release()
-    os.replace(temporary, path)
+    with atomic_path(path) as temporary:
+        fourcc = cv2.VideoWriter_fourcc(*"mp4v")
+        writer = cv2.VideoWriter(str(temporary), fourcc, fps, (width, height))
+        if not writer.isOpened():
+            raise RuntimeError(f"write_video: OpenCV cannot write {path} (no mp4v encoder?)")
+        try:
+            for frame in frames:
+                writer.write(cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2BGR))
+        finally:
+            writer.release()
     return path
 
 
