@@ -9,6 +9,13 @@ the failed seeds too, so ``--resume`` continues after the last attempted seed un
 holds ``--episodes`` episodes). Every episode is committed atomically by
 ``fovit_robot.data.DatasetWriter``: an interrupted run keeps every finished episode.
 
+Every argument is checked before anything is written or rolled out (a bad one exits with status 2
+and a one-line ``error: ...``). ``--resume`` appends only under the dataset's own settings: a
+different task, image size, ``--distractors`` or ``--lighting`` is refused, naming each change
+(``distractors False -> True``); a dataset whose ``meta.json`` was lost is re-indexed from its
+verified episode files first. ``--export-frames`` without ``--episodes`` only exports, and needs an
+existing dataset.
+
 Per frame the dataset stores the left-eye image, ``agent_pos`` as the state, the expert's action,
 the left and right gaze and the task stage before the step (see README "Dataset format").
 """
@@ -133,7 +140,9 @@ def _episodes(seeds: Iterator[int], workers: int, init_args: tuple) -> Iterator[
                 yield _rollout(seed)
         finally:
             torch.set_num_threads(threads)
-            _WORKER.pop("env").close()
+            env = _WORKER.pop("env", None)  # absent when building it failed: keep that error
+            if env is not None:
+                env.close()
             _WORKER.clear()
         return
     import multiprocessing
@@ -179,19 +188,32 @@ def record(
     from fovit.training import ProgressBar
     from fovit_robot.data import DatasetWriter
     from fovit_robot.experts import resolve_task_name
-
-    name = resolve_task_name(task)
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 0:
-        raise ValueError(f"episodes must be an int >= 0, got {episodes!r}")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
-    height, width = (int(v) for v in image_size)
     from fovit_robot.experts.base import UPSTREAM_FPS
+    from fovit_robot.sim.env import LIGHTING_MODES, check_image_size
 
-    info = {"expert": f"fovit_robot.experts ({name})", "distractors": distractors}
-    info["lighting"] = lighting
+    # everything is checked before the dataset is opened: a bad argument writes nothing
+    name = resolve_task_name(task)
+    _check_int(episodes, "episodes", 0)
+    _check_int(seed, "seed", 0)
+    _check_int(workers, "workers", 1)
+    if max_attempts is not None:
+        _check_int(max_attempts, "max_attempts", 1)
+    if not isinstance(distractors, bool):
+        raise TypeError(f"distractors must be a bool, got {distractors!r}")
+    if not isinstance(lighting, str) or lighting not in LIGHTING_MODES:
+        raise ValueError(f"lighting must be one of {LIGHTING_MODES}, got {lighting!r}")
+    height, width = check_image_size(image_size)
+
+    # the recording conditions: a resume must keep them (DatasetWriter names any change)
+    info = {
+        "expert": f"fovit_robot.experts ({name})",
+        "distractors": distractors,
+        "lighting": lighting,
+    }
     start = time.monotonic()
-    with DatasetWriter(out, task=name, fps=UPSTREAM_FPS, resume=resume, info=info) as writer:
+    with DatasetWriter(
+        out, task=name, fps=UPSTREAM_FPS, resume=resume, info=info, image_size=(height, width)
+    ) as writer:
         attempted = [s for s in writer.attempted_seeds if s is not None]
         next_seed = max(seed, max(attempted) + 1) if attempted else seed
         missing = max(0, episodes - writer.num_episodes)
@@ -237,6 +259,14 @@ def record(
     return RecordSummary(kept, attempts, total, frames, time.monotonic() - start, Path(out))
 
 
+def _check_int(value: Any, name: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise TypeError(f"{name} must be an int >= {minimum}, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+    return int(value)
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m fovit_robot.record",
@@ -266,12 +296,39 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _check_arguments(args: argparse.Namespace) -> int:
+    """The episodes to record; raises ValueError for a bad combination of arguments."""
+    episodes = args.episodes
+    if episodes is not None and episodes < 0:
+        raise ValueError(f"--episodes must be >= 0, got {episodes}")
+    if args.export_stride < 1:
+        raise ValueError(f"--export-stride must be >= 1, got {args.export_stride}")
+    has_dataset = Path(args.out, "meta.json").is_file()
+    if args.export_frames:
+        if not episodes and not has_dataset:  # export only, from nothing
+            raise ValueError(
+                f"--export-frames: no dataset at {args.out} (no meta.json); record one first "
+                "with --episodes N"
+            )
+        if Path(args.export_frames).resolve() == Path(args.out).resolve():
+            raise ValueError("--export-frames must be another folder than --out")
+        if episodes is None:
+            return 0
+    if episodes is None:
+        return 100
+    if episodes == 0 and not args.export_frames:
+        raise ValueError("--episodes 0 records nothing; give a positive count (or --export-frames)")
+    return episodes
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point; returns the exit status."""
     args = _parser().parse_args(argv)
-    episodes = args.episodes
-    if episodes is None:
-        episodes = 0 if args.export_frames and Path(args.out, "meta.json").exists() else 100
+    try:
+        episodes = _check_arguments(args)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     status = 0
     if episodes > 0:
         try:
@@ -288,8 +345,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 workers=args.workers,
                 progress=not args.no_progress,
             )
-        except (FileExistsError, ValueError) as error:  # bad arguments or an existing dataset
-            print(f"error: {error}", file=sys.stderr)
+        except (FileExistsError, TypeError, ValueError) as error:  # bad arguments, or a dataset
+            print(f"error: {error}", file=sys.stderr)  # that is not to be appended to as asked
             return 2
         print(summary.format())
         if summary.total_episodes < episodes:
@@ -302,9 +359,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.export_frames:
         from fovit_robot.data import export_frames
 
-        written = export_frames(
-            args.out, args.export_frames, stride=args.export_stride, progress=not args.no_progress
-        )
+        try:
+            written = export_frames(
+                args.out,
+                args.export_frames,
+                stride=args.export_stride,
+                progress=not args.no_progress,
+            )
+        except ValueError as error:  # a corrupt episode, named
+            print(f"error: {error}", file=sys.stderr)
+            return 1
         print(f"wrote {len(written)} frames to {args.export_frames}")
     return status
 

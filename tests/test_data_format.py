@@ -127,7 +127,9 @@ def test_crash_mid_episode_keeps_earlier_episodes_and_resume_continues(tmp_path)
     assert not list(tmp_path.glob(".*"))
     with pytest.raises(FileExistsError, match="pass resume=True"):
         DatasetWriter(tmp_path, task="peg", fps=FPS)
-    with pytest.raises(ValueError, match="recorded with task='peg', not 'cube'"):
+    with pytest.raises(
+        ValueError, match="settings differ from the recorded dataset: task 'peg' -> 'cube'"
+    ):
         DatasetWriter(tmp_path, task="cube", fps=FPS, resume=True)
     with DatasetWriter(tmp_path, task="peg", fps=FPS, resume=True) as writer:
         assert writer.num_episodes == 2 and writer.seeds == [100, 102]
@@ -298,3 +300,159 @@ def test_bad_frames_are_rejected_with_clear_errors(tmp_path):
         DatasetWriter(tmp_path / "x", task="t", fps=1, image_codec="gif")
     with pytest.raises(FileNotFoundError, match="no dataset at"):
         read_meta(tmp_path / "nowhere")
+
+
+# -- the index lost, files the index does not list, settings changed on resume ------------------
+def recorded_dataset(root, rng, info=None, image_size=None):
+    """Episodes 0..2 with seeds 10, 12, 13 (seed 11 discarded); returns their frames."""
+    episodes = [make_episode(rng, n) for n in (3, 4, 2, 5)]
+    with DatasetWriter(root, task="t", fps=FPS, info=info, image_size=image_size) as writer:
+        record(writer, episodes[0], seed=10)
+        record(writer, episodes[1], seed=11, success=False)
+        record(writer, episodes[2], seed=12)
+        record(writer, episodes[3], seed=13)
+    return [episodes[0], episodes[2], episodes[3]]
+
+
+def snapshot(root):
+    return {p.relative_to(root): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_lost_index_is_rebuilt_from_the_verified_episode_files(tmp_path):
+    """It used to start a fresh index: episode_000000.npz was overwritten and the rest orphaned."""
+    rng = np.random.default_rng(8)
+    kept = recorded_dataset(tmp_path, rng, info={"distractors": False})
+    original = read_meta(tmp_path)
+    files = snapshot(tmp_path / "episodes")
+    (tmp_path / "meta.json").unlink()
+    with pytest.raises(FileExistsError, match=r"3 episode files and no meta.json.*resume=True"):
+        DatasetWriter(tmp_path, task="t", fps=FPS)
+    with pytest.warns(UserWarning, match="rebuilt the index from 3 verified episode files"):
+        writer = DatasetWriter(tmp_path, task="t", fps=FPS, resume=True)
+    rebuilt = read_meta(tmp_path)
+    assert rebuilt.episodes == original.episodes and rebuilt.features == original.features
+    assert rebuilt.info == original.info == {"distractors": False}
+    assert rebuilt.discarded == []  # only the lost index knew seed 11
+    for key in fmt.STATS_KEYS:  # the same statistics, merged in the same order
+        assert rebuilt.stats[key].to_dict() == original.stats[key].to_dict()
+    assert_stats_match(rebuilt, kept)
+    new = make_episode(rng, 3)
+    record(writer, new, seed=14)
+    now = snapshot(tmp_path / "episodes")
+    assert len(now) == 4 and all(now[name] == data for name, data in files.items())  # untouched
+    assert read_meta(tmp_path).seeds == [10, 12, 13, 14] and verify_dataset(tmp_path) == []
+    np.testing.assert_array_equal(load_episode(tmp_path, 3)[fmt.ACTION_KEY], new[fmt.ACTION_KEY])
+
+
+def _rewrite_arrays(path, change):
+    with np.load(path) as archive:
+        arrays = {k: archive[k] for k in archive.files}
+    change(arrays)
+    np.savez(path, **arrays)
+
+
+@pytest.mark.parametrize(
+    ("damage", "message"),
+    [
+        (lambda p: p.write_bytes(p.read_bytes()[:-40]), r"episode_000001.npz: unreadable npz"),
+        (lambda p: p.unlink(), r"episodes \[1\] are missing between 0 and 2"),
+        (  # a valid file whose arrays no longer match the checksum it holds
+            lambda p: _rewrite_arrays(p, lambda a: a[fmt.ACTION_KEY].__iadd__(1)),
+            r"episode_000001.npz: content SHA-256 differs",
+        ),
+        (  # a file copied under another episode's name
+            lambda p: p.write_bytes((p.parent / "episode_000000.npz").read_bytes()),
+            r"episode_000001.npz says it is episode 0, not 1",
+        ),
+    ],
+)
+def test_rebuild_refuses_damaged_or_missing_files_and_changes_nothing(tmp_path, damage, message):
+    recorded_dataset(tmp_path, np.random.default_rng(9))
+    (tmp_path / "meta.json").unlink()
+    damage(tmp_path / fmt.episode_file_name(1))
+    before = snapshot(tmp_path)
+    with pytest.raises(ValueError, match=message):
+        DatasetWriter(tmp_path, task="t", fps=FPS, resume=True)
+    assert snapshot(tmp_path) == before
+
+
+def test_episode_files_outside_the_index_are_never_overwritten(tmp_path):
+    """A stray episode_000004.npz used to draw a warning, then be overwritten by the 5th episode."""
+    rng = np.random.default_rng(10)
+    recorded_dataset(tmp_path, rng)
+    stray = tmp_path / fmt.episode_file_name(4)
+    stray.write_bytes(b"someone else's episode")
+    before = snapshot(tmp_path)
+    with pytest.raises(ValueError, match=r"episode files \['episode_000004.npz'\] are not in"):
+        DatasetWriter(tmp_path, task="t", fps=FPS, resume=True)
+    assert snapshot(tmp_path) == before
+    # and a writer whose index disagrees with the folder does not write over a file
+    stray.unlink()
+    writer = DatasetWriter(tmp_path, task="t", fps=FPS, resume=True)
+    (tmp_path / fmt.episode_file_name(3)).write_bytes(b"appeared meanwhile")
+    with pytest.raises(FileExistsError, match="is not overwritten"):
+        record(writer, make_episode(rng, 2), seed=20)
+    assert (tmp_path / fmt.episode_file_name(3)).read_bytes() == b"appeared meanwhile"
+
+
+def test_resume_refuses_changed_settings_naming_each(tmp_path):
+    """``info`` used to be merged in: a resume with other conditions relabelled the dataset."""
+    info = {"distractors": False, "lighting": "default"}
+    recorded_dataset(tmp_path, np.random.default_rng(11), info=info, image_size=SIZE)
+    before = snapshot(tmp_path)
+    with pytest.raises(ValueError) as caught:
+        DatasetWriter(
+            tmp_path,
+            task="t",
+            fps=2 * FPS,
+            resume=True,
+            info={"distractors": True, "lighting": "default"},
+            image_size=(48, 64),
+        )
+    message = str(caught.value)
+    assert "fps 8.333333333333334 -> 16.666666666666668" in message
+    assert "distractors False -> True" in message and "image_size (24, 32) -> (48, 64)" in message
+    assert "lighting" not in message  # unchanged
+    assert snapshot(tmp_path) == before
+    # the same settings resume; information the dataset lacks is added
+    with DatasetWriter(
+        tmp_path, task="t", fps=FPS, resume=True, info={**info, "operator": "x"}, image_size=SIZE
+    ) as writer:
+        assert writer.num_episodes == 3
+    assert read_meta(tmp_path).info == {**info, "image_size": list(SIZE), "operator": "x"}
+
+
+def test_image_size_of_an_older_dataset_comes_from_its_features(tmp_path):
+    recorded_dataset(tmp_path, np.random.default_rng(12))  # no image_size given
+    with pytest.raises(ValueError, match=r"image_size \(24, 32\) -> \(48, 64\)"):
+        DatasetWriter(tmp_path, task="t", fps=FPS, resume=True, image_size=(48, 64))
+
+
+def test_nothing_is_written_before_the_first_episode_ends(tmp_path):
+    """A writer that fails or is closed before its first episode leaves nothing that blocks a
+    rerun (it used to leave an empty dataset's meta.json)."""
+    root = tmp_path / "new"
+    with (
+        pytest.warns(UserWarning, match="unfinished episode"),
+        DatasetWriter(root, task="t", fps=FPS, image_size=SIZE) as writer,
+    ):
+        writer.start_episode(0)
+    assert not root.exists()
+    writer = DatasetWriter(root, task="t", fps=FPS, image_size=SIZE)  # no FileExistsError
+    writer.start_episode(0)
+    with pytest.raises(ValueError, match=r"image must be \(24, 32, 3\) like the dataset"):
+        writer.add_frame(
+            image=np.zeros((10, 10, 3), np.uint8),
+            state=np.zeros(21),
+            action=np.zeros(21),
+            gaze=(0, 0),
+            gaze_right=(0, 0),
+        )
+    with pytest.warns(UserWarning, match="unfinished episode"):
+        writer.close()
+    assert not root.exists()
+    with pytest.raises(TypeError, match="info must be a dict"):
+        DatasetWriter(root, task="t", fps=FPS, info=[("a", 1)])
+    with pytest.raises(ValueError, match="image_size must be positive"):
+        DatasetWriter(root, task="t", fps=FPS, image_size=(0, 0))
+    assert not root.exists()

@@ -28,7 +28,11 @@ Images are stored as one PNG (default, lossless) or JPEG per frame, concatenated
 ``observation.images.left_eye.encoded`` (uint8) with ``observation.images.left_eye.offsets`` (int64,
 T + 1): frame ``i`` is ``encoded[offsets[i]:offsets[i + 1]]``; codec "raw" stores the (T, H, W, 3)
 array itself under ``observation.images.left_eye``. ``episode_meta`` holds the episode's own
-metadata as UTF-8 JSON bytes, so a file describes itself even without the index.
+metadata as UTF-8 JSON bytes, so a file describes itself even without the index: its index entry
+(episode_index, seed, num_frames, success, task, fps, ...), the dataset information it was recorded
+under (``dataset_info``), its ``image_codec`` and ``content_sha256``, a SHA-256 over every other
+array (:func:`content_sha256`), with which an index lost with ``meta.json`` is rebuilt from verified
+files (``DatasetWriter(..., resume=True)``).
 
 ``meta.json`` lists every committed episode with its ``sha256``, and the running statistics of
 ``observation.state``, ``action``, ``observation.gaze`` and ``observation.gaze_right`` (count, mean,
@@ -67,7 +71,9 @@ __all__ = [
     "CorruptEpisodeError",
     "RunningStats",
     "DatasetMeta",
+    "content_sha256",
     "episode_file_name",
+    "episode_files",
     "encode_episode",
     "decode_episode",
     "read_meta",
@@ -134,6 +140,29 @@ def _sha256_file(path: Path) -> str:
 def episode_file_name(episode_index: int) -> str:
     """Relative path of episode ``episode_index`` inside the dataset root."""
     return f"{EPISODES_DIR}/episode_{episode_index:06d}.npz"
+
+
+def episode_files(root: str | os.PathLike) -> dict[int, Path]:
+    """Episode files under ``root/episodes`` by the index in their name (``episode_000003.npz``)."""
+    found = {}
+    for path in (Path(root) / EPISODES_DIR).glob("episode_*.npz"):
+        number = path.name[len("episode_") : -len(".npz")]
+        if number.isdigit():
+            found[int(number)] = path
+    return dict(sorted(found.items()))
+
+
+def content_sha256(arrays: dict[str, np.ndarray]) -> str:
+    """SHA-256 over every array of an episode file except ``episode_meta``: name, dtype, shape and
+    bytes of each, in sorted key order (so it can be stored inside the file it describes)."""
+    digest = hashlib.sha256()
+    for key in sorted(arrays):
+        if key == EPISODE_META_KEY:
+            continue
+        array = np.ascontiguousarray(arrays[key])
+        digest.update(f"{key}|{array.dtype.str}|{array.shape}|".encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
 
 
 # -- statistics ------------------------------------------------------------------------------------
@@ -331,6 +360,11 @@ def encode_episode(
         offsets[1:] = np.cumsum([len(e) for e in encoded])
         arrays[IMAGE_KEY + ENCODED_SUFFIX] = np.frombuffer(b"".join(encoded), dtype=np.uint8)
         arrays[IMAGE_KEY + OFFSETS_SUFFIX] = offsets
+    episode_meta = {
+        **episode_meta,
+        "image_codec": image_codec,
+        "content_sha256": content_sha256(arrays),
+    }
     arrays[EPISODE_META_KEY] = np.frombuffer(
         json.dumps(episode_meta, allow_nan=False).encode("utf-8"), dtype=np.uint8
     )

@@ -16,20 +16,33 @@ Example (what ``python -m fovit_robot.record`` does per episode)::
 
 Guarantees:
 
-- Nothing is written until :meth:`DatasetWriter.end_episode`; the episode file is then written to a
-  temporary name and renamed into place, and only after that ``meta.json`` (the index) is replaced
-  atomically. A crash at any moment leaves every earlier episode readable and no partial file under
-  a final name. An exception inside ``with DatasetWriter(...)`` discards the open episode.
+- Nothing is written until :meth:`DatasetWriter.end_episode` (a writer that never ends an episode
+  leaves no dataset behind); the episode file is then written to a temporary name and renamed into
+  place, and only after that ``meta.json`` (the index) is replaced atomically. A crash at any moment
+  leaves every earlier episode readable and no partial file under a final name. An exception inside
+  ``with DatasetWriter(...)`` discards the open episode.
+- An existing episode file is never overwritten nor left out of the index: a folder holding episode
+  files is an existing dataset even without ``meta.json``, and a file the index does not list (other
+  than the next one, adopted below) makes ``resume`` refuse, naming it.
 - ``resume=True`` reopens a dataset: :attr:`DatasetWriter.num_episodes`, :attr:`DatasetWriter.seeds`
   (kept episodes) and :attr:`DatasetWriter.attempted_seeds` (kept and discarded) say where to go on;
   leftover temporary files are removed, and an episode file that was renamed into place just before
   a crash (so missing from the index) is verified and adopted.
+- With ``meta.json`` gone, ``resume=True`` rebuilds the index from the episode files, which describe
+  themselves: each one is decoded completely and its content checksum, name and numbering are
+  checked; any problem refuses with a message naming the file, and nothing is changed. The rebuilt
+  index equals the lost one except for the discarded seeds, which only the index held (a warning
+  says so; resuming then retries those seeds).
+- A resume never changes what a dataset is: a different task, fps, image codec, image size or
+  recording condition (any key of ``info`` the dataset already has, e.g. ``distractors``) is
+  refused with one message naming each changed setting, ``old -> new``.
 - One writer per dataset at a time.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import warnings
 from pathlib import Path
@@ -56,6 +69,47 @@ from fovit_robot.data.format import (
 
 __all__ = ["DatasetWriter"]
 
+_MISSING = object()
+
+
+def _image_size(value: Any) -> list[int]:
+    """``(H, W)`` positive ints as a JSON-friendly list, or a TypeError/ValueError."""
+    if isinstance(value, (str, bytes)) or not isinstance(value, (tuple, list)) or len(value) != 2:
+        raise ValueError(f"image_size must be (H, W), got {value!r}")
+    for side in value:
+        if isinstance(side, bool) or not isinstance(side, int | np.integer):
+            raise TypeError(f"image_size must be two ints (H, W), got {value!r}")
+        if side < 1:
+            raise ValueError(f"image_size must be positive (H, W), got {value!r}")
+    return [int(side) for side in value]
+
+
+def _canonical_task(task: str) -> str:
+    """The simulator's name of a known task (``cube_transfer`` -> ``CubeTransfer``), else as is."""
+    from fovit_robot.sim.registry import resolve_task_name
+
+    try:
+        return resolve_task_name(task)
+    except (TypeError, ValueError):
+        return task
+
+
+def _json_equal(a: Any, b: Any) -> bool:
+    """Equal as stored in JSON (tuples are lists there)."""
+    return json.loads(json.dumps(a)) == json.loads(json.dumps(b))
+
+
+def _show(value: Any) -> str:
+    return repr(tuple(value)) if isinstance(value, list) else repr(value)
+
+
+def _detect_codec(raw: dict[str, np.ndarray]) -> str:
+    """The image codec of an episode file written before files recorded it."""
+    if IMAGE_KEY in raw:
+        return "raw"
+    head = raw[IMAGE_KEY + fmt.ENCODED_SUFFIX][:4].tobytes()
+    return "png" if head.startswith(b"\x89PNG") else "jpeg"
+
 
 def _vector(value: Any, name: str, expected: tuple[int, ...] | None) -> np.ndarray:
     array = np.asarray(value, dtype=np.float32)
@@ -81,11 +135,18 @@ class DatasetWriter:
             index).
         image_codec: "png" (lossless, default), "jpeg" (smaller, lossy) or "raw" (no compression).
         jpeg_quality: 1..100 for "jpeg".
-        info: extra JSON-serialisable dataset information stored in ``meta.json`` (e.g. options).
+        info: extra JSON-serialisable dataset information stored in ``meta.json`` (e.g. recording
+            conditions). On resume each key the dataset already has must keep its value; new keys
+            are added.
+        image_size: ``(H, W)`` of every image, if known before the first frame: stored in
+            ``info["image_size"]`` and checked on resume and by :meth:`add_frame`.
 
     Raises:
-        FileExistsError: ``out_dir`` holds a dataset and ``resume`` is False.
-        ValueError: on resume, when ``task``, ``fps`` or ``image_codec`` differ from the dataset's.
+        FileExistsError: ``out_dir`` holds a dataset (``meta.json`` or episode files) and ``resume``
+            is False.
+        ValueError: on resume, when ``task``, ``fps``, ``image_codec``, ``image_size`` or a key of
+            ``info`` differ from the dataset's (all differences are named), when an episode file
+            is not in the index, or when the index cannot be rebuilt from the episode files.
     """
 
     def __init__(
@@ -99,50 +160,66 @@ class DatasetWriter:
         image_codec: str = "png",
         jpeg_quality: int = 95,
         info: dict[str, Any] | None = None,
+        image_size: tuple[int, int] | None = None,
     ) -> None:
         if not isinstance(task, str) or not task:
             raise ValueError(f"task must be a non-empty string, got {task!r}")
         fps = fmt.finite_float(fps, "fps")
         if fps <= 0:
             raise ValueError(f"fps must be > 0, got {fps!r}")
-        if image_codec not in fmt.IMAGE_CODECS:
+        if not isinstance(image_codec, str) or image_codec not in fmt.IMAGE_CODECS:
             raise ValueError(f"image_codec must be one of {fmt.IMAGE_CODECS}, got {image_codec!r}")
+        if isinstance(jpeg_quality, bool) or not isinstance(jpeg_quality, int | np.integer):
+            raise TypeError(f"jpeg_quality must be an int in 1..100, got {jpeg_quality!r}")
         if not 1 <= int(jpeg_quality) <= 100:
             raise ValueError(f"jpeg_quality must be in 1..100, got {jpeg_quality!r}")
+        if info is not None and not isinstance(info, dict):
+            raise TypeError(f"info must be a dict or None, got {type(info).__name__}")
+        info = dict(info or {})
+        if image_size is not None:
+            info["image_size"] = _image_size(image_size)
+        json.dumps(info, allow_nan=False)  # fail now, not when the index is first written
         self.root = Path(out_dir)
-        self.keep_failed = keep_failed
+        self.keep_failed = bool(keep_failed)
         self.jpeg_quality = int(jpeg_quality)
         self._episode: dict[str, list] | None = None
         self._episode_seed: int | None = None
         self._episode_extra: dict[str, Any] = {}
 
         exists = (self.root / fmt.META_FILE).is_file()
-        if exists and not resume:
+        files = fmt.episode_files(self.root)
+        if (exists or files) and not resume:
+            held = (
+                f"{fmt.read_meta(self.root).num_episodes} episodes"
+                if exists
+                else f"{len(files)} episode files and no {fmt.META_FILE}"
+            )
             raise FileExistsError(
-                f"{self.root} already holds a dataset ({fmt.read_meta(self.root).num_episodes} "
-                "episodes); pass resume=True to append to it, or choose another directory"
+                f"{self.root} already holds a dataset ({held}); pass resume=True to append to it, "
+                "or choose another directory"
             )
+        self._created = exists
         if exists:
-            self.meta = fmt.read_meta(self.root)
-            for name, ours, theirs in (
-                ("task", task, self.meta.task),
-                ("fps", fps, self.meta.fps),
-                ("image_codec", image_codec, self.meta.image_codec),
-            ):
-                if ours != theirs:
-                    raise ValueError(
-                        f"cannot resume {self.root}: it was recorded with {name}={theirs!r}, "
-                        f"not {ours!r}"
-                    )
-            if info:
-                self.meta.info.update(info)
-            self._recover()
+            try:
+                self.meta = fmt.read_meta(self.root)
+            except ValueError as error:
+                raise ValueError(
+                    f"cannot resume {self.root}: {error}; move {fmt.META_FILE} aside to rebuild "
+                    "the index from the episode files"
+                ) from error
+        elif files:
+            self.meta = self._rebuild_index(files, task, fps, image_codec)
         else:
-            (self.root / EPISODES_DIR).mkdir(parents=True, exist_ok=True)
-            self.meta = DatasetMeta(
-                task=task, fps=fps, image_codec=image_codec, info=dict(info or {})
-            )
+            self.meta = DatasetMeta(task=task, fps=fps, image_codec=image_codec, info=info)
+            return
+        self._check_unchanged(task, fps, image_codec, info)
+        added = [key for key in info if key not in self.meta.info]
+        for key in added:  # information the dataset lacks is added, never replaced
+            self.meta.info[key] = info[key]
+        self._recover()
+        if added or not exists:  # a rebuilt index goes to disk once verified and accepted
             fmt.write_meta(self.root, self.meta)
+            self._created = True
 
     # -- what is there -----------------------------------------------------------------------------
 
@@ -235,6 +312,8 @@ class DatasetWriter:
             raise ValueError(f"image must be (H, W, 3) uint8 RGB, got {image.dtype} {image.shape}")
         frames = self._episode
         want_image = tuple(features[IMAGE_KEY]["shape"]) if features else None
+        if want_image is None and "image_size" in self.meta.info:
+            want_image = (*self.meta.info["image_size"], 3)
         if frames[IMAGE_KEY]:
             want_image = frames[IMAGE_KEY][0].shape
         if want_image is not None and image.shape != tuple(want_image):
@@ -289,6 +368,7 @@ class DatasetWriter:
             self.discard_episode()
             raise ValueError("end_episode() on an episode without frames (it was discarded)")
         if not (success or self.keep_failed):
+            self._create()
             self.meta.discarded.append(
                 {"seed": seed, "num_frames": count, "success": False, "reason": "failed", **extra}
             )
@@ -313,10 +393,19 @@ class DatasetWriter:
             "fps": self.meta.fps,
             **extra,
         }
-        data = fmt.encode_episode(arrays, entry, self.meta.image_codec, self.jpeg_quality)
+        # the file describes itself: its entry plus the dataset information it was recorded under
+        described = {**entry, "dataset_info": self.meta.info}
+        data = fmt.encode_episode(arrays, described, self.meta.image_codec, self.jpeg_quality)
         from fovit.utils import atomic_write_bytes
 
-        atomic_write_bytes(data, self.root / entry["file"])
+        self._create()
+        path = self.root / entry["file"]
+        if path.exists():  # never overwrite an episode (the index and the folder disagree)
+            raise FileExistsError(
+                f"{path} exists but the index of {self.root} lists {self.meta.num_episodes} "
+                "episodes; it is not overwritten (reopen with resume=True to check the dataset)"
+            )
+        atomic_write_bytes(data, path)
         self._episode = None
         self._commit(entry, data, arrays)
         return entry
@@ -347,8 +436,118 @@ class DatasetWriter:
 
     # -- internals ---------------------------------------------------------------------------------
 
-    def _commit(self, entry: dict[str, Any], data: bytes, arrays: dict[str, np.ndarray]) -> None:
-        """Add a written episode file to the index, the features and the statistics."""
+    def _create(self) -> None:
+        """Create the dataset on disk (folder and index) before its first write."""
+        if self._created:
+            return
+        if (self.root / fmt.META_FILE).exists() or fmt.episode_files(self.root):
+            raise FileExistsError(
+                f"{self.root} was turned into a dataset by someone else meanwhile"
+            )
+        (self.root / EPISODES_DIR).mkdir(parents=True, exist_ok=True)
+        fmt.write_meta(self.root, self.meta)
+        self._created = True
+
+    def _check_unchanged(self, task: str, fps: float, image_codec: str, info: dict) -> None:
+        """Refuse a resume that would change what the dataset is, naming every changed setting."""
+        meta = self.meta
+        changed = []
+        if _canonical_task(task) != _canonical_task(meta.task):
+            changed.append(f"task {meta.task!r} -> {task!r}")
+        if not math.isclose(fps, meta.fps, rel_tol=1e-9):
+            changed.append(f"fps {meta.fps!r} -> {fps!r}")
+        if image_codec != meta.image_codec:
+            changed.append(f"image_codec {meta.image_codec!r} -> {image_codec!r}")
+        recorded_size = meta.info.get("image_size")
+        if recorded_size is None and IMAGE_KEY in meta.features:
+            recorded_size = list(meta.features[IMAGE_KEY]["shape"][:2])
+        for key, value in info.items():
+            old = recorded_size if key == "image_size" else meta.info.get(key, _MISSING)
+            if old is _MISSING or old is None:
+                continue
+            if _json_equal(old, value):
+                continue
+            changed.append(f"{key} {_show(old)} -> {_show(value)}")
+        if changed:
+            raise ValueError(
+                f"cannot resume {self.root}: these settings differ from the recorded dataset: "
+                f"{', '.join(changed)}; resume with the dataset's settings or record into another "
+                "directory"
+            )
+
+    def _rebuild_index(
+        self, files: dict[int, Path], task: str, fps: float, image_codec: str
+    ) -> DatasetMeta:
+        """The index of a dataset whose ``meta.json`` is gone, from its verified episode files.
+
+        Raises:
+            ValueError: naming the first file that is corrupt, misnumbered or inconsistent, or the
+                missing episode numbers; nothing on disk is changed.
+        """
+        missing = sorted(set(range(max(files) + 1)) - set(files))
+        if missing:
+            raise ValueError(
+                f"cannot rebuild the index of {self.root} from its episode files: episodes "
+                f"{missing} are missing between 0 and {max(files)}; restore them or move the later "
+                "files aside"
+            )
+        meta: DatasetMeta | None = None
+        for index, path in files.items():
+            data = path.read_bytes()
+            try:
+                raw, described = fmt.decode_episode(data, path, decode_images=False)
+                if "content_sha256" in described and (
+                    fmt.content_sha256(raw) != described["content_sha256"]
+                ):
+                    raise CorruptEpisodeError(path, "content SHA-256 differs from the one it holds")
+                arrays, _ = fmt.decode_episode(data, path, meta.features if meta else None)
+            except CorruptEpisodeError as error:
+                raise ValueError(
+                    f"cannot rebuild the index of {self.root}: {error}; move the file aside (or "
+                    "restore meta.json) and resume again"
+                ) from error
+            if described.get("episode_index") != index:
+                raise ValueError(
+                    f"cannot rebuild the index of {self.root}: {path.name} says it is episode "
+                    f"{described.get('episode_index')!r}, not {index}"
+                )
+            if meta is None:
+                codec = described.get("image_codec") or _detect_codec(raw)
+                meta = DatasetMeta(
+                    task=str(described.get("task", task)),
+                    fps=float(described.get("fps", fps)),
+                    image_codec=codec,
+                    info=dict(described.get("dataset_info") or {}),
+                )
+            for key in ("task", "fps"):
+                if key in described and described[key] != getattr(meta, key):
+                    raise ValueError(
+                        f"cannot rebuild the index of {self.root}: {path.name} was recorded with "
+                        f"{key} {described[key]!r}, episode 0 with {getattr(meta, key)!r}"
+                    )
+            for key, value in (described.get("dataset_info") or {}).items():
+                meta.info.setdefault(key, value)
+            entry = {
+                k: v
+                for k, v in described.items()
+                if k not in ("dataset_info", "content_sha256", "image_codec")
+            }
+            self.meta = meta
+            self._commit(entry, data, arrays, write=False)
+        assert meta is not None
+        warnings.warn(
+            f"{self.root}: {fmt.META_FILE} was missing; rebuilt the index from {len(files)} "
+            "verified episode files (the seeds of discarded episodes were only in the index: "
+            "resuming retries them)",
+            stacklevel=3,
+        )
+        return meta
+
+    def _commit(
+        self, entry: dict[str, Any], data: bytes, arrays: dict[str, np.ndarray], write: bool = True
+    ) -> None:
+        """Add a written episode file to the index, the features and the statistics (and write
+        the index unless ``write`` is False)."""
         features = fmt.features_of(arrays)
         if not self.meta.features:
             self.meta.features = features
@@ -360,7 +559,8 @@ class DatasetWriter:
                 episode_stats if previous is None else previous.merge(episode_stats)
             )
         self.meta.episodes.append(entry)
-        fmt.write_meta(self.root, self.meta)
+        if write:
+            fmt.write_meta(self.root, self.meta)
 
     def _recover(self) -> None:
         """After a crash: drop temporary files, adopt renamed-but-unindexed episode files."""
@@ -390,13 +590,15 @@ class DatasetWriter:
                 f"adopting {name}: written before a crash but missing from the index", stacklevel=3
             )
             self._commit(entry, data, arrays)
-        unindexed = sorted(
-            p.name
-            for p in episodes_dir.glob("episode_*.npz")
-            if f"{EPISODES_DIR}/{p.name}" not in {e["file"] for e in self.meta.episodes}
-        )
-        if unindexed:
-            warnings.warn(
-                f"{self.root}: episode files not in the index are ignored: {unindexed}",
-                stacklevel=3,
+        listed = {e["file"] for e in self.meta.episodes}
+        unindexed = [
+            path.name
+            for path in fmt.episode_files(self.root).values()
+            if f"{EPISODES_DIR}/{path.name}" not in listed
+        ]
+        if unindexed:  # they would be overwritten by the next episodes, or left orphaned
+            raise ValueError(
+                f"cannot resume {self.root}: episode files {unindexed} are not in its index of "
+                f"{self.meta.num_episodes} episodes; move them aside (or move {fmt.META_FILE} "
+                "aside to rebuild the index from every episode file)"
             )
