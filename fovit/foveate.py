@@ -57,6 +57,11 @@ from fovit.patterns import Pattern, get_pattern
 __all__ = ["Foveator", "Tokens", "gaze_to_shift"]
 
 
+MAX_SCALE = 64.0
+"""Largest ``scale``: the image is resized by it before foveation, so a huge value is refused
+rather than left to fail in an allocation."""
+
+
 class Tokens(NamedTuple):
     """Foveated tokens.
 
@@ -203,10 +208,14 @@ class Foveator(nn.Module):
         self.pattern = get_pattern(pattern)
         if isinstance(scale, bool) or not isinstance(scale, (int, float)):
             raise TypeError(f"scale must be a positive float, got {scale!r}")
-        if not math.isfinite(scale) or scale <= 0:
-            raise ValueError(f"scale must be a positive finite float, got {scale!r}")
+        if not math.isfinite(scale) or not 0 < scale <= MAX_SCALE:
+            raise ValueError(
+                f"scale must be a positive finite float (at most {MAX_SCALE}), got {scale!r}"
+            )
         self.scale = float(scale)
-        self.subpixel = bool(subpixel)
+        if not isinstance(subpixel, bool):
+            raise TypeError(f"subpixel must be a bool, got {subpixel!r}")
+        self.subpixel = subpixel
         boxes = self.pattern.numpy_boxes()
         p = self.pattern.token_size
         self.token_size = p

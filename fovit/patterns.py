@@ -28,6 +28,7 @@ import torch
 
 __all__ = [
     "MAX_CANVAS_SIDE",
+    "MAX_TOKENS",
     "Pattern",
     "grid",
     "rings",
@@ -42,6 +43,16 @@ MAX_CANVAS_SIDE = 8192
 """Largest canvas side in pixels (six times the largest built-in canvas, stt's 1280). The
 Foveator's index tables grow with the canvas, so a larger one is refused with a message rather
 than left to fail in an allocation."""
+
+
+MAX_TOKENS = 1 << 16
+"""Most tokens (boxes) a pattern may have (the largest built-in has 324): a grid of 1-pixel
+patches over a large canvas is refused before millions of boxes are built."""
+
+
+def _check_token_count(count: int, what: str) -> None:
+    if count > MAX_TOKENS:
+        raise ValueError(f"{what} would have {count} tokens; at most {MAX_TOKENS} are allowed")
 
 
 def _as_positive_int(value: Any, what: str, limit: int | None = None) -> int:
@@ -89,6 +100,7 @@ def _as_box_array(boxes: Any) -> np.ndarray:
         raise ValueError(
             f"boxes must have shape (N, 3) rows (y0, x0, size), got shape {array.shape}"
         )
+    _check_token_count(len(array), "the pattern")
     if array.dtype.kind == "O":  # Python ints beyond int64, or mixed objects
         try:
             array = array.astype(np.float64)
@@ -392,6 +404,7 @@ def grid(
         raise ValueError(
             f"grid: patch_size {patch_size} is not a multiple of token_size {token_size}"
         )
+    _check_token_count((height // patch_size) * (width // patch_size), f"grid {canvas!r}")
     ys, xs = np.meshgrid(
         np.arange(0, height, patch_size), np.arange(0, width, patch_size), indexing="ij"
     )
@@ -465,6 +478,10 @@ def rings(
             f"rings: the canvas would be {canvas_tokens * token_size} pixels wide "
             f"({canvas_tokens} tokens of {token_size}); at most {MAX_CANVAS_SIDE} are allowed"
         )
+    _check_token_count(
+        sum(cells * cells - hole * hole for cells, hole in zip(grids, holes, strict=True)),
+        "rings",
+    )
     rows: list[tuple[int, int, int]] = []
     level_ids: list[int] = []
     for level, (stride, cells, hole) in enumerate(zip(strides, grids, holes, strict=True)):

@@ -23,6 +23,7 @@ so the forward pass runs on meta tensors and under ``torch.compile``.
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import asdict, dataclass, fields
 from typing import Any, NamedTuple
@@ -61,6 +62,12 @@ def list_vit_sizes() -> list[str]:
     return list(VIT_SIZES)
 
 
+MAX_CONFIG_INT = 1 << 16
+"""Upper bound of ViTConfig's integer fields (width, depth, heads, channels, registers): beyond
+it a configuration is a typo, refused with a message instead of an allocation failure."""
+MAX_MLP_RATIO = 64.0
+
+
 @dataclass(frozen=True)
 class ViTConfig:
     """Architecture of a :class:`FoveatedViT` (everything but the pattern).
@@ -94,27 +101,40 @@ class ViTConfig:
     subpixel: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("embed_dim", "depth", "num_heads", "in_chans"):
+        for name in ("embed_dim", "depth", "num_heads", "in_chans", "num_registers"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-                raise ValueError(f"ViTConfig.{name} must be a positive int, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise TypeError(f"ViTConfig.{name} must be an int, got {value!r}")
+            low = 0 if name == "num_registers" else 1
+            if not low <= value <= MAX_CONFIG_INT:
+                raise ValueError(
+                    f"ViTConfig.{name} must be an int in [{low}, {MAX_CONFIG_INT}], got {value!r}"
+                )
         if self.embed_dim % self.num_heads:
             raise ValueError(
                 f"ViTConfig.embed_dim {self.embed_dim} must be a multiple of num_heads "
                 f"{self.num_heads}"
             )
-        if not isinstance(self.num_registers, int) or self.num_registers < 0:
-            raise ValueError(
-                f"ViTConfig.num_registers must be an int >= 0, got {self.num_registers!r}"
-            )
-        if self.pos_embed not in ("slot", "geometry"):
+        for name in ("mlp_ratio", "drop_path", "scale"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise TypeError(f"ViTConfig.{name} must be a float, got {value!r}")
+            if not math.isfinite(value):
+                raise ValueError(f"ViTConfig.{name} must be finite, got {value!r}")
+        for name in ("final_norm", "qkv_bias", "subpixel"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"ViTConfig.{name} must be a bool, got {getattr(self, name)!r}")
+        if not isinstance(self.pos_embed, str) or self.pos_embed not in ("slot", "geometry"):
             raise ValueError(
                 f"ViTConfig.pos_embed must be 'slot' or 'geometry', got {self.pos_embed!r}"
             )
         if not 0.0 <= self.drop_path < 1.0:
             raise ValueError(f"ViTConfig.drop_path must be in [0, 1), got {self.drop_path!r}")
-        if self.mlp_ratio <= 0:
-            raise ValueError(f"ViTConfig.mlp_ratio must be positive, got {self.mlp_ratio!r}")
+        if not 0 < self.mlp_ratio <= MAX_MLP_RATIO or int(self.embed_dim * self.mlp_ratio) < 1:
+            raise ValueError(
+                f"ViTConfig.mlp_ratio must be in (0, {MAX_MLP_RATIO}] and leave the MLP at least "
+                f"one unit wide, got {self.mlp_ratio!r}"
+            )
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ViTConfig:
@@ -375,6 +395,12 @@ def _check_checkpoint(checkpoint: Any, source: str) -> None:
         )
 
 
+def _check_path(path: Any, name: str) -> None:
+    """A file name (str or os.PathLike), not an int: ``os.path.isfile(3)`` asks about fd 3."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"{name} must be a path (str or os.PathLike), got {path!r}")
+
+
 def _read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     if not os.path.isfile(path):
         raise FileNotFoundError(f"no ViT checkpoint at {os.fspath(path)!r}")
@@ -401,8 +427,10 @@ def create_vit(
     Returns:
         The model (in train mode, on CPU).
     """
-    if size not in VIT_SIZES:
+    if not isinstance(size, str) or size not in VIT_SIZES:
         raise ValueError(f"unknown ViT size {size!r}; known sizes: {', '.join(VIT_SIZES)}")
+    if weights is not None:
+        _check_path(weights, "weights")
     known = {f.name for f in fields(ViTConfig)}
     unknown = set(overrides) - known
     if unknown:
@@ -427,6 +455,7 @@ def load_vit(
     Raises:
         ValueError: if ``pattern`` differs from the saved one and the embedding is per slot.
     """
+    _check_path(path, "path")
     checkpoint = _read_checkpoint(path)
     config = ViTConfig.from_dict({**checkpoint["config"], **overrides})
     model = FoveatedViT(

@@ -365,11 +365,17 @@ def test_channels_first_with_many_channels_still_works():
 
 
 def test_bad_options():
-    with pytest.raises(ValueError, match="scale must be a positive finite float, got 0"):
+    with pytest.raises(
+        ValueError, match=r"scale must be a positive finite float \(at most 64.0\), got 0"
+    ):
         Foveator("foveated", scale=0)
     with pytest.raises(ValueError, match="scale must be a positive finite float"):
         Foveator("foveated", scale=float("nan"))
     with pytest.raises(TypeError, match="scale must be a positive float"):
         Foveator("foveated", scale="1")
+    with pytest.raises(ValueError, match=r"at most 64.0\), got 1e\+300"):
+        Foveator("foveated", scale=1e300)  # would resize a frame to 1e302 pixels
+    with pytest.raises(TypeError, match="subpixel must be a bool, got 'no'"):
+        Foveator("foveated", subpixel="no")
     with pytest.raises(ValueError, match="unknown pattern 'nope'; known patterns"):
         Foveator("nope")

@@ -234,3 +234,12 @@ def test_from_dict_refuses_unknown_keys_and_bad_names():
         Pattern.from_dict({**data, "strides": [1, 2]})
     with pytest.raises(TypeError, match="pattern name must be a str or None, got 7"):
         Pattern.from_dict({**data, "name": 7})
+
+
+def test_token_count_is_limited_before_anything_is_built():
+    """A grid of 1-pixel patches over an 8192^2 canvas would be 67 million boxes."""
+    with pytest.raises(ValueError, match=r"grid \(8192, 8192\) would have 67108864 tokens"):
+        grid((8192, 8192), 1)
+    with pytest.raises(ValueError, match="would have .* tokens; at most 65536"):
+        rings(1, [1], [300])
+    assert grid((8192, 8192), 32).num_tokens == 65536  # the limit itself is fine

@@ -568,7 +568,9 @@ def features_of(frames: dict[str, np.ndarray]) -> dict[str, dict[str, Any]]:
 
 
 def finite_float(value: float, name: str) -> float:
-    """``value`` as a float, or a ValueError naming ``name``."""
+    """``value`` as a float, or a ValueError naming ``name`` (strings and bools are refused)."""
+    if isinstance(value, str | bytes | bool | np.bool_):
+        raise TypeError(f"{name} must be a number, got {type(value).__name__} {value!r}")
     try:
         number = float(value)
     except (TypeError, ValueError) as error:

@@ -112,7 +112,13 @@ def _detect_codec(raw: dict[str, np.ndarray]) -> str:
 
 
 def _vector(value: Any, name: str, expected: tuple[int, ...] | None) -> np.ndarray:
-    array = np.asarray(value, dtype=np.float32)
+    raw = np.asarray(value)
+    if raw.dtype.kind not in "iuf":  # not bools, strings or objects read as numbers
+        raise TypeError(f"{name} must hold real numbers, got dtype {raw.dtype}")
+    limit = np.finfo(np.float32).max
+    if raw.size and np.all(np.isfinite(raw)) and np.abs(raw).max() > limit:
+        raise ValueError(f"{name} is outside the float32 range (|x| <= {limit:.3g}): {value!r}")
+    array = raw.astype(np.float32)
     if array.ndim != 1:
         raise ValueError(f"{name} must be a 1-D vector, got shape {array.shape}")
     if expected is not None and array.shape != expected:
@@ -179,8 +185,12 @@ class DatasetWriter:
         if image_size is not None:
             info["image_size"] = _image_size(image_size)
         json.dumps(info, allow_nan=False)  # fail now, not when the index is first written
+        if not isinstance(keep_failed, bool):
+            raise TypeError(f"keep_failed must be a bool, got {keep_failed!r}")
+        if not isinstance(out_dir, str | os.PathLike):
+            raise TypeError(f"out_dir must be a path (str or os.PathLike), got {out_dir!r}")
         self.root = Path(out_dir)
-        self.keep_failed = bool(keep_failed)
+        self.keep_failed = keep_failed
         self.jpeg_quality = int(jpeg_quality)
         self._episode: dict[str, list] | None = None
         self._episode_seed: int | None = None
@@ -277,7 +287,7 @@ class DatasetWriter:
                     f"seed {seed} is already recorded in {self.root} "
                     f"(episode {self.meta.seeds.index(seed)}); see writer.seeds when resuming"
                 )
-        json.dumps(extra)  # fail now, not after the episode was recorded
+        json.dumps(extra, allow_nan=False)  # fail now, not after the episode was recorded
         self._episode = {key: [] for key in (IMAGE_KEY, *STATS_KEYS, STAGE_KEY, TIMESTAMP_KEY)}
         self._episode_seed = seed
         self._episode_extra = extra
@@ -308,7 +318,7 @@ class DatasetWriter:
             raise RuntimeError("add_frame() before start_episode()")
         features = self.meta.features
         image = np.asarray(image)
-        if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3 or not image.size:
             raise ValueError(f"image must be (H, W, 3) uint8 RGB, got {image.dtype} {image.shape}")
         frames = self._episode
         want_image = tuple(features[IMAGE_KEY]["shape"]) if features else None
@@ -334,6 +344,8 @@ class DatasetWriter:
         }
         if isinstance(stage, bool) or not isinstance(stage, int | np.integer):
             raise TypeError(f"stage must be an int, got {type(stage).__name__}")
+        if not -(2**31) <= stage < 2**31:
+            raise ValueError(f"stage must fit in int32, got {stage}")
         count = len(frames[IMAGE_KEY])
         if timestamp is None:
             timestamp = count / self.meta.fps
@@ -360,9 +372,12 @@ class DatasetWriter:
         """
         if self._episode is None:
             raise RuntimeError("end_episode() without start_episode()")
+        if not isinstance(success, bool | np.bool_):
+            raise TypeError(f"success must be a bool, got {type(success).__name__} {success!r}")
+        success = bool(success)
         frames, seed = self._episode, self._episode_seed
         extra = {**self._episode_extra, **extra}
-        json.dumps(extra)
+        json.dumps(extra, allow_nan=False)
         count = len(frames[IMAGE_KEY])
         if count == 0:
             self.discard_episode()
