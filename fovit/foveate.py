@@ -160,12 +160,21 @@ def _windows(table: Tensor, first_row: Tensor, rows: int) -> Tensor:
     return overlapping.index_select(0, first_row).view(-1, rows, width)
 
 
-def _gather_window(images: Tensor, rows: Tensor, cols: Tensor) -> Tensor:
-    """Per-sample pixel windows: ``out[b, c, i, j] = images[b, c, rows[b, i], cols[b, j]]``.
+class _Window(NamedTuple):
+    """The pixels a group reads: ``image[b, :, rows[b, i], cols[b, j]]``.
 
-    Whole rows are gathered first (an embedding lookup), then columns (``gather``), so the backward
-    is two scatters into tensors no larger than the image: no overlapping strided views, whose
-    backward would materialise a gradient the size of the view.
+    ``inside`` (B, h, w) marks the pixels that are really in the image (the indices are clamped);
+    None when all are.
+    """
+
+    rows: Tensor  # (B, h) int64 in [0, H)
+    cols: Tensor  # (B, w) int64 in [0, W)
+    inside: Tensor | None = None
+
+
+def _gather_window(images: Tensor, rows: Tensor, cols: Tensor) -> Tensor:
+    """``out[b, c, i, j] = images[b, c, rows[b, i], cols[b, j]]``: whole rows (an embedding
+    lookup), then columns (``gather``).
 
     Args:
         images: (B, C, H, W) contiguous.
@@ -180,6 +189,78 @@ def _gather_window(images: Tensor, rows: Tensor, cols: Tensor) -> Tensor:
     picked_rows = F.embedding(planes + rows[:, None], images.reshape(-1, width))  # (B, C, h, W)
     cols = cols[:, None, None, :].expand(-1, channels, rows.shape[1], -1)
     return picked_rows.gather(3, cols)
+
+
+class _GatherWindows(torch.autograd.Function):
+    """The pixels each group reads, in one autograd node: per group a window
+    (:func:`_gather_window`) or the whole image.
+
+    The backward adds every group's gradient into a single image-sized tensor: a copy of the
+    gradient of the first whole-image read (or zeros), into which each window's gradient is added
+    in place with one scatter. That costs about what the gathers cost, where separate gathers
+    would give each group its own zero-filled image-sized gradient for autograd to sum (and the
+    gradient of a gather from an overlapping strided view is the size of that view). Double
+    backward works (the backward is made of differentiable ops).
+
+    Inputs: images (B, C, H, W) contiguous; ``rows`` (B, sum_k h_k) and ``cols`` (B, sum_k w_k), the
+    windows' row and column indices side by side; ``sizes``: per group ``(h_k, w_k)``, or None for
+    the whole image.
+    Outputs: per group, its (B, C, h_k, w_k) window or the (B, C, H, W) image.
+    """
+
+    @staticmethod
+    def forward(
+        ctx: Any,
+        images: Tensor,
+        rows: Tensor,
+        cols: Tensor,
+        sizes: tuple[tuple[int, int] | None, ...],
+    ) -> tuple[Tensor, ...]:
+        ctx.save_for_backward(rows, cols)
+        ctx.image_shape = images.shape
+        ctx.sizes = sizes
+        windows = [size for size in sizes if size is not None]
+        row_parts = iter(rows.split([h for h, _ in windows], 1))
+        col_parts = iter(cols.split([w for _, w in windows], 1))
+        return tuple(
+            images.view_as(images)
+            if size is None
+            else _gather_window(images, next(row_parts), next(col_parts))
+            for size in sizes
+        )
+
+    @staticmethod
+    def backward(ctx: Any, *grads: Tensor | None) -> tuple[Tensor | None, ...]:
+        rows, cols = ctx.saved_tensors
+        if not ctx.needs_input_grad[0] or all(g is None for g in grads):
+            return None, None, None, None
+        batch, channels, height, width = ctx.image_shape
+        whole = [
+            g for g, size in zip(grads, ctx.sizes, strict=True) if size is None and g is not None
+        ]
+        if whole:  # a fresh tensor: incoming gradients are never written to
+            grad = whole[0].clone(memory_format=torch.contiguous_format)
+            for other in whole[1:]:
+                grad += other
+        else:
+            present = next(g for g in grads if g is not None)
+            grad = present.new_zeros(ctx.image_shape)
+        flat = grad.view(batch * channels * height, width)
+        planes = torch.arange(batch * channels, device=grad.device).view(batch, channels, 1, 1)
+        windows = [size for size in ctx.sizes if size is not None]
+        row_parts = iter(rows.split([h for h, _ in windows], 1))
+        col_parts = iter(cols.split([w for _, w in windows], 1))
+        for size, window_grad in zip(ctx.sizes, grads, strict=True):
+            if size is None:
+                continue
+            window_rows, window_cols = next(row_parts), next(col_parts)
+            if window_grad is None:
+                continue
+            flat_rows = planes * height + window_rows[:, None, :, None]  # (B, C, h, 1)
+            flat.index_put_(
+                (flat_rows, window_cols[:, None, None, :]), window_grad, accumulate=True
+            )
+        return grad, None, None, None
 
 
 class Foveator(nn.Module):
@@ -414,42 +495,88 @@ class Foveator(nn.Module):
             cache[key] = build()
         return cache[key]
 
-    def _pool(self, images: Tensor, shift: Tensor, group: _Group) -> Tensor:
-        """Pooled canvas of one group: bin means ``rows_b @ image_b @ cols_b^T``.
+    def _window(self, shift: Tensor, group: _Group, image_hw: tuple[int, int]) -> _Window | None:
+        """The window of image pixels that can reach a group's region, or None for the whole
+        image (when the window would save little).
+
+        Factor-1 groups at a whole-pixel shift read exactly their canvas region (clamped, with an
+        ``inside`` mask): nothing is pooled, so copying beats the matmuls of :meth:`_pool` by far.
+        Pooled groups read the band of rows and columns their region spans, clamped into the image.
+        """
+        height, width = image_hw
+        device = shift.device
+        if group.factor == 1 and not self.subpixel:
+            whole = shift.long()
+            rows = torch.arange(group.y0, group.y1, device=device)[None] - whole[:, :1]  # (B, h)
+            cols = torch.arange(group.x0, group.x1, device=device)[None] - whole[:, 1:]  # (B, w)
+            inside = ((rows >= 0) & (rows < height))[:, :, None] & ((cols >= 0) & (cols < width))[
+                :, None
+            ]
+            return _Window(rows.clamp(0, height - 1), cols.clamp(0, width - 1), inside)
+        extra = 1 if self.subpixel else 0
+        band_h = min(group.y1 - group.y0 + extra, height)
+        band_w = min(group.x1 - group.x0 + extra, width)
+        if band_h * band_w > 0.6 * height * width:
+            return None
+        whole = torch.floor(shift).long()
+        first_row = (group.y0 - extra - whole[:, 0]).clamp(0, height - band_h)  # (B,)
+        first_col = (group.x0 - extra - whole[:, 1]).clamp(0, width - band_w)
+        return _Window(
+            first_row[:, None] + torch.arange(band_h, device=device),
+            first_col[:, None] + torch.arange(band_w, device=device),
+        )
+
+    def _regions(self, images: Tensor, shift: Tensor, groups: tuple[_Group, ...]) -> list[Tensor]:
+        """(B, C, h, w) canvas region of each group (pooled by its factor)."""
+        images = images.contiguous()
+        image_hw = (images.shape[2], images.shape[3])
+        windows = [self._window(shift, group, image_hw) for group in groups]
+        used = [w for w in windows if w is not None]
+        empty = torch.zeros(shift.shape[0], 0, dtype=torch.long, device=shift.device)
+        rows = torch.cat([w.rows for w in used], 1) if used else empty
+        cols = torch.cat([w.cols for w in used], 1) if used else empty
+        sizes = tuple(None if w is None else (w.rows.shape[1], w.cols.shape[1]) for w in windows)
+        sources = _GatherWindows.apply(images, rows, cols, sizes)
+        regions = []
+        for group, window, source in zip(groups, windows, sources, strict=True):
+            if window is not None and window.inside is not None:  # a copied factor-1 region
+                regions.append(source * window.inside[:, None].to(images.dtype))
+            else:
+                regions.append(self._pool(source, window, shift, group, image_hw))
+        return regions
+
+    def _pool(
+        self,
+        source: Tensor,
+        window: _Window | None,
+        shift: Tensor,
+        group: _Group,
+        image_hw: tuple[int, int],
+    ) -> Tensor:
+        """Pooled canvas of one group: bin means ``rows_b @ source_b @ cols_b^T``.
 
         Args:
-            images: (B, C, H, W).
+            source: (B, C, h, w) the group's window of the image, or the whole image.
+            window: where ``source`` lies in the image (None: it is the whole image).
             shift: (B, 2) ``(shift_y, shift_x)``.
             group: the group's region and factor.
+            image_hw: ``(H, W)`` of the image.
 
         Returns:
             (B, C, h, w) bin means in the images' dtype (a transposed view).
         """
-        batch, channels, height, width = images.shape
-        device, dtype = images.device, images.dtype
+        batch, channels, band_h, band_w = source.shape
+        height, width = image_hw
+        dtype = source.dtype
         whole = torch.floor(shift)
         frac = (shift - whole) if self.subpixel else None
         whole = whole.long()
         pooled_h, pooled_w = group.pooled_hw
-        extra = 1 if self.subpixel else 0
-        band_h = min(group.y1 - group.y0 + extra, height)
-        band_w = min(group.x1 - group.x0 + extra, width)
-        images = images.contiguous()
-        # Only a window of image pixels can reach the group's region: clamped into the image, it is
-        # gathered first (whole rows, then columns). Skipped when it would save little.
-        first_row = (group.y0 - extra - whole[:, 0]).clamp(0, height - band_h)  # (B,)
-        first_col = (group.x0 - extra - whole[:, 1]).clamp(0, width - band_w)
-        if band_h * band_w <= 0.6 * height * width:
-            source = _gather_window(
-                images,
-                first_row[:, None] + torch.arange(band_h, device=device),
-                first_col[:, None] + torch.arange(band_w, device=device),
-            ).view(batch, channels * band_h, band_w)
+        if window is None:
+            first_row = first_col = torch.zeros_like(whole[:, 0])
         else:
-            band_h, band_w = height, width
-            first_row = torch.zeros_like(first_row)
-            first_col = torch.zeros_like(first_col)
-            source = images.view(batch, channels * height, width)
+            first_row, first_col = window.rows[:, 0], window.cols[:, 0]
+        source = source.reshape(batch, channels * band_h, band_w)
         cols = self._axis_weights(
             group,
             1,
@@ -479,37 +606,6 @@ class Foveator(nn.Module):
             summed = summed / (group.factor * group.factor)
         return summed
 
-    def _copy(self, images: Tensor, shift: Tensor, group: _Group) -> Tensor:
-        """Canvas region of a factor-1 group at a whole-pixel shift, by copying pixels.
-
-        Nothing is pooled, so two gathers (whole rows, then columns) and a zero mask beat the
-        matmuls of :meth:`_pool` by far.
-
-        Args:
-            images: (B, C, H, W).
-            shift: (B, 2) whole-pixel ``(shift_y, shift_x)``.
-            group: a group with ``factor == 1``.
-
-        Returns:
-            (B, C, h, w) in the images' dtype.
-        """
-        batch, channels, height, width = images.shape
-        device = images.device
-        whole = shift.long()
-        rows = torch.arange(group.y0, group.y1, device=device)[None] - whole[:, :1]  # (B, h)
-        cols = torch.arange(group.x0, group.x1, device=device)[None] - whole[:, 1:]  # (B, w)
-        inside = ((rows >= 0) & (rows < height))[:, :, None] & ((cols >= 0) & (cols < width))[
-            :, None
-        ]
-        region = _gather_window(images, rows.clamp(0, height - 1), cols.clamp(0, width - 1))
-        return region * inside[:, None].to(images.dtype)
-
-    def _region(self, images: Tensor, shift: Tensor, group: _Group) -> Tensor:
-        """(B, C, h, w) pooled canvas region of one group."""
-        if group.factor == 1 and not self.subpixel:
-            return self._copy(images, shift, group)
-        return self._pool(images, shift, group)
-
     def _valid(self, shift: Tensor, image_hw: tuple[int, int]) -> Tensor:
         """(B, N) fraction of each box inside the image, analytic from the shift."""
         height, width = image_hw
@@ -534,7 +630,7 @@ class Foveator(nn.Module):
         images, shift = self._prepare(images, gaze)
         canvas_h, canvas_w = self.pattern.canvas
         whole_canvas = _Group(1, 0, 0, canvas_h, canvas_w, False)
-        return self._region(images, shift, whole_canvas).contiguous()
+        return self._regions(images, shift, (whole_canvas,))[0].contiguous()
 
     def _group_tokens(self, pooled: Tensor, group: _Group, index: Tensor) -> Tensor:
         """Tokens of one group from its pooled map.
@@ -568,8 +664,8 @@ class Foveator(nn.Module):
         batch, channels = images.shape[:2]
         p = self.token_size
         pieces = []
-        for group_index, group in enumerate(self.groups):
-            pooled = self._region(images, shift, group)
+        regions = self._regions(images, shift, self.groups)
+        for group_index, (group, pooled) in enumerate(zip(self.groups, regions, strict=True)):
             index = getattr(self, f"group{group_index}_index")
             pieces.append(self._group_tokens(pooled, group, index))
         tokens = pieces[0] if len(pieces) == 1 else torch.cat(pieces, 1)  # (B, N, C*p*p)

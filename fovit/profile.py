@@ -237,14 +237,16 @@ class TensorMemoryTracker(TorchDispatchMode):
         self.ops: set[str] = set()
         self._views: dict[tuple[str, int], dict[int, weakref.ref]] = {}
         self._sizes: dict[tuple[str, int], int] = {}
-        self._preexisting: set[tuple[str, int]] = set()
+        # storages seen as inputs before any op made them, by key; a weak reference to a tensor on
+        # each, so that a freed one whose address is reused counts again (inputs re-add live ones)
+        self._preexisting: dict[tuple[str, int], weakref.ref] = {}
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         kwargs = kwargs or {}
         for tensor in _flat_tensors((args, kwargs)):
             key = _storage_key(tensor, self.meta)
             if key is not None and key not in self._sizes:
-                self._preexisting.add(key)
+                self._preexisting[key] = weakref.ref(tensor)
         # composite ops (linear, layer_norm, SDPA under inference_mode): run their decomposition
         with self:  # the mode is popped inside __torch_dispatch__: re-enter it for the inner ops
             decomposed = func.decompose(*args, **kwargs)
@@ -258,7 +260,8 @@ class TensorMemoryTracker(TorchDispatchMode):
 
     def _track(self, tensor: torch.Tensor) -> None:
         key = _storage_key(tensor, self.meta)
-        if key is None or key in self._preexisting:
+        seen_before = self._preexisting.get(key) if key is not None else None
+        if key is None or (seen_before is not None and seen_before() is not None):
             return
         if key not in self._sizes:
             self._sizes[key] = tensor.untyped_storage().nbytes()

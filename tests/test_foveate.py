@@ -229,6 +229,26 @@ def test_backward_to_pixels_costs_about_the_forward_in_memory(name, subpixel):
     )
 
 
+def test_windowed_groups_backward_matches_finite_differences_twice():
+    """Windows (a copied factor-1 region, a pooled band) and a whole-image read share one autograd
+    node; its backward is checked to second order."""
+    pattern = rings(2, [1, 2, 6], [2, 3, 3])  # 36 x 36 canvas: windows on a 30 x 40 image
+    generator = torch.Generator().manual_seed(3)
+    images = torch.randn(2, 2, 30, 40, dtype=torch.float64, generator=generator).requires_grad_()
+    gaze = torch.tensor([[0.1, -0.3], [-0.6, 0.45]], dtype=torch.float64)
+    for subpixel in (False, True):
+        fov = Foveator(pattern, subpixel=subpixel)
+        shift = fov._prepare(images, gaze)[1]
+        windows = [fov._window(shift, group, (30, 40)) for group in fov.groups]
+        assert sum(w is not None for w in windows) == 2 and windows[-1] is None
+
+        def patches(im, fov=fov):
+            return fov(im, gaze).patches
+
+        assert torch.autograd.gradcheck(patches, (images,), fast_mode=True)
+        assert torch.autograd.gradgradcheck(patches, (images,), fast_mode=True)
+
+
 def test_backward_memory_on_meta_matches_real_tensors():
     """The meta measurement above sees what a real CPU backward allocates (the foveated pattern's
     rings at a quarter of the size, so that a regression stays small here)."""
@@ -241,7 +261,7 @@ def test_backward_memory_on_meta_matches_real_tensors():
         with TensorMemoryTracker(meta=True) as backward:
             patches.backward(torch.ones_like(patches))
         peaks[device] = backward.peak
-    assert peaks["cpu"] > 0 and 0.5 <= peaks["meta"] / peaks["cpu"] <= 2
+    assert peaks["cpu"] > 0 and peaks["meta"] == peaks["cpu"]
 
 
 def test_gaze_gradient_is_nonzero_and_points_the_right_way():
