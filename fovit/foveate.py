@@ -167,8 +167,8 @@ class _Window(NamedTuple):
     None when all are.
     """
 
-    rows: Tensor  # (B, h) int64 in [0, H)
-    cols: Tensor  # (B, w) int64 in [0, W)
+    rows: Tensor  # (B, h) int64 in [0, H); consecutive when ``inside`` is None
+    cols: Tensor  # (B, w) int64 in [0, W); likewise
     inside: Tensor | None = None
 
 
@@ -191,6 +191,27 @@ def _gather_window(images: Tensor, rows: Tensor, cols: Tensor) -> Tensor:
     return picked_rows.gather(3, cols)
 
 
+def _gather_block(images: Tensor, first_row: Tensor, first_col: Tensor, h: int, w: int) -> Tensor:
+    """Per-sample ``h x w`` blocks at (first_row, first_col) inside the image, in one gather of
+    whole blocks from an overlapping strided view (fast; forward only: the backward of this
+    formulation would be the size of the view, which is why it only runs inside
+    :class:`_GatherWindows`).
+
+    Args:
+        images: (B, C, H, W) contiguous.
+        first_row, first_col: (B,) int64, with the block inside the image.
+
+    Returns:
+        (B, C, h, w).
+    """
+    batch, channels, height, width = images.shape
+    plane = torch.arange(batch * channels, device=images.device).view(batch, channels)
+    starts = plane * (height * width) + (first_row * width + first_col)[:, None]
+    flat = images.reshape(-1)
+    blocks = flat.as_strided((flat.numel() - (h - 1) * width - w + 1, h, w), (1, width, 1))
+    return blocks.index_select(0, starts.reshape(-1)).view(batch, channels, h, w)
+
+
 class _GatherWindows(torch.autograd.Function):
     """The pixels each group reads, in one autograd node: per group a window
     (:func:`_gather_window`) or the whole image.
@@ -203,8 +224,9 @@ class _GatherWindows(torch.autograd.Function):
     backward works (the backward is made of differentiable ops).
 
     Inputs: images (B, C, H, W) contiguous; ``rows`` (B, sum_k h_k) and ``cols`` (B, sum_k w_k), the
-    windows' row and column indices side by side; ``sizes``: per group ``(h_k, w_k)``, or None for
-    the whole image.
+    windows' row and column indices side by side; ``sizes``: per group ``(h_k, w_k, block_k)``
+    (``block_k``: the indices are consecutive, so the window is gathered as whole blocks), or None
+    for the whole image.
     Outputs: per group, its (B, C, h_k, w_k) window or the (B, C, H, W) image.
     """
 
@@ -214,20 +236,26 @@ class _GatherWindows(torch.autograd.Function):
         images: Tensor,
         rows: Tensor,
         cols: Tensor,
-        sizes: tuple[tuple[int, int] | None, ...],
+        sizes: tuple[tuple[int, int, bool] | None, ...],
     ) -> tuple[Tensor, ...]:
         ctx.save_for_backward(rows, cols)
         ctx.image_shape = images.shape
         ctx.sizes = sizes
         windows = [size for size in sizes if size is not None]
-        row_parts = iter(rows.split([h for h, _ in windows], 1))
-        col_parts = iter(cols.split([w for _, w in windows], 1))
-        return tuple(
-            images.view_as(images)
-            if size is None
-            else _gather_window(images, next(row_parts), next(col_parts))
-            for size in sizes
-        )
+        row_parts = iter(rows.split([size[0] for size in windows], 1))
+        col_parts = iter(cols.split([size[1] for size in windows], 1))
+        outputs = []
+        for size in sizes:
+            if size is None:
+                outputs.append(images.view_as(images))
+                continue
+            window_rows, window_cols = next(row_parts), next(col_parts)
+            if size[2]:
+                block = _gather_block(images, window_rows[:, 0], window_cols[:, 0], *size[:2])
+                outputs.append(block)
+            else:
+                outputs.append(_gather_window(images, window_rows, window_cols))
+        return tuple(outputs)
 
     @staticmethod
     def backward(ctx: Any, *grads: Tensor | None) -> tuple[Tensor | None, ...]:
@@ -248,8 +276,8 @@ class _GatherWindows(torch.autograd.Function):
         flat = grad.view(batch * channels * height, width)
         planes = torch.arange(batch * channels, device=grad.device).view(batch, channels, 1, 1)
         windows = [size for size in ctx.sizes if size is not None]
-        row_parts = iter(rows.split([h for h, _ in windows], 1))
-        col_parts = iter(cols.split([w for _, w in windows], 1))
+        row_parts = iter(rows.split([size[0] for size in windows], 1))
+        col_parts = iter(cols.split([size[1] for size in windows], 1))
         for size, window_grad in zip(ctx.sizes, grads, strict=True):
             if size is None:
                 continue
@@ -535,7 +563,10 @@ class Foveator(nn.Module):
         empty = torch.zeros(shift.shape[0], 0, dtype=torch.long, device=shift.device)
         rows = torch.cat([w.rows for w in used], 1) if used else empty
         cols = torch.cat([w.cols for w in used], 1) if used else empty
-        sizes = tuple(None if w is None else (w.rows.shape[1], w.cols.shape[1]) for w in windows)
+        sizes = tuple(
+            None if w is None else (w.rows.shape[1], w.cols.shape[1], w.inside is None)
+            for w in windows
+        )
         sources = _GatherWindows.apply(images, rows, cols, sizes)
         regions = []
         for group, window, source in zip(groups, windows, sources, strict=True):
