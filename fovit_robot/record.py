@@ -267,8 +267,13 @@ def _check_int(value: Any, name: str, minimum: int) -> int:
     return int(value)
 
 
+class _ArgumentParser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line and status 2, like the checks in main()
+        self.exit(2, f"error: {message} (see {self.prog} --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _ArgumentParser(
         prog="python -m fovit_robot.record",
         description="Record scripted-expert demonstrations (with synthetic gaze) into a dataset.",
     )

@@ -112,6 +112,8 @@ def test_record_resume_keeps_the_dataset_what_it_is(tmp_path, capsys):
         (["--export-frames", "FRAMES"], "--export-frames: no dataset at"),
         (["--export-frames", "FRAMES", "--export-stride", "0"], "--export-stride must be >= 1"),
         (["--task", "juggling"], "unknown task 'juggling'"),
+        (["--lighting", "dim"], "argument --lighting: invalid choice: 'dim'"),
+        (["--image-size", "240"], "argument --image-size: expected 2 arguments"),
     ],
 )
 def test_record_validates_arguments_before_writing(tmp_path, capsys, extra, message):
@@ -119,7 +121,11 @@ def test_record_validates_arguments_before_writing(tmp_path, capsys, extra, mess
     rerun; `--episodes -1` exited 0; `--export-frames` without a dataset recorded 100 episodes."""
     out = tmp_path / "d"
     extra = [str(tmp_path / "frames") if a == "FRAMES" else a for a in extra]
-    assert record.main(["--out", str(out), "--no-progress", *extra]) == 2
+    try:
+        status = record.main(["--out", str(out), "--no-progress", *extra])
+    except SystemExit as exit_:  # argparse's own checks
+        status = exit_.code
+    assert status == 2
     error = capsys.readouterr().err.strip()
     assert error.startswith("error: ") and "\n" not in error and message in error
     assert not out.exists() and not (tmp_path / "frames").exists()
