@@ -32,9 +32,11 @@ boxes sharing a pool factor ``f = size / p`` and phase, the group's pooled canva
 ``rows_b @ image_b @ cols_b^T`` with small per-sample 0/1 (bilinear in sub-pixel mode) weight
 matrices built from the shift: two batched matmuls per group, no padded copy of the image and no
 prefix sums (which lose precision in float32). Where a group spans a small part of the image, only
-that window of image pixels is gathered first, whole rows then columns, so that the backward to the
-pixels only scatters into image-sized gradients (it costs about what the forward costs; a test
-bounds it at batch 64 for every built-in pattern). Tokens are then picked from the pooled maps
+that window of image pixels is gathered first (factor-1 groups at a whole-pixel shift are copied
+outright, with no matmul). All groups read the image through one autograd node
+(:class:`_GatherWindows`) whose backward adds every group's gradient into a single image-sized
+tensor, so gradients to the pixels cost about what the forward costs (a test bounds the backward's
+memory at batch 64 for every built-in pattern). Tokens are then picked from the pooled maps
 with precomputed index buffers, whole ``C x p x p`` cells at a time when the boxes sit on the
 group's token grid (rings and grids do), pixel by pixel otherwise. No Python loop over tokens or
 samples runs in ``forward`` and nothing branches on tensor values, so it runs on meta tensors and
