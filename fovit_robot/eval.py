@@ -102,19 +102,6 @@ class EvalResult:
         )
 
 
-def resolve_task(task: str) -> str:
-    """Accept ``CubeTransfer`` or ``cube_transfer``; returns the simulator's task name."""
-    from fovit_robot import list_tasks
-
-    tasks = list_tasks()
-    if task in tasks:
-        return task
-    camel = "".join(part.capitalize() for part in task.split("_"))
-    if camel in tasks:
-        return camel
-    raise ValueError(f"unknown task {task!r}; known tasks: {', '.join(tasks)}")
-
-
 # ------------------------------------------------------------------------------ one episode
 
 
@@ -214,12 +201,13 @@ def evaluate_policy(
         raise ValueError(f"evaluate_policy: episodes must be a positive int, got {episodes!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"evaluate_policy: workers must be a positive int, got {workers!r}")
+    from fovit_robot import resolve_task_name
     from fovit_robot.policy import GazePolicy
     from fovit_robot.policy.modeling import policy_file
 
     path = Path(policy_file(policy))
     probe = GazePolicy.load(path)  # verified before anything else reads the run
-    task = resolve_task(_task_of_run(policy) if task is None else task)
+    task = resolve_task_name(_task_of_run(policy) if task is None else task)
     camera = probe.config.image_key.rsplit(".", 1)[-1]
     env_kwargs = {
         "cameras": (camera,),
@@ -277,24 +265,26 @@ def evaluate_policy(
 
 
 def write_video(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: float = 8.33) -> Path:
-    """Write RGB frames (H, W, 3) uint8 to an mp4 (OpenCV, mp4v): a temporary name, then renamed."""
+    """Write RGB frames (H, W, 3) uint8 to an mp4 (OpenCV, mp4v): a unique temporary name beside
+    ``path``, then renamed (``fovit.utils.atomic_path``), so two evaluations never collide."""
     import cv2
+
+    from fovit.utils import atomic_path
 
     if not frames:
         raise ValueError("write_video: no frames")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.stem}.tmp{path.suffix}")
     height, width = frames[0].shape[:2]
-    writer = cv2.VideoWriter(str(temporary), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
-    if not writer.isOpened():
-        raise RuntimeError(f"write_video: OpenCV cannot write {path} (no mp4v encoder?)")
-    try:
-        for frame in frames:
-            writer.write(cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2BGR))
-    finally:
-        writer.release()
-    os.replace(temporary, path)
+    with atomic_path(path) as temporary:
+        fourcc = cv2.VideoWriter_fourcc(*"mp4v")
+        writer = cv2.VideoWriter(str(temporary), fourcc, fps, (width, height))
+        if not writer.isOpened():
+            raise RuntimeError(f"write_video: OpenCV cannot write {path} (no mp4v encoder?)")
+        try:
+            for frame in frames:
+                writer.write(cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2BGR))
+        finally:
+            writer.release()
     return path
 
 

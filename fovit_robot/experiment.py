@@ -639,9 +639,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        from fovit_robot.eval import resolve_task
+        from fovit_robot import resolve_task_name
 
-        tasks = [resolve_task(t) for t in args.tasks]
+        tasks = [resolve_task_name(t) for t in args.tasks]
         if len(set(tasks)) != len(tasks) or len(set(args.variants)) != len(args.variants):
             raise ValueError("--tasks and --variants must not repeat a name")
         if args.jobs < 1:

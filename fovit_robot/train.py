@@ -283,8 +283,12 @@ class PolicyTrainConfig(training.RunConfig):
         self.check_int("eval_every", minimum=0)
         self.check_int("eval_episodes", minimum=1)
         self.check_int("eval_workers", minimum=1)
-        if self.eval_task is not None and not isinstance(self.eval_task, str):
-            self._fail("eval_task", "None or a task name", TypeError)
+        if self.eval_task is not None:
+            if not isinstance(self.eval_task, str):
+                self._fail("eval_task", "None or a task name", TypeError)
+            from fovit_robot import resolve_task_name  # a misspelt task fails now, not later
+
+            self.eval_task = resolve_task_name(self.eval_task)
         self.check_int("checkpoint_every", minimum=0)
         self.check_int("log_every", minimum=1)
         self.check_int("num_workers", minimum=0)

@@ -16,13 +16,16 @@ __all__ = ["MIB", "TensorMemoryTracker", "sdpa_backend", "tensor_bytes"]
 MIB = 2**20
 
 
-def _storage_key(tensor: torch.Tensor) -> tuple[str, int] | None:
-    """(device, storage address), or None for tensors without real storage (meta, empty, sparse)."""
-    if tensor.device.type == "meta" or tensor.layout != torch.strided:
+def _storage_key(tensor: torch.Tensor, meta: bool = False) -> tuple[str, int] | None:
+    """(device, storage address), or None for tensors without real storage (empty, sparse, and meta
+    unless ``meta``: a meta storage is keyed by its storage object, all sit at address 0)."""
+    if tensor.layout != torch.strided or (tensor.device.type == "meta" and not meta):
         return None
     storage = tensor.untyped_storage()
     if storage.nbytes() == 0:
         return None
+    if tensor.device.type == "meta":
+        return "meta", storage._cdata
     return str(tensor.device), storage.data_ptr()
 
 
@@ -68,23 +71,30 @@ class TensorMemoryTracker(TorchDispatchMode):
     is freed. Storages that existed before the context (parameters, inputs) are never counted. Also
     records the kernels that ran (:attr:`ops`, :attr:`attention_ops`). Allocations that kernels make
     internally and never hand out as tensors are not seen.
+
+    Args:
+        meta: also count ``meta`` tensors by the bytes they would take, so that the memory a
+            computation needs (a backward, say) is measured without allocating any of it.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, meta: bool = False) -> None:
         super().__init__()
+        self.meta = meta
         self.current = 0
         self.peak = 0
         self.ops: set[str] = set()
         self._views: dict[tuple[str, int], dict[int, weakref.ref]] = {}
         self._sizes: dict[tuple[str, int], int] = {}
-        self._preexisting: set[tuple[str, int]] = set()
+        # storages seen as inputs before any op made them, by key; a weak reference to a tensor on
+        # each, so that a freed one whose address is reused counts again (inputs re-add live ones)
+        self._preexisting: dict[tuple[str, int], weakref.ref] = {}
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         kwargs = kwargs or {}
         for tensor in _flat_tensors((args, kwargs)):
-            key = _storage_key(tensor)
+            key = _storage_key(tensor, self.meta)
             if key is not None and key not in self._sizes:
-                self._preexisting.add(key)
+                self._preexisting[key] = weakref.ref(tensor)
         # composite ops (linear, layer_norm, SDPA under inference_mode): run their decomposition
         with self:  # the mode is popped inside __torch_dispatch__: re-enter it for the inner ops
             decomposed = func.decompose(*args, **kwargs)
@@ -97,8 +107,9 @@ class TensorMemoryTracker(TorchDispatchMode):
         return out
 
     def _track(self, tensor: torch.Tensor) -> None:
-        key = _storage_key(tensor)
-        if key is None or key in self._preexisting:
+        key = _storage_key(tensor, self.meta)
+        seen_before = self._preexisting.get(key) if key is not None else None
+        if key is None or (seen_before is not None and seen_before() is not None):
             return
         if key not in self._sizes:
             self._sizes[key] = tensor.untyped_storage().nbytes()
