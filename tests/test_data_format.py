@@ -8,6 +8,7 @@ import pytest
 from fovit_robot.data import format as fmt
 from fovit_robot.data.format import CorruptEpisodeError, load_episode, read_meta, verify_dataset
 from fovit_robot.data.recorder import DatasetWriter
+from fovit_robot.sim.workcell import WORKCELL_VERSION
 
 SIZE = (24, 32)
 FPS = 25 / 3
@@ -331,7 +332,11 @@ def test_lost_index_is_rebuilt_from_the_verified_episode_files(tmp_path):
         writer = DatasetWriter(tmp_path, task="t", fps=FPS, resume=True)
     rebuilt = read_meta(tmp_path)
     assert rebuilt.episodes == original.episodes and rebuilt.features == original.features
-    assert rebuilt.info == original.info == {"distractors": False}
+    assert (
+        rebuilt.info
+        == original.info
+        == {"distractors": False, "workcell_version": WORKCELL_VERSION}
+    )
     assert rebuilt.discarded == []  # only the lost index knew seed 11
     for key in fmt.STATS_KEYS:  # the same statistics, merged in the same order
         assert rebuilt.stats[key].to_dict() == original.stats[key].to_dict()
@@ -419,7 +424,12 @@ def test_resume_refuses_changed_settings_naming_each(tmp_path):
         tmp_path, task="t", fps=FPS, resume=True, info={**info, "operator": "x"}, image_size=SIZE
     ) as writer:
         assert writer.num_episodes == 3
-    assert read_meta(tmp_path).info == {**info, "image_size": list(SIZE), "operator": "x"}
+    assert read_meta(tmp_path).info == {
+        **info,
+        "image_size": list(SIZE),
+        "operator": "x",
+        "workcell_version": WORKCELL_VERSION,
+    }
 
 
 def test_image_size_of_an_older_dataset_comes_from_its_features(tmp_path):

@@ -54,11 +54,11 @@ def test_make_and_gymnasium_take_both_spellings():
 
 
 def test_train_checks_the_eval_task_before_anything_runs(tmp_path):
-    from fovit_robot.train import train_policy
+    from fovit_robot.train import PolicyTrainConfig
 
     with pytest.raises(ValueError, match="unknown task 'juggling'"):
-        train_policy(tmp_path / "no_data", tmp_path / "run", steps=1, policy_variant="fine",
-                     eval_task="juggling")  # fmt: skip
+        PolicyTrainConfig(data=tmp_path / "no_data", out=tmp_path / "run", steps=1, policy="fine",
+                          eval_task="juggling")  # fmt: skip
     assert not (tmp_path / "run").exists()
 
 

@@ -184,8 +184,8 @@ class GazeUNet(nn.Module):
         input_size: (H, W) the UNet runs at; 120x160 as in the paper.
         decoder_channels: output channels of the five decoder stages (coarse to fine).
         pretrained: optional path to a torchvision-format ResNet18 state dict: a safetensors file,
-            or a ``.pt`` of plain tensors (e.g. ImageNet weights saved with
-            ``torch.save(resnet18(weights=...).state_dict(), path)``), read without running code.
+            or a ``.pt`` of plain tensors (e.g. a torchvision ResNet18's ImageNet ``state_dict()``
+            as PyTorch saves it), read without running code.
     """
 
     def __init__(
