@@ -25,6 +25,7 @@ import torch
 
 from fovit import images, patterns
 from fovit.mae import evaluate, load_mae, resolve_pattern, transfer_mae
+from fovit.utils import atomic_write_text
 
 EXTRA_RINGS = patterns.rings(16, [1, 2, 4], [4, 4, 4], name="rings_16_32_64")
 
@@ -91,7 +92,7 @@ def main() -> None:
                 moved = transfer_mae(mae, target, resample=method).eval()
                 add(f"{run_name} moved, {method}", moved, target.name, cpu_seconds(run))
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
+        atomic_write_text(json.dumps(rows, indent=2) + "\n", args.json)
 
 
 if __name__ == "__main__":

@@ -53,7 +53,7 @@ EOF
     ) &
     wait
     # the encoder for policies: fine20 moved onto foveated
-    python -m fovit.mae export "$RUNS/fine20" --pattern foveated --out "$RUNS/fine20_foveated_encoder.pt"
+    python -m fovit.mae export "$RUNS/fine20" --pattern foveated --out "$RUNS/fine20_foveated_encoder.safetensors"
     ;;
   *)
     echo "usage: $0 record|train" >&2

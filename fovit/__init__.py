@@ -6,7 +6,7 @@ per-sample gaze, and the ViT encodes them. Pretrained timm ViTs come in through 
 pictures and image files import opencv lazily in :mod:`fovit.viz`).
 """
 
-from fovit import layers, patterns, utils
+from fovit import checkpoint, layers, patterns, utils
 from fovit.foveate import Foveator, Tokens
 from fovit.patterns import Pattern, get_pattern, list_patterns, register_pattern
 from fovit.timm import from_timm, to_timm, to_timm_state_dict
@@ -39,6 +39,7 @@ __all__ = [
     "from_timm",
     "to_timm",
     "to_timm_state_dict",
+    "checkpoint",
     "layers",
     "patterns",
     "utils",

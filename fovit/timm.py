@@ -49,6 +49,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from fovit import checkpoint as checkpoint_format
 from fovit.patterns import Pattern, get_pattern, grid, grid_shape
 from fovit.vit import NON_STRUCTURAL_FIELDS, FoveatedViT, ViTConfig, resample_pos_embed
 
@@ -63,6 +64,7 @@ __all__ = [
 ]
 
 PATCH_KEY = "patch_embed.proj.weight"
+_EXPECTED_FILE = "a timm VisionTransformer checkpoint (.safetensors, or .pth of tensors)"
 # Classifier parts: not in forward_features, dropped by from_timm.
 HEAD_PREFIXES = ("head.", "fc_norm.", "attn_pool.")
 # timm's ViT widths and their heads (head width 64, except huge 80, giant 88, gigantic 104).
@@ -149,21 +151,24 @@ def _unwrap(obj: Any) -> dict[str, Tensor] | None:
     return None
 
 
-def _load_file(path: Path, keys_only: bool = False) -> Any:
-    if path.suffix == ".safetensors":
-        try:
-            from safetensors import safe_open
-            from safetensors.torch import load_file
-        except ImportError as error:
-            raise ImportError(
-                f"reading {str(path)!r} needs safetensors: pip install 'fovit[timm]'"
-            ) from error
-        if keys_only:
-            with safe_open(str(path), framework="pt") as handle:
-                return {key: torch.empty(0) for key in handle.keys()}  # noqa: SIM118
-        return load_file(str(path), device="cpu")
+def _is_torch_file(path: Path) -> bool:
+    """A ``torch.save`` file (zip or bare pickle) rather than safetensors, by its first bytes."""
+    with open(path, "rb") as handle:
+        return checkpoint_format._is_legacy(handle.read(10))
+
+
+def _peek(path: Path) -> Any:
+    """The checkpoint's structure with empty tensors: the key list of a safetensors file, or a
+    ``torch.load(weights_only=True, mmap=True)`` of a torch file (nothing read into memory)."""
+    if not _is_torch_file(path):
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="pt") as handle:
+            return {key: torch.empty(0) for key in handle.keys()}  # noqa: SIM118
+    if not checkpoint_format._legacy_torch_ok():  # its weights_only loader is not safe
+        return None
     try:
-        return torch.load(path, map_location="cpu", weights_only=True, mmap=keys_only)
+        return torch.load(path, map_location="cpu", weights_only=True, mmap=True)
     except RuntimeError:  # mmap needs the zip format; old pickles load whole
         return torch.load(path, map_location="cpu", weights_only=True)
 
@@ -171,12 +176,16 @@ def _load_file(path: Path, keys_only: bool = False) -> Any:
 def is_timm_checkpoint(path: str | os.PathLike) -> bool:
     """Whether ``path`` holds a timm VisionTransformer state dict (timm's key names).
 
-    ``.safetensors`` files are recognised by their key list alone; other files are opened with
-    ``torch.load(weights_only=True, mmap=True)``. A file that is not a loadable checkpoint gives
-    False.
+    fovit's own files (:mod:`fovit.checkpoint`) are never timm checkpoints; other safetensors
+    files are recognised by their key list alone, torch files (``.pth``, ``.pt``, ``.bin``) are
+    opened with ``torch.load(weights_only=True, mmap=True)``. A file that is not a loadable
+    checkpoint gives False.
     """
+    path = Path(path)
     try:
-        return _unwrap(_load_file(Path(path), keys_only=True)) is not None
+        if checkpoint_format.file_kind(path) is not None:
+            return False
+        return _unwrap(_peek(path)) is not None
     except Exception:  # noqa: BLE001 - any unreadable file is simply "not a timm checkpoint"
         return False
 
@@ -185,23 +194,31 @@ def read_timm_checkpoint(path: str | os.PathLike) -> dict[str, Tensor]:
     """The timm state dict in a ``.safetensors`` / ``.pth`` / ``.pt`` / ``.bin`` file.
 
     A dict wrapping it under ``"model"`` or ``"state_dict"`` (DeiT, MAE and timm training
-    checkpoints) is unwrapped and a DDP ``module.`` prefix dropped. Nothing is unpickled beyond
-    tensors (``weights_only=True``).
+    checkpoints) is unwrapped and a DDP ``module.`` prefix dropped. Safetensors files are read by
+    safetensors, torch files with ``torch.load(weights_only=True)`` only
+    (:func:`fovit.checkpoint.read_state_dict`): a file that holds more than tensors and plain data
+    (e.g. a pickled ``argparse.Namespace``) is refused, never unpickled with code.
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: the file holds no timm ViT state dict.
+        fovit.checkpoint.CheckpointError: the file cannot be read safely, or is damaged.
+        ValueError: the file holds no timm ViT state dict (e.g. it is a fovit file).
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no timm checkpoint at {str(path)!r}")
-    loaded = _load_file(path)
+    kind = checkpoint_format.file_kind(path)
+    if kind is not None:
+        raise ValueError(
+            f"{str(path)!r} is a fovit {kind!r} file, not a timm checkpoint (load a ViT file "
+            "with fovit.load_vit or create_vit(weights=...))"
+        )
+    loaded = checkpoint_format.read_state_dict(path, expected=_EXPECTED_FILE)
     state_dict = _unwrap(loaded)
     if state_dict is None:
-        found = sorted(loaded)[:8] if isinstance(loaded, Mapping) else type(loaded).__name__
         raise ValueError(
             f"{str(path)!r} holds no timm VisionTransformer state dict (no {PATCH_KEY!r} key, "
-            f"also not under 'model' or 'state_dict'); found {found}"
+            f"also not under 'model' or 'state_dict'); found {sorted(loaded)[:8]}"
         )
     return state_dict
 

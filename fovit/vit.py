@@ -28,6 +28,7 @@ so the forward pass runs on meta tensors and under ``torch.compile``.
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import asdict, dataclass, fields
 from typing import Any, NamedTuple
@@ -36,10 +37,10 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from fovit import checkpoint as checkpoint_format
 from fovit.foveate import Foveator, Tokens
 from fovit.layers import Block, LayerScale, trunc_normal_
 from fovit.patterns import Pattern, get_pattern, grid_shape
-from fovit.utils import atomic_save
 
 __all__ = [
     "VIT_SIZES",
@@ -53,7 +54,15 @@ __all__ = [
     "resample_pos_embed",
 ]
 
-CHECKPOINT_FORMAT = "fovit.vit/1"
+CHECKPOINT_FORMAT = (
+    "fovit.vit/1"  # the in-memory dict of FoveatedViT.checkpoint() (and old .pt files)
+)
+FILE_KIND = "vit"  # the kind of a ViT file in fovit's checkpoint format (fovit.checkpoint)
+_EXPECTED = "a ViT written by FoveatedViT.save() or `python -m fovit.mae export`"
+_RECREATE = (
+    "Re-create it with this fovit: FoveatedViT.save(path) or `python -m fovit.mae export RUN "
+    "--out encoder.safetensors` write the current format."
+)
 
 # Config fields that may differ between a checkpoint and the model it is loaded into.
 NON_STRUCTURAL_FIELDS = ("drop_path", "scale", "subpixel")
@@ -69,6 +78,12 @@ VIT_SIZES: dict[str, dict[str, int]] = {
 def list_vit_sizes() -> list[str]:
     """Names accepted by :func:`create_vit`."""
     return list(VIT_SIZES)
+
+
+MAX_CONFIG_INT = 1 << 16
+"""Upper bound of ViTConfig's integer fields (width, depth, heads, channels, registers): beyond
+it a configuration is a typo, refused with a message instead of an allocation failure."""
+MAX_MLP_RATIO = 64.0
 
 
 @dataclass(frozen=True)
@@ -114,35 +129,53 @@ class ViTConfig:
     class_token: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("embed_dim", "depth", "num_heads", "in_chans"):
+        for name in ("embed_dim", "depth", "num_heads", "in_chans", "num_registers"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-                raise ValueError(f"ViTConfig.{name} must be a positive int, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise TypeError(f"ViTConfig.{name} must be an int, got {value!r}")
+            low = 0 if name == "num_registers" else 1
+            if not low <= value <= MAX_CONFIG_INT:
+                raise ValueError(
+                    f"ViTConfig.{name} must be an int in [{low}, {MAX_CONFIG_INT}], got {value!r}"
+                )
         if self.embed_dim % self.num_heads:
             raise ValueError(
                 f"ViTConfig.embed_dim {self.embed_dim} must be a multiple of num_heads "
                 f"{self.num_heads}"
             )
-        if not isinstance(self.num_registers, int) or self.num_registers < 0:
-            raise ValueError(
-                f"ViTConfig.num_registers must be an int >= 0, got {self.num_registers!r}"
-            )
-        if self.pos_embed not in ("slot", "geometry"):
+        for name in ("mlp_ratio", "drop_path", "scale"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise TypeError(f"ViTConfig.{name} must be a float, got {value!r}")
+            if not math.isfinite(value):
+                raise ValueError(f"ViTConfig.{name} must be finite, got {value!r}")
+        for name in ("final_norm", "qkv_bias", "subpixel", "pre_norm", "class_token"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"ViTConfig.{name} must be a bool, got {getattr(self, name)!r}")
+        if not isinstance(self.pos_embed, str) or self.pos_embed not in ("slot", "geometry"):
             raise ValueError(
                 f"ViTConfig.pos_embed must be 'slot' or 'geometry', got {self.pos_embed!r}"
             )
         if not 0.0 <= self.drop_path < 1.0:
             raise ValueError(f"ViTConfig.drop_path must be in [0, 1), got {self.drop_path!r}")
-        if self.mlp_ratio <= 0:
-            raise ValueError(f"ViTConfig.mlp_ratio must be positive, got {self.mlp_ratio!r}")
-        if self.layer_scale is not None and (
-            isinstance(self.layer_scale, bool) or not isinstance(self.layer_scale, (int, float))
-        ):
+        if not 0 < self.mlp_ratio <= MAX_MLP_RATIO or int(self.embed_dim * self.mlp_ratio) < 1:
             raise ValueError(
-                f"ViTConfig.layer_scale must be None or a float, got {self.layer_scale!r}"
+                f"ViTConfig.mlp_ratio must be in (0, {MAX_MLP_RATIO}] and leave the MLP at least "
+                f"one unit wide, got {self.mlp_ratio!r}"
             )
-        if not (isinstance(self.norm_eps, (int, float)) and self.norm_eps > 0):
-            raise ValueError(f"ViTConfig.norm_eps must be a positive float, got {self.norm_eps!r}")
+        if self.layer_scale is not None:
+            if isinstance(self.layer_scale, bool) or not isinstance(self.layer_scale, (int, float)):
+                raise TypeError(
+                    f"ViTConfig.layer_scale must be None or a float, got {self.layer_scale!r}"
+                )
+            if not math.isfinite(self.layer_scale):
+                raise ValueError(f"ViTConfig.layer_scale must be finite, got {self.layer_scale!r}")
+        if isinstance(self.norm_eps, bool) or not isinstance(self.norm_eps, (int, float)):
+            raise TypeError(f"ViTConfig.norm_eps must be a float, got {self.norm_eps!r}")
+        if not (math.isfinite(self.norm_eps) and self.norm_eps > 0):
+            raise ValueError(
+                f"ViTConfig.norm_eps must be positive and finite, got {self.norm_eps!r}"
+            )
         if self.class_token and self.num_registers < 1:
             raise ValueError(
                 "ViTConfig.class_token needs a register to be the class token, got "
@@ -431,8 +464,14 @@ class FoveatedViT(nn.Module):
         }
 
     def save(self, path: str | os.PathLike) -> None:
-        """Write weights with config and pattern (atomically)."""
-        atomic_save(self.checkpoint(), path)
+        """Write weights with config and pattern, atomically, in fovit's checkpoint format.
+
+        A safetensors file (``.safetensors`` is the usual suffix) with the state dict's tensors
+        under their own names and the config and pattern as JSON metadata, checksummed (see
+        :mod:`fovit.checkpoint`).
+        """
+        meta = {"config": asdict(self.config), "pattern": self.pattern.to_dict()}
+        checkpoint_format.save(path, FILE_KIND, self.state_dict(), meta)
 
     def load_checkpoint(self, checkpoint: dict[str, Any], source: str = "checkpoint") -> None:
         """Load a :meth:`checkpoint` dict into this model, checking architecture and pattern.
@@ -490,17 +529,41 @@ def _check_checkpoint(checkpoint: Any, source: str) -> None:
 
 
 def _is_timm_file(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a timm checkpoint (not a fovit file); reads only its header/keys."""
     from fovit.timm import is_timm_checkpoint
 
     return os.path.isfile(path) and is_timm_checkpoint(path)
 
 
+def _from_legacy(content: Any) -> tuple[str, dict[str, Any], dict[str, Tensor]]:
+    """An old ``.pt`` ViT file (read with weights_only=True) as (kind, meta, tensors)."""
+    _check_checkpoint(content, "the file")
+    meta = {"config": content["config"], "pattern": content["pattern"]}
+    return FILE_KIND, meta, content["state_dict"]
+
+
+def _check_path(path: Any, name: str) -> None:
+    """A file name (str or os.PathLike), not an int: ``os.path.isfile(3)`` asks about fd 3."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"{name} must be a path (str or os.PathLike), got {path!r}")
+
+
 def _read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"no ViT checkpoint at {os.fspath(path)!r}")
-    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    _check_checkpoint(checkpoint, os.fspath(path))
-    return checkpoint
+    """The :meth:`FoveatedViT.checkpoint` dict stored in a ViT file (never runs code from it)."""
+    stored = checkpoint_format.load(
+        path, FILE_KIND, expected=_EXPECTED, legacy=_from_legacy, recreate=_RECREATE
+    )
+    for key in ("config", "pattern"):
+        if not isinstance(stored.meta.get(key), dict):
+            raise checkpoint_format.CheckpointError(
+                f"{os.fspath(path)!r} is a fovit ViT file without its {key!r} metadata"
+            )
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "config": stored.meta["config"],
+        "pattern": stored.meta["pattern"],
+        "state_dict": stored.tensors,
+    }
 
 
 def create_vit(
@@ -514,7 +577,8 @@ def create_vit(
     Args:
         size: ``"vit_tiny"`` (192/12/3), ``"vit_small"`` (384/12/6) or ``"vit_base"`` (768/12/12).
         pattern: pattern or registered name.
-        weights: optional checkpoint path written by :meth:`FoveatedViT.save`, or a timm
+        weights: optional ViT file written by :meth:`FoveatedViT.save` (or ``python -m fovit.mae
+            export``), whose architecture must match (a clear error otherwise); or a timm
             VisionTransformer checkpoint (``.safetensors``, ``.pth``; see :func:`fovit.from_timm`,
             which then builds the model: the size and overrides must agree with the checkpoint,
             what they leave unsaid comes from it).
@@ -524,8 +588,10 @@ def create_vit(
     Returns:
         The model (in train mode, on CPU).
     """
-    if size not in VIT_SIZES:
+    if not isinstance(size, str) or size not in VIT_SIZES:
         raise ValueError(f"unknown ViT size {size!r}; known sizes: {', '.join(VIT_SIZES)}")
+    if weights is not None:
+        _check_path(weights, "weights")
     known = {f.name for f in fields(ViTConfig)}
     unknown = set(overrides) - known
     if unknown:
@@ -557,6 +623,7 @@ def load_vit(
         ValueError: if ``pattern`` differs from the saved one and the embedding is per slot and
             not on a uniform grid.
     """
+    _check_path(path, "path")
     if _is_timm_file(path):
         from fovit.timm import from_timm
 

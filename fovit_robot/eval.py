@@ -102,19 +102,6 @@ class EvalResult:
         )
 
 
-def resolve_task(task: str) -> str:
-    """Accept ``CubeTransfer`` or ``cube_transfer``; returns the simulator's task name."""
-    from fovit_robot import list_tasks
-
-    tasks = list_tasks()
-    if task in tasks:
-        return task
-    camel = "".join(part.capitalize() for part in task.split("_"))
-    if camel in tasks:
-        return camel
-    raise ValueError(f"unknown task {task!r}; known tasks: {', '.join(tasks)}")
-
-
 # ------------------------------------------------------------------------------ one episode
 
 
@@ -177,7 +164,7 @@ def _worker_episode(seed: int, distractors: bool, record: bool) -> tuple[Episode
 
 def evaluate_policy(
     policy: str | os.PathLike,
-    task: str,
+    task: str | None,
     episodes: int = 50,
     *,
     distractors: bool = False,
@@ -191,8 +178,10 @@ def evaluate_policy(
     """Evaluate a saved policy on ``episodes`` seeded episodes.
 
     Args:
-        policy: a policy file (``policy.pt`` / ``best.pt``) or a training run directory.
-        task: simulator task (``CubeTransfer`` or ``cube_transfer``).
+        policy: a policy file (``policy.safetensors`` / ``best.safetensors``) or a training run
+            directory.
+        task: simulator task (``CubeTransfer`` or ``cube_transfer``); None: the task of the run's
+            dataset (from the run's ``run.json``).
         episodes: number of episodes; episode i uses seed ``seed_base + i``.
         distractors: add the distractor objects.
         workers: parallel environment processes (1: in this process).
@@ -202,6 +191,8 @@ def evaluate_policy(
 
     Raises:
         ValueError: bad arguments.
+        FileNotFoundError: no policy there.
+        fovit.checkpoint.CheckpointError: not an intact policy file (nothing in it is executed).
         ImportError: the simulator's dependencies are missing.
     """
     from fovit.training import ProgressBar
@@ -210,15 +201,13 @@ def evaluate_policy(
         raise ValueError(f"evaluate_policy: episodes must be a positive int, got {episodes!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"evaluate_policy: workers must be a positive int, got {workers!r}")
-    path = Path(policy)
-    if path.is_dir():
-        path = path / "policy.pt"
-    if not path.is_file():
-        raise FileNotFoundError(f"evaluate_policy: no policy at {path}")
-    task = resolve_task(task)
+    from fovit_robot import resolve_task_name
     from fovit_robot.policy import GazePolicy
+    from fovit_robot.policy.modeling import policy_file
 
-    probe = GazePolicy.load(path)
+    path = Path(policy_file(policy))
+    probe = GazePolicy.load(path)  # verified before anything else reads the run
+    task = resolve_task_name(_task_of_run(policy) if task is None else task)
     camera = probe.config.image_key.rsplit(".", 1)[-1]
     env_kwargs = {
         "cameras": (camera,),
@@ -276,24 +265,26 @@ def evaluate_policy(
 
 
 def write_video(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: float = 8.33) -> Path:
-    """Write RGB frames (H, W, 3) uint8 to an mp4 (OpenCV, mp4v): a temporary name, then renamed."""
+    """Write RGB frames (H, W, 3) uint8 to an mp4 (OpenCV, mp4v): a unique temporary name beside
+    ``path``, then renamed (``fovit.utils.atomic_path``), so two evaluations never collide."""
     import cv2
+
+    from fovit.utils import atomic_path
 
     if not frames:
         raise ValueError("write_video: no frames")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.stem}.tmp{path.suffix}")
     height, width = frames[0].shape[:2]
-    writer = cv2.VideoWriter(str(temporary), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
-    if not writer.isOpened():
-        raise RuntimeError(f"write_video: OpenCV cannot write {path} (no mp4v encoder?)")
-    try:
-        for frame in frames:
-            writer.write(cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2BGR))
-    finally:
-        writer.release()
-    os.replace(temporary, path)
+    with atomic_path(path) as temporary:
+        fourcc = cv2.VideoWriter_fourcc(*"mp4v")
+        writer = cv2.VideoWriter(str(temporary), fourcc, fps, (width, height))
+        if not writer.isOpened():
+            raise RuntimeError(f"write_video: OpenCV cannot write {path} (no mp4v encoder?)")
+        try:
+            for frame in frames:
+                writer.write(cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2BGR))
+        finally:
+            writer.release()
     return path
 
 
@@ -314,9 +305,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-steps", type=int, default=None, help="default: the task's limit")
     parser.add_argument("--json", default=None, help="also write the summary to this JSON file")
     args = parser.parse_args(argv)
-    task = args.task or _task_of_run(args.run)
+    from fovit.cli import run_command
+
+    return run_command("python -m fovit_robot.eval", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
     result = evaluate_policy(
-        args.run, task, args.episodes, distractors=args.distractors, workers=args.workers,
+        args.run, args.task, args.episodes, distractors=args.distractors, workers=args.workers,
         seed_base=args.seed_base, video=args.video, video_episodes=args.video_episodes,
         max_steps=args.max_steps,
     )  # fmt: skip
@@ -329,14 +325,17 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _task_of_run(run: str) -> str:
+def _task_of_run(run: str | os.PathLike) -> str:
     path = Path(run)
     run_file = (path if path.is_dir() else path.parent) / "run.json"
     if not run_file.exists():
-        raise ValueError(f"--task is needed: {run_file} not found")
-    from fovit_robot.data import read_meta
+        raise FileNotFoundError(f"{str(run_file)!r} not found: pass --task to say what to evaluate")
+    run_info = json.loads(run_file.read_text())
+    if "task" in run_info:
+        return run_info["task"]
+    from fovit_robot.data import read_dataset_meta  # runs written before "task" was recorded
 
-    return read_meta(json.loads(run_file.read_text())["data"]).task
+    return read_dataset_meta(run_info["data"]).task
 
 
 if __name__ == "__main__":

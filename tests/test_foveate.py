@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 import fovit
 from fovit import Foveator
 from fovit.patterns import from_boxes, grid, rings
+from fovit.profile import TensorMemoryTracker
 
 BUILT_INS = ["foveated", "fine", "coarse", "stt"]
 
@@ -208,6 +209,61 @@ def test_gradcheck_subpixel_gaze_and_pixels():
     assert exact(images, gaze).patches.grad_fn is not None
 
 
+@pytest.mark.parametrize("subpixel", [False, True])
+@pytest.mark.parametrize("name", BUILT_INS)
+def test_backward_to_pixels_costs_about_the_forward_in_memory(name, subpixel):
+    """Batch 64 of 240x320 frames, measured on meta tensors (nothing is allocated): the backward's
+    peak is a few image-sized gradients at most. It used to try 1.6 TB for ``foveated``, through
+    the backward of a gather from an overlapping strided view."""
+    fov = Foveator(name, subpixel=subpixel).to("meta")
+    images = torch.empty(64, 3, 240, 320, device="meta", requires_grad=True)
+    gaze = torch.empty(64, 2, device="meta", requires_grad=subpixel)
+    with TensorMemoryTracker(meta=True) as forward:
+        patches = fov(images, gaze).patches
+    with TensorMemoryTracker(meta=True) as backward:
+        patches.backward(torch.empty_like(patches))
+    image_bytes = images.numel() * images.element_size()
+    assert images.grad.shape == images.shape
+    assert 0 < backward.peak <= 3 * max(forward.peak, image_bytes), (
+        f"{name}: backward peak {backward.peak / 1e6:.0f} MB, forward {forward.peak / 1e6:.0f} MB"
+    )
+
+
+def test_windowed_groups_backward_matches_finite_differences_twice():
+    """Windows (a copied factor-1 region, a pooled band) and a whole-image read share one autograd
+    node; its backward is checked to second order."""
+    pattern = rings(2, [1, 2, 6], [2, 3, 3])  # 36 x 36 canvas: windows on a 30 x 40 image
+    generator = torch.Generator().manual_seed(3)
+    images = torch.randn(2, 2, 30, 40, dtype=torch.float64, generator=generator).requires_grad_()
+    gaze = torch.tensor([[0.1, -0.3], [-0.6, 0.45]], dtype=torch.float64)
+    for subpixel in (False, True):
+        fov = Foveator(pattern, subpixel=subpixel)
+        shift = fov._prepare(images, gaze)[1]
+        windows = [fov._window(shift, group, (30, 40)) for group in fov.groups]
+        assert sum(w is not None for w in windows) == 2 and windows[-1] is None
+
+        def patches(im, fov=fov):
+            return fov(im, gaze).patches
+
+        assert torch.autograd.gradcheck(patches, (images,), fast_mode=True)
+        assert torch.autograd.gradgradcheck(patches, (images,), fast_mode=True)
+
+
+def test_backward_memory_on_meta_matches_real_tensors():
+    """The meta measurement above sees what a real CPU backward allocates (the foveated pattern's
+    rings at a quarter of the size, so that a regression stays small here)."""
+    generator = torch.Generator().manual_seed(0)
+    peaks = {}
+    for device in ("cpu", "meta"):
+        fov = Foveator(rings(4, [1, 2, 6], [2, 3, 3])).to(device)
+        images = torch.rand(2, 3, 60, 80, generator=generator).to(device).requires_grad_()
+        patches = fov(images, torch.zeros(2, 2, device=device)).patches
+        with TensorMemoryTracker(meta=True) as backward:
+            patches.backward(torch.ones_like(patches))
+        peaks[device] = backward.peak
+    assert peaks["cpu"] > 0 and peaks["meta"] == peaks["cpu"]
+
+
 def test_gaze_gradient_is_nonzero_and_points_the_right_way():
     # a bright column right of the gaze: moving the gaze right brings it towards the centre token
     images = torch.zeros(1, 1, 32, 32)
@@ -292,6 +348,15 @@ def test_gaze_on_another_device_type_is_moved():
             r"float tensor .* torch.uint8",
         ),
         (torch.zeros(1, 3, 0, 8), None, ValueError, r"non-empty"),
+        # channels-last frames (simulators, OpenCV) once came out as (2, 20, 240, 16, 16)
+        (torch.rand(2, 240, 320, 3), None, ValueError, r"\(2, 240, 320, 3\) look channels-last"),
+        (torch.rand(1, 48, 64, 1), None, ValueError, r"channels-last .*\.permute\(0, 3, 1, 2\)"),
+        (
+            torch.zeros(1, 240, 320, 4, dtype=torch.uint8),
+            None,
+            ValueError,
+            r"channels-last .*\.float\(\) / 255",
+        ),
         (torch.zeros(2, 3, 8, 8), torch.zeros(3, 2), ValueError, r"batch size mismatch.*\(2, 2\)"),
         (torch.zeros(2, 3, 8, 8), torch.zeros(2, 3), ValueError, r"gaze must have shape \(B, 2\)"),
         (torch.zeros(2, 3, 8, 8), torch.zeros(2), ValueError, r"gaze must have shape \(B, 2\)"),
@@ -311,12 +376,26 @@ def test_bad_inputs(images, gaze, error, message):
         Foveator("foveated")(images, gaze)
 
 
+def test_channels_first_with_many_channels_still_works():
+    """Feature maps with more than 4 channels are channels-first as long as W > 4."""
+    tokens = Foveator("foveated")(torch.rand(2, 16, 24, 5), None)
+    assert tokens.patches.shape == (2, 20, 16, 16, 16)
+    tokens = Foveator("foveated")(torch.rand(1, 3, 8, 3), None)  # 3 channels, 3 wide
+    assert tokens.patches.shape == (1, 20, 3, 16, 16)
+
+
 def test_bad_options():
-    with pytest.raises(ValueError, match="scale must be a positive finite float, got 0"):
+    with pytest.raises(
+        ValueError, match=r"scale must be a positive finite float \(at most 64.0\), got 0"
+    ):
         Foveator("foveated", scale=0)
     with pytest.raises(ValueError, match="scale must be a positive finite float"):
         Foveator("foveated", scale=float("nan"))
     with pytest.raises(TypeError, match="scale must be a positive float"):
         Foveator("foveated", scale="1")
+    with pytest.raises(ValueError, match=r"at most 64.0\), got 1e\+300"):
+        Foveator("foveated", scale=1e300)  # would resize a frame to 1e302 pixels
+    with pytest.raises(TypeError, match="subpixel must be a bool, got 'no'"):
+        Foveator("foveated", subpixel="no")
     with pytest.raises(ValueError, match="unknown pattern 'nope'; known patterns"):
         Foveator("nope")

@@ -80,8 +80,8 @@ def test_init_from_a_timm_checkpoint_trains(tmp_path):
 
 
 def test_init_from_an_exported_encoder_and_export_onto_a_pattern(grid_run, tmp_path):
-    grid_encoder = tmp_path / "grid_encoder.pt"
-    foveated_encoder = tmp_path / "foveated_encoder.pt"
+    grid_encoder = tmp_path / "grid_encoder.safetensors"
+    foveated_encoder = tmp_path / "foveated_encoder.safetensors"
     assert mae.main(["export", str(grid_run), "--out", str(grid_encoder)]) == 0
     args = ["export", str(grid_run), "--out", str(foveated_encoder), "--pattern", "foveated"]
     assert mae.main(args) == 0

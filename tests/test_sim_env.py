@@ -97,12 +97,38 @@ def test_observation_layout_and_home_pose() -> None:
     np.testing.assert_allclose(obs["agent_pos"], env.home_action(), atol=2e-3)
 
 
-def test_left_eye_pose_and_projection_match_the_render() -> None:
-    """The left eye is where REFERENCE puts it, and info's intrinsics project into the image."""
+#: The upstream AV-ALOHA simulator's left eye at the AV arm's home pose: position (m) and
+#: rotation (MuJoCo's cam_xmat, rows), i.e. looking along +y pitched 22.9 deg down.
+UPSTREAM_LEFT_EYE_POSITION = (-0.030, -0.205, 0.477)
+UPSTREAM_LEFT_EYE_ROTATION = ((1, 0, 0), (0, 0.389, -0.921), (0, 0.921, 0.389))
+
+
+@pytest.mark.parametrize("task", ["CubeTransfer", "HookPackage"])
+def test_left_eye_has_the_upstream_pose_at_home(task: str) -> None:
+    env = fovit_robot.make(task, image_size=SMALL)
+    _, info = env.reset(seed=0)
+    cam = info["cameras"]["left_eye"]
+    assert np.linalg.norm(cam["position"] - UPSTREAM_LEFT_EYE_POSITION) < 0.01
+    relative = np.asarray(UPSTREAM_LEFT_EYE_ROTATION) @ cam["rotation"].T
+    angle = np.degrees(np.arccos(np.clip((np.trace(relative) - 1) / 2, -1, 1)))
+    assert angle < 2.0, angle
+    look = -cam["rotation"][:, 2]  # MuJoCo cameras look along -z
+    assert np.degrees(np.arcsin(-look[2])) == pytest.approx(22.9, abs=1.0)
+    # The kinematic model the experts use gives the same head pose (no renderer involved).
+    from fovit_robot.experts.gaze import eye_camera
+    from fovit_robot.kinematics import av_kinematics
+
+    head_position, head_rotation = av_kinematics().forward(env.home_action()[14:21])
+    fk = eye_camera(head_position[0].numpy(), head_rotation[0].numpy(), "left_eye", SMALL)
+    np.testing.assert_allclose(fk["position"], cam["position"], atol=1e-6)
+    np.testing.assert_allclose(fk["rotation"], cam["rotation"], atol=1e-6)
+
+
+def test_left_eye_projection_matches_the_render() -> None:
+    """info's intrinsics project into the image: grippers, table and backdrop where expected."""
     env = fovit_robot.make("CubeTransfer", image_size=(120, 160))
     obs, info = env.reset(seed=5)
     cam = info["cameras"]["left_eye"]
-    np.testing.assert_allclose(cam["position"], (-0.03, -0.205, 0.477), atol=2e-3)
     assert cam["fovy"] == pytest.approx(95.0)
     assert cam["f"] == pytest.approx(60 / np.tan(np.radians(47.5)))
 
@@ -110,18 +136,25 @@ def test_left_eye_pose_and_projection_match_the_render() -> None:
         x, y, z = cam["rotation"].T @ (point - cam["position"])
         return cam["cx"] + cam["f"] * x / -z, cam["cy"] - cam["f"] * y / -z
 
-    # Both grippers and every object range corner of every task are in view.
+    # Both grippers, the table from in front of the grippers to its far edge, are in view.
     for side in ("left", "right"):
         u, v = project(env.site_pose(workcell.GRIP_SITES[side])[0])
         assert 0 < u < 160 and 0 < v < 120
     for x in (-0.25, 0.25):
-        for y in (-0.12, 0.3):
+        for y in (0.0, workcell.TABLE_HALF[1]):
             u, v = project(np.array([x, y, 0.0]))
             assert 0 < u < 160 and 0 < v < 120, (x, y)
+    image = obs["pixels"]["left_eye"].astype(int)
     # The cube's projected centre is rendered red.
     u, v = project(env.object_pose("cube")[0])
-    r, g, b = obs["pixels"]["left_eye"][int(v), int(u)].astype(int)
+    r, g, b = image[int(v), int(u)]
     assert r > 120 and g < 80 and b < 80
+    # Above the table's far edge: the blue backdrop; just in front of it: the (brown) table top.
+    _, far_edge = project(np.array([0.0, workcell.TABLE_HALF[1], 0.0]))
+    r, g, b = image[: int(far_edge) - 10].reshape(-1, 3).mean(0)
+    assert b > g > r and b > 60
+    r, g, b = image[int(far_edge) + 3, 70:90].mean(0)
+    assert r > g > b and r > 100
 
 
 def test_fps_sets_ticks_and_episode_limit() -> None:
@@ -297,3 +330,67 @@ def test_missing_mujoco_says_how_to_install(monkeypatch: pytest.MonkeyPatch) -> 
     monkeypatch.setitem(sys.modules, "mujoco", None)
     with pytest.raises(ImportError, match=r"pip install 'fovit\[robot\]'"):
         _deps.import_mujoco()
+
+
+# -- API misuse: order and option types -------------------------------------------------------
+def test_step_before_reset_is_an_error() -> None:
+    import gymnasium
+
+    env = fovit_robot.make("CubeTransfer", cameras=())
+    qpos = env.data.qpos.copy()
+    with pytest.raises(gymnasium.error.ResetNeeded, match=r"step\(\) before reset\(\)"):
+        env.step(env.home_action())
+    np.testing.assert_array_equal(env.data.qpos, qpos)  # nothing ran
+    env.reset(seed=0)
+    state = env.get_state()
+    env.step(env.home_action())
+    fresh = fovit_robot.make("CubeTransfer", cameras=())
+    fresh.set_state(state)  # a restored snapshot may be stepped from
+    fresh.step(fresh.home_action())
+
+
+def test_reset_seed_accepts_numpy_integers_and_refuses_the_rest() -> None:
+    env = fovit_robot.make("CubeTransfer", cameras=())
+    reference, _ = env.reset(seed=3)
+    for seed in (np.int64(3), np.uint8(3), np.int32(3)):
+        observation, _ = env.reset(seed=seed)
+        assert _obs_equal(observation, reference)
+    for seed, error, message in (
+        (True, TypeError, "seed must be an int, got bool"),
+        (3.0, TypeError, "seed must be an int, got float"),
+        ("3", TypeError, "seed must be an int, got str"),
+        (-1, ValueError, "seed must be >= 0, got -1"),
+        (np.int64(-5), ValueError, "seed must be >= 0, got -5"),
+    ):
+        with pytest.raises(error, match=message):
+            env.reset(seed=seed)
+
+
+def test_reset_options_are_type_checked() -> None:
+    env = fovit_robot.make("CubeTransfer", cameras=())
+    for value in ("no", 0, 1, None, "False"):
+        with pytest.raises(TypeError, match=r"distractors must be a bool, got"):
+            env.reset(seed=0, options={"distractors": value})
+    with pytest.raises(TypeError, match="options must be a dict or None, got list"):
+        env.reset(seed=0, options=[("distractors", True)])
+    with pytest.raises(ValueError, match=r"unknown reset options \['distracters'\]"):
+        env.reset(seed=0, options={"distracters": True})
+    with pytest.raises(ValueError, match="lighting must be one of"):
+        env.reset(seed=0, options={"lighting": ["random"]})
+    env.reset(seed=0, options={"distractors": np.bool_(True)})
+    assert env._distractors_active
+
+
+def test_constructor_options_are_type_checked() -> None:
+    for kwargs, error, message in (
+        ({"distractors": "yes"}, TypeError, "distractors must be a bool"),
+        ({"shadows": 1}, TypeError, "shadows must be a bool"),
+        ({"image_size": (48.5, 64)}, TypeError, "image_size must be an int, got float"),
+        ({"image_size": (0, 0)}, ValueError, r"between 8 and 4096 pixels per side, got \(0, 0\)"),
+        ({"image_size": 48}, TypeError, "image_size must be"),
+        ({"max_episode_steps": 2.5}, TypeError, "max_episode_steps must be an int"),
+        ({"max_episode_steps": 0}, ValueError, "max_episode_steps must be >= 1"),
+        ({"cameras": 3}, TypeError, "cameras must be a tuple of camera names"),
+    ):
+        with pytest.raises(error, match=message):
+            fovit_robot.make("CubeTransfer", **{"cameras": (), **kwargs})

@@ -1,8 +1,5 @@
 """fovit.from_timm / to_timm: exact on timm's own grid, any pattern, files, errors."""
 
-import subprocess
-import sys
-
 import pytest
 import torch
 import torch.nn.functional as F
@@ -206,10 +203,24 @@ def test_unsupported_variants_are_refused():
         from_timm(plain, depht=1)
 
 
-def test_import_fovit_imports_no_timm():
-    heavy = "('timm', 'torchvision', 'safetensors')"
-    code = f"import sys, fovit; print(sorted(m for m in {heavy} if m in sys.modules))"
-    result = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, check=True
-    )
-    assert result.stdout.strip() == "[]"
+def test_fovit_files_are_not_timm_checkpoints(tmp_path):
+    vit = fovit.create_vit("vit_tiny", patterns.grid(64, 16), depth=1)
+    path = tmp_path / "vit.safetensors"
+    vit.save(path)
+    assert not is_timm_checkpoint(path)
+    with pytest.raises(ValueError, match="is a fovit 'vit' file, not a timm checkpoint"):
+        from_timm(path)
+    assert fovit.create_vit("vit_tiny", "foveated", depth=1, weights=path).num_tokens == 20
+
+
+def test_pickled_objects_in_a_pth_are_refused_not_run(tmp_path):
+    import argparse
+
+    from fovit.checkpoint import UnsafeCheckpointError
+
+    state = tiny_timm(img_size=64).state_dict()
+    path = tmp_path / "train_checkpoint.pth"
+    torch.save({"model": state, "args": argparse.Namespace(lr=1.0)}, path)  # as DeiT writes
+    assert not is_timm_checkpoint(path)
+    with pytest.raises(UnsafeCheckpointError, match="unpickling it would run code"):
+        from_timm(path)

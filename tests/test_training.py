@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
+import json
 import math
 import random
+import re
+from typing import Any
 
 import numpy as np
 import pytest
@@ -86,6 +90,33 @@ def test_cosine_schedule_drives_lr_and_checks_args():
 
 
 # -- RNG -------------------------------------------------------------------------------------------
+
+
+def test_budget_cosine_spans_the_time_budget_not_steps():
+    param = nn.Parameter(torch.zeros(1))
+    optimizer = torch.optim.SGD([param], lr=0.2)
+    elapsed = {"s": 0.0}
+    schedule = training.BudgetCosine(optimizer, 4, budget_s=100.0, elapsed=lambda: elapsed["s"])
+    assert optimizer.param_groups[0]["lr"] == pytest.approx(0.2 / 4)  # warm-up step 1 of 4
+    lrs = []
+    for seconds in (1.0, 2.0, 3.0, 50.0, 99.0, 100.0, 150.0):
+        elapsed["s"] = seconds
+        schedule.step()
+        lrs.append(optimizer.param_groups[0]["lr"])
+    warm = [min(1.0, (n + 1) / 4) for n in range(1, 8)]
+    expected = [0.2 * w * 0.5 * (1 + math.cos(math.pi * min(1.0, t / 100))) for w, t in
+                zip(warm, (1.0, 2.0, 3.0, 50.0, 99.0, 100.0, 150.0), strict=True)]  # fmt: skip
+    assert lrs == pytest.approx(expected)
+    assert lrs[3] == pytest.approx(0.1) and lrs[-1] == 0.0  # half-way: half; past the end: 0
+    state = schedule.state_dict()
+    fresh = torch.optim.SGD([param], lr=0.2)
+    resumed = training.BudgetCosine(fresh, 4, budget_s=100.0, elapsed=lambda: 50.0)
+    resumed.load_state_dict(state)
+    assert resumed.steps == 7 and fresh.param_groups[0]["lr"] == pytest.approx(0.1)
+    for bad in (dict(warmup_steps=-1), dict(budget_s=0.0), dict(budget_s=float("inf"))):
+        args = {"warmup_steps": 1, "budget_s": 1.0, **bad}
+        with pytest.raises(ValueError, match="BudgetCosine"):
+            training.BudgetCosine(fresh, elapsed=lambda: 0.0, **args)
 
 
 def test_rng_state_round_trip_all_generators():
@@ -213,29 +244,123 @@ def test_checkpoint_resume_is_bit_exact(tmp_path):
     for key in ema_a.shadow:
         assert torch.equal(ema_a.shadow[key], ema_b.shadow[key])
     names = [p.name for p in CheckpointManager(tmp_path / "b").checkpoints()]
-    assert names == ["step_00000008.pt", "step_00000009.pt"]  # keep=2, final save at 9
+    assert names == ["step_00000008.safetensors", "step_00000009.safetensors"]  # keep=2, final 9
     assert not [p for p in (tmp_path / "b").iterdir() if p.suffix == ".tmp"]
+
+
+def test_a_run_in_the_old_pt_format_resumes_exactly(tmp_path):
+    """Runs started before the safetensors format resume from their step_*.pt files, exactly."""
+    straight, _, _ = _run(tmp_path / "a", 9)
+    partial, _, _ = _run(tmp_path / "b", 9, stop_after=5)  # checkpoints at 2 and 4
+    for path in CheckpointManager(tmp_path / "b").checkpoints():
+        torch.save(load_checkpoint(path), path.with_suffix(".pt"))  # the old file, same content
+        path.unlink()
+    with pytest.warns(UserWarning, match="step_00000004.pt' in the old .pt format"):
+        resumed, _, _ = _run(tmp_path / "b", 9, resume=True)
+    assert {**partial, **resumed} == straight
+    names = [p.name for p in CheckpointManager(tmp_path / "b").checkpoints()]
+    assert names == ["step_00000008.safetensors", "step_00000009.safetensors"]
 
 
 def test_checkpoint_errors(tmp_path):
     assert CheckpointManager(tmp_path / "none").restore() is None
     with pytest.raises(FileNotFoundError, match="does not exist"):
-        load_checkpoint(tmp_path / "missing.pt")
+        load_checkpoint(tmp_path / "missing.safetensors")
     torch.save({"weights": torch.zeros(1)}, tmp_path / "other.pt")
-    with pytest.raises(ValueError, match="not a fovit training checkpoint"):
+    with pytest.raises(ValueError, match="other.pt' is a .pt file but not an old fovit checkpoint"):
         load_checkpoint(tmp_path / "other.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a zip")
-    with pytest.raises(ValueError, match="not a readable torch checkpoint"):
+    with pytest.raises(ValueError, match="junk.pt' is not a fovit checkpoint.*text file"):
         load_checkpoint(tmp_path / "junk.pt")
     model = nn.Linear(2, 2)
     path = CheckpointManager(tmp_path / "c", model=model).save(1)
     opt = torch.optim.SGD(model.parameters(), lr=0.1)
     with pytest.raises(ValueError, match="no state for \\['optimizer'\\]"):
         CheckpointManager(tmp_path / "c", model=model, optimizer=opt).restore(path)
+    with pytest.raises(
+        ValueError, match="a model of another architecture.*weight \\(2, 2\\) saved"
+    ):
+        CheckpointManager(tmp_path / "c", model=nn.Linear(2, 3)).restore(path)
     with pytest.raises(TypeError, match="has no state_dict"):
         CheckpointManager(tmp_path, thing=object())
     with pytest.raises(ValueError, match="keep"):
         CheckpointManager(tmp_path, keep=0)
+
+
+# -- trainer configs -------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class _Shape:
+    height: int
+    width: int
+
+    def to_dict(self) -> dict[str, int]:
+        return {"height": self.height, "width": self.width}
+
+
+@dataclasses.dataclass
+class _TinyConfig(training.RunConfig):
+    out: str
+    steps: int
+    lr: float = 1e-3
+    sizes: tuple[int, ...] = (8, 8)
+    shape: Any = None
+    device: str | None = None
+    resume: bool = False
+
+    def __post_init__(self) -> None:
+        self.check_path("out")
+        self.check_int("steps", minimum=1)
+        self.check_number("lr", above=0.0, below=2.0)
+        self.check_ints("sizes", 2, minimum=1)
+        self.check_instance("shape", _Shape, optional=True)
+        self.check_device("device")
+        self.check_bool("resume")
+
+
+def test_run_config_round_trips_and_gives_the_run_settings(tmp_path):
+    config = _TinyConfig(out=tmp_path / "run", steps=3, lr=1, sizes=[4, 5], shape=_Shape(2, 3))
+    assert config.out == str(tmp_path / "run") and config.sizes == (4, 5)
+    assert isinstance(config.lr, float)  # an int lr is stored as the float it stands for
+    values = config.to_dict()
+    assert values["sizes"] == [4, 5] and values["shape"] == {"height": 2, "width": 3}
+    assert json.loads(json.dumps(values)) == values  # JSON data
+    assert _TinyConfig.from_dict(values) == config
+    settings = config.settings(steps=6, samples=10)
+    assert "out" not in settings and "resume" not in settings  # where and how, not what
+    assert settings["steps"] == 6 and settings["samples"] == 10 and settings["lr"] == 1.0
+
+
+@pytest.mark.parametrize(
+    ("changes", "error", "message"),
+    [
+        ({"steps": 0}, ValueError, "_TinyConfig: steps must be an int >= 1, got 0"),
+        ({"steps": True}, TypeError, "steps must be an int >= 1, got True"),
+        ({"lr": 2.5}, ValueError, "lr must be a number > 0.0 and < 2.0, got 2.5"),
+        ({"lr": float("nan")}, ValueError, "lr must be a number"),
+        ({"lr": "0.1"}, TypeError, "lr must be a number"),
+        ({"sizes": (1, 2, 3)}, ValueError, "sizes must be 2 ints >= 1, got \\(1, 2, 3\\)"),
+        ({"sizes": "ab"}, TypeError, "sizes must be 2 ints"),
+        ({"shape": {"height": 1}}, TypeError, "shape: .*width"),
+        ({"shape": 3}, TypeError, "shape must be a _Shape, got 3"),
+        ({"device": "gpu0"}, ValueError, "device must be None or a device name"),
+        ({"resume": 1}, TypeError, "resume must be True or False"),
+        ({"out": ""}, TypeError, "out must be a path"),
+    ],
+)
+def test_run_config_validation_names_the_field(changes, error, message):
+    with pytest.raises(error, match=message):
+        _TinyConfig(**{"out": "run", "steps": 1, **changes})
+
+
+def test_run_config_from_dict_refuses_unknown_and_missing_fields():
+    with pytest.raises(ValueError, match="unknown fields \\['step'\\]"):
+        _TinyConfig.from_dict({"out": "run", "step": 1})
+    with pytest.raises(TypeError, match="missing required fields \\['steps'\\]"):
+        _TinyConfig.from_dict({"out": "run"})
+    with pytest.raises(TypeError, match="expected a mapping"):
+        _TinyConfig.from_dict([("out", "run")])
 
 
 # -- logs and progress -----------------------------------------------------------------------------
@@ -269,16 +394,23 @@ def test_progress_bar_lines_when_not_a_terminal():
     for _ in range(10):
         bar.update(1, items=32, loss=0.123456)
     bar.close()
+    assert "\r" not in stream.getvalue()  # full lines for a log, never carriage-return redraws
     lines = stream.getvalue().strip().splitlines()
     assert len(lines) == 11  # a line per update (interval 0) and the final one
-    assert lines[-1].startswith("mae 10/10 [") and "loss=0.1235" in lines[-1]
-    assert "img/s" in lines[-1] and "ETA" in lines[-1] and "elapsed" in lines[-1]
+    assert lines[-1].startswith("mae") and "10/10" in lines[-1] and "loss=0.1235" in lines[-1]
+    assert "img/s" in lines[-1] and "it/s" in lines[-1]
+    assert re.search(r"\[\d\d:\d\d<\d\d:\d\d", lines[-1])  # [elapsed<remaining
     quiet = io.StringIO()
     bar = ProgressBar(10, stream=quiet, enabled=True, line_interval_s=3600)
     bar.update(5)
     assert quiet.getvalue() == ""  # no terminal: only periodic lines
     bar.close()
-    assert quiet.getvalue().startswith("5/10")
+    assert len(quiet.getvalue().splitlines()) == 1 and "5/10" in quiet.getvalue()
+    silent = io.StringIO()
+    with ProgressBar(4, stream=silent, enabled=False, line_interval_s=0) as bar:
+        bar.update(3, items=6, loss=1.0)
+        bar.write("not shown")
+    assert silent.getvalue() == "" and bar.count == 3
 
 
 def test_progress_bar_redraws_on_a_terminal():

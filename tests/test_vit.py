@@ -1,5 +1,9 @@
 """FoveatedViT: shapes, masking, registers, save/load, pattern transfer."""
 
+import subprocess
+import sys
+import warnings
+
 import pytest
 import torch
 
@@ -46,7 +50,7 @@ def test_coarse_patch_embedding_full_resolution():
 
 def test_save_load_roundtrip(tmp_path):
     vit = small_vit().eval()
-    path = tmp_path / "vit.pt"
+    path = tmp_path / "vit.safetensors"
     vit.save(path)
     loaded = fovit.load_vit(path).eval()
     images = torch.randn(1, 3, 100, 120)
@@ -61,7 +65,7 @@ def test_save_load_roundtrip(tmp_path):
 
 def test_geometry_embedding_transfers(tmp_path):
     vit = small_vit(pos_embed="geometry")
-    path = tmp_path / "geo.pt"
+    path = tmp_path / "geo.safetensors"
     vit.save(path)
     other = fovit.load_vit(path, pattern="stt")
     assert other.pattern.name == "stt"
@@ -73,7 +77,7 @@ def test_uniform_grid_checkpoint_loads_into_any_pattern(tmp_path):
     from fovit.vit import resample_pos_embed
 
     fine = small_vit(pattern="fine")
-    path = tmp_path / "fine.pt"
+    path = tmp_path / "fine.safetensors"
     fine.save(path)
     foveated = fovit.create_vit("vit_tiny", pattern="foveated", depth=2, weights=path)
     grid_embed = fine.pos_embed.detach()[0].reshape(18, 18, 192)
@@ -84,14 +88,23 @@ def test_uniform_grid_checkpoint_loads_into_any_pattern(tmp_path):
     assert fovit.load_vit(path, pattern="stt").num_tokens == 172
 
 
-def test_checkpoints_without_the_timm_fields_still_load(tmp_path):
+@pytest.mark.parametrize("suffix", [".safetensors", ".pt"])
+def test_checkpoints_without_the_timm_fields_still_load(tmp_path, suffix):
+    from fovit import checkpoint as checkpoint_format
+
     vit = small_vit().eval()
     checkpoint = vit.checkpoint()
     for name in ("layer_scale", "norm_eps", "pre_norm", "class_token"):
         del checkpoint["config"][name]  # as written before these fields existed
-    path = tmp_path / "old.pt"
-    torch.save(checkpoint, path)
-    loaded = fovit.load_vit(path).eval()
+    path = tmp_path / f"old{suffix}"
+    if suffix == ".pt":  # the old pickle-based format
+        torch.save(checkpoint, path)
+    else:
+        meta = {"config": checkpoint["config"], "pattern": checkpoint["pattern"]}
+        checkpoint_format.save(path, "vit", checkpoint["state_dict"], meta)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "read .* in the old .pt format")
+        loaded = fovit.load_vit(path).eval()
     assert set(loaded.state_dict()) == set(vit.state_dict())
     images = torch.randn(1, 3, 64, 64)
     torch.testing.assert_close(loaded(images).features, vit(images).features)
@@ -101,7 +114,7 @@ def test_layer_scale_pre_norm_and_class_token_options(tmp_path):
     vit = small_vit(layer_scale=1e-5, pre_norm=True, norm_eps=1e-5, class_token=True)
     assert vit.blocks[0].ls1.gamma.detach().eq(1e-5).all()
     assert vit.norm_pre.eps == 1e-5 and vit.blocks[1].norm2.eps == 1e-5
-    path = tmp_path / "ls.pt"
+    path = tmp_path / "ls.safetensors"
     vit.save(path)
     loaded = fovit.load_vit(path)
     assert loaded.config == vit.config
@@ -187,10 +200,10 @@ def test_bad_tokens_and_masks():
 def test_load_rejects_foreign_files(tmp_path):
     path = tmp_path / "other.pt"
     torch.save({"weights": 1}, path)
-    with pytest.raises(ValueError, match="not a fovit ViT checkpoint"):
+    with pytest.raises(ValueError, match="other.pt' is a .pt file but not an old fovit checkpoint"):
         fovit.load_vit(path)
-    with pytest.raises(FileNotFoundError, match="no ViT checkpoint"):
-        fovit.load_vit(tmp_path / "missing.pt")
+    with pytest.raises(FileNotFoundError, match="missing.safetensors' does not exist.*ViT"):
+        fovit.load_vit(tmp_path / "missing.safetensors")
 
 
 # -- layers ------------------------------------------------------------------------------------
@@ -244,3 +257,12 @@ def test_drop_path_statistics():
 def test_trunc_normal_is_truncated():
     values = layers.trunc_normal_(torch.empty(100000), std=0.02)
     assert values.abs().max() <= 0.04 and abs(values.std().item() - 0.0176) < 0.001
+
+
+def test_import_fovit_imports_no_optional_library():
+    optional = "('timm', 'torchvision', 'matplotlib')"
+    code = f"import sys, fovit; print(sorted(m for m in {optional} if m in sys.modules))"
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    )
+    assert result.stdout.strip() == "[]"

@@ -28,7 +28,11 @@ Images are stored as one PNG (default, lossless) or JPEG per frame, concatenated
 ``observation.images.left_eye.encoded`` (uint8) with ``observation.images.left_eye.offsets`` (int64,
 T + 1): frame ``i`` is ``encoded[offsets[i]:offsets[i + 1]]``; codec "raw" stores the (T, H, W, 3)
 array itself under ``observation.images.left_eye``. ``episode_meta`` holds the episode's own
-metadata as UTF-8 JSON bytes, so a file describes itself even without the index.
+metadata as UTF-8 JSON bytes, so a file describes itself even without the index: its index entry
+(episode_index, seed, num_frames, success, task, fps, ...), the dataset information it was recorded
+under (``dataset_info``), its ``image_codec`` and ``content_sha256``, a SHA-256 over every other
+array (:func:`content_sha256`), with which an index lost with ``meta.json`` is rebuilt from verified
+files (``DatasetWriter(..., resume=True)``).
 
 ``meta.json`` lists every committed episode with its ``sha256``, and the running statistics of
 ``observation.state``, ``action``, ``observation.gaze`` and ``observation.gaze_right`` (count, mean,
@@ -67,7 +71,9 @@ __all__ = [
     "CorruptEpisodeError",
     "RunningStats",
     "DatasetMeta",
+    "content_sha256",
     "episode_file_name",
+    "episode_files",
     "encode_episode",
     "decode_episode",
     "read_meta",
@@ -75,11 +81,18 @@ __all__ = [
     "load_episode",
     "verify_dataset",
     "sha256_bytes",
+    "WORKCELL_VERSION_KEY",
+    "workcell_version",
 ]
 
 FORMAT_NAME = "fovit-episodes"
 FORMAT_VERSION = 1
 META_FILE = "meta.json"
+#: Key, in ``meta.json``'s ``info`` and in each episode's index entry, of the simulator workcell
+#: version the images were rendered with (``fovit_robot.sim.workcell.WORKCELL_VERSION``).
+WORKCELL_VERSION_KEY = "workcell_version"
+#: The workcell version of datasets that do not store one (recorded before it was stored).
+UNVERSIONED_WORKCELL = 1
 EPISODES_DIR = "episodes"
 
 IMAGE_KEY = "observation.images.left_eye"
@@ -134,6 +147,29 @@ def _sha256_file(path: Path) -> str:
 def episode_file_name(episode_index: int) -> str:
     """Relative path of episode ``episode_index`` inside the dataset root."""
     return f"{EPISODES_DIR}/episode_{episode_index:06d}.npz"
+
+
+def episode_files(root: str | os.PathLike) -> dict[int, Path]:
+    """Episode files under ``root/episodes`` by the index in their name (``episode_000003.npz``)."""
+    found = {}
+    for path in (Path(root) / EPISODES_DIR).glob("episode_*.npz"):
+        number = path.name[len("episode_") : -len(".npz")]
+        if number.isdigit():
+            found[int(number)] = path
+    return dict(sorted(found.items()))
+
+
+def content_sha256(arrays: dict[str, np.ndarray]) -> str:
+    """SHA-256 over every array of an episode file except ``episode_meta``: name, dtype, shape and
+    bytes of each, in sorted key order (so it can be stored inside the file it describes)."""
+    digest = hashlib.sha256()
+    for key in sorted(arrays):
+        if key == EPISODE_META_KEY:
+            continue
+        array = np.ascontiguousarray(arrays[key])
+        digest.update(f"{key}|{array.dtype.str}|{array.shape}|".encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
 
 
 # -- statistics ------------------------------------------------------------------------------------
@@ -213,7 +249,8 @@ class DatasetMeta:
             task, fps, sha256, bytes (and whatever extra the writer was given).
         discarded: episodes that were recorded and not kept: seed, num_frames, success, reason.
         stats: key -> :class:`RunningStats` over every committed frame (keys in ``STATS_KEYS``).
-        info: free-form dataset information (e.g. recording options).
+        info: free-form dataset information (e.g. recording options; ``"workcell_version"``, the
+            simulator workcell the images were rendered with, see ``workcell_version``).
     """
 
     task: str
@@ -230,6 +267,11 @@ class DatasetMeta:
     @property
     def num_episodes(self) -> int:
         return len(self.episodes)
+
+    @property
+    def workcell_version(self) -> int:
+        """The simulator workcell version of the dataset (``workcell_version``; 1 when unstored)."""
+        return workcell_version(self)
 
     @property
     def num_frames(self) -> int:
@@ -266,6 +308,26 @@ class DatasetMeta:
         data.pop("num_frames", None)
         data["stats"] = {k: RunningStats.from_dict(v) for k, v in data.get("stats", {}).items()}
         return cls(**data)
+
+
+def workcell_version(record: DatasetMeta | dict[str, Any]) -> int:
+    """The simulator workcell version of a dataset or of one of its episodes.
+
+    Args:
+        record: a dataset's ``DatasetMeta`` (reads ``info``) or an episode's index entry.
+
+    Returns:
+        The stored version, or ``UNVERSIONED_WORKCELL`` (1) when none is stored: the dataset was
+        recorded before versions were stored.
+
+    Raises:
+        ValueError: the stored value is not an int >= 1.
+    """
+    values = record.info if isinstance(record, DatasetMeta) else record
+    version = values.get(WORKCELL_VERSION_KEY, UNVERSIONED_WORKCELL)
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise ValueError(f"{WORKCELL_VERSION_KEY} must be an int >= 1, got {version!r}")
+    return version
 
 
 def read_meta(root: str | os.PathLike) -> DatasetMeta:
@@ -331,6 +393,11 @@ def encode_episode(
         offsets[1:] = np.cumsum([len(e) for e in encoded])
         arrays[IMAGE_KEY + ENCODED_SUFFIX] = np.frombuffer(b"".join(encoded), dtype=np.uint8)
         arrays[IMAGE_KEY + OFFSETS_SUFFIX] = offsets
+    episode_meta = {
+        **episode_meta,
+        "image_codec": image_codec,
+        "content_sha256": content_sha256(arrays),
+    }
     arrays[EPISODE_META_KEY] = np.frombuffer(
         json.dumps(episode_meta, allow_nan=False).encode("utf-8"), dtype=np.uint8
     )
@@ -534,7 +601,9 @@ def features_of(frames: dict[str, np.ndarray]) -> dict[str, dict[str, Any]]:
 
 
 def finite_float(value: float, name: str) -> float:
-    """``value`` as a float, or a ValueError naming ``name``."""
+    """``value`` as a float, or a ValueError naming ``name`` (strings and bools are refused)."""
+    if isinstance(value, str | bytes | bool | np.bool_):
+        raise TypeError(f"{name} must be a number, got {type(value).__name__} {value!r}")
     try:
         number = float(value)
     except (TypeError, ValueError) as error:
