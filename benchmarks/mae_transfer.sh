@@ -1,62 +1,83 @@
 #!/usr/bin/env bash
-# What starting from a pretrained uniform ViT buys a foveated MAE, at equal CPU time (one thread).
+# What starting from a pretrained uniform ViT buys a foveated MAE, at equal CPU time (one thread,
+# one run at a time; every stage resumes where it stopped).
 #
-#   RUNS=$HOME/fovit_runs/i16 benchmarks/mae_transfer.sh record   # frames: 100 train + 20 held-out episodes
-#   RUNS=$HOME/fovit_runs/i16 benchmarks/mae_transfer.sh train    # the four runs, 3 lanes at once
-#   RUNS=$HOME/fovit_runs/i16 python benchmarks/mae_transfer.py   # the held-out table
+#   RUNS=$HOME/fovit_runs/i16 benchmarks/mae_transfer.sh record      # 120 CubeTransfer episodes
+#   RUNS=... DATA=DATASET benchmarks/mae_transfer.sh frames          # frames: train / held-out
+#   RUNS=... MINUTES=8 benchmarks/mae_transfer.sh calibrate          # CPU seconds per step
+#   RUNS=... MINUTES=8 benchmarks/mae_transfer.sh train              # the four runs + export
+#   RUNS=... python benchmarks/mae_transfer.py                       # the held-out table
 #
-# Arms, each 20 CPU-minutes of optimisation in total, seed 0, the same settings:
-#   fine20          uniform `fine` MAE (324 tokens), 20 min; then moved onto `foveated` (no training)
-#   fov20           `foveated` MAE (20 tokens) from scratch, 20 min
-#   fine10+fov10    `fine` 10 min, moved onto `foveated` (train --init), fine-tuned 10 min
-# Steps per CPU-minute were measured on this machine (fine 1.25 s/step, foveated 0.22 s/step at
-# batch 16); every run's real CPU seconds are written to RUN/cpu_seconds by /usr/bin/time.
+# `frames` reads DATA (default: the dataset `record` wrote) and never writes there: the last 20
+# episodes are held out (every 3rd frame), the others are the training frames.
+# Arms, MINUTES (M) CPU-minutes of optimisation each, seed 0, the same settings:
+#   fineM                 uniform `fine` MAE (324 tokens); also moved onto `foveated` untrained
+#   fovM                  `foveated` MAE (20 tokens) from scratch
+#   fine(M/2)+fov(M/2)    `fine` for M/2, moved onto `foveated` (train --init), trained M/2 more
+# Steps come from `calibrate` (20 steps of each pattern; its per-step CPU includes the start-up,
+# so the arms land a little under budget); each run's real user+system CPU seconds are in
+# RUN/cpu_seconds (/usr/bin/time, summed over resumed attempts).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUNS=${RUNS:-$HOME/fovit_runs/mae_transfer}
+DATA=${DATA:-$RUNS/cube}
+MINUTES=${MINUTES:-8}
 export OMP_NUM_THREADS=1 MUJOCO_GL=${MUJOCO_GL:-egl}
-FINE_20=${FINE_20:-950}
-FINE_10=${FINE_10:-475}
-FOV_20=${FOV_20:-5400}
-FOV_10=${FOV_10:-2700}
 COMMON=(--data "$RUNS/frames_train" --size vit_tiny --decoder-width 128 --decoder-depth 2
         --decoder-heads 4 --batch 16 --lr 5e-4 --workers 0 --threads 1 --device cpu --seed 0
-        --save-every 0 --log-every 50)
+        --save-every 100 --keep 1 --log-every 50 --eval-images 0)
+HALF=$((MINUTES / 2))
 
-timed() {  # timed RUN ARGS...: train, recording user+system CPU seconds in RUN/cpu_seconds
+timed() {  # timed RUN ARGS...: train (resuming a started run), adding its CPU seconds up
   local run=$1; shift
+  [[ -f "$run/cpu_seconds" ]] && return 0
+  local resume=()
+  [[ -d "$run/checkpoints" ]] && resume=(--resume)
   mkdir -p "$run"
-  /usr/bin/time -f "%U %S" -o "$run/time.txt" nice -n 5 python -m fovit.mae train --out "$run" "$@" \
-    > "$run/train.out" 2>&1
-  awk '{print $1 + $2}' "$run/time.txt" > "$run/cpu_seconds"
+  /usr/bin/time -a -f "%U %S" -o "$run/time.txt" python -m fovit.mae train --out "$run" "$@" \
+    "${resume[@]}" >> "$run/train.out" 2>&1
+  awk '{s += $1 + $2} END {print s}' "$run/time.txt" > "$run/cpu_seconds"
+}
+
+steps() {  # steps PATTERN MINUTES: optimizer steps that fit the CPU minutes
+  awk -v m="$2" '{print int(m * 60 / $1)}' "$RUNS/calibration/$1/seconds_per_step"
 }
 
 case "${1:-}" in
   record)
-    python -m fovit_robot.record --task cube_transfer --episodes 120 --out "$RUNS/cube" --seed 0
-    python - "$RUNS" <<'EOF'
+    python -m fovit_robot.record --task cube_transfer --episodes 120 --out "$DATA" --seed 0
+    ;;
+  frames)
+    python - "$DATA" "$RUNS" <<'EOF'
 import sys
+from fovit_robot.data import format as fmt
 from fovit_robot.data.export import export_frames
-runs = sys.argv[1]
-export_frames(f"{runs}/cube", f"{runs}/frames_train", episodes=range(100))
-export_frames(f"{runs}/cube", f"{runs}/frames_heldout", episodes=range(100, 120))
+data, runs = sys.argv[1:]
+count = fmt.read_meta(data).num_episodes
+export_frames(data, f"{runs}/frames_train", episodes=range(count - 20))
+export_frames(data, f"{runs}/frames_heldout", episodes=range(count - 20, count), stride=3)
 EOF
     ;;
+  calibrate)
+    for pattern in fine foveated; do
+      run=$RUNS/calibration/$pattern
+      timed "$run" --pattern "$pattern" --steps 20 "${COMMON[@]}"
+      awk '{print $1 / 20}' "$run/cpu_seconds" > "$run/seconds_per_step"
+      echo "$pattern: $(cat "$run/seconds_per_step") CPU s/step"
+    done
+    ;;
   train)
-    # three lanes of 20 CPU-minutes each, side by side (CPU time, not wall time, is the budget)
-    timed "$RUNS/fine20" --pattern fine --steps "$FINE_20" "${COMMON[@]}" &
-    timed "$RUNS/fov20" --pattern foveated --steps "$FOV_20" "${COMMON[@]}" &
-    (
-      timed "$RUNS/fine10" --pattern fine --steps "$FINE_10" "${COMMON[@]}"
-      timed "$RUNS/fine10+fov10" --pattern foveated --steps "$FOV_10" --init "$RUNS/fine10" \
-        "${COMMON[@]}"
-    ) &
-    wait
-    # the encoder for policies: fine20 moved onto foveated
-    python -m fovit.mae export "$RUNS/fine20" --pattern foveated --out "$RUNS/fine20_foveated_encoder.safetensors"
+    timed "$RUNS/fine$MINUTES" --pattern fine --steps "$(steps fine "$MINUTES")" "${COMMON[@]}"
+    timed "$RUNS/fov$MINUTES" --pattern foveated --steps "$(steps foveated "$MINUTES")" \
+      "${COMMON[@]}"
+    timed "$RUNS/fine$HALF" --pattern fine --steps "$(steps fine "$HALF")" "${COMMON[@]}"
+    timed "$RUNS/fine$HALF+fov$HALF" --pattern foveated --steps "$(steps foveated "$HALF")" \
+      --init "$RUNS/fine$HALF" "${COMMON[@]}"
+    # the encoder for policies (--vit-weights): the fine-then-foveated MAE's
+    python -m fovit.mae export "$RUNS/fine$HALF+fov$HALF" --out "$RUNS/encoder_fine2fov.safetensors"
     ;;
   *)
-    echo "usage: $0 record|train" >&2
+    echo "usage: $0 record|frames|calibrate|train" >&2
     exit 2
     ;;
 esac
