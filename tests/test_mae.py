@@ -276,5 +276,5 @@ def test_bad_data_folders(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="holds no images"):
         mae.main(_train_args(tmp_path / "b", "--data", str(tmp_path / "empty"), "--steps", "1"))
-    with pytest.raises(ValueError, match=r"mask_ratio must be in \(0, 1\)"):
+    with pytest.raises(ValueError, match=r"mask_ratio must be a number > 0.0 and < 1.0"):
         mae.main(_train_args(tmp_path / "c", "--mask-ratio", "1.0", "--steps", "1"))

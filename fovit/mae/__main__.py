@@ -1,0 +1,7 @@
+"""``python -m fovit.mae``."""
+
+import sys
+
+from fovit.mae.cli import main
+
+sys.exit(main())
