@@ -14,6 +14,8 @@ import importlib.util
 import os
 from typing import Any
 
+from fovit_robot.vocab import TASK_NAMES, resolve_task_name
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
@@ -24,19 +26,9 @@ def make(task: str, **kwargs: Any) -> Any:
     return _make(task, **kwargs)
 
 
-def resolve_task_name(task: str) -> str:
-    """``"cube_transfer"`` or ``"CubeTransfer"`` -> ``"CubeTransfer"``; see
-    ``fovit_robot.sim.resolve_task_name``."""
-    from fovit_robot.sim.registry import resolve_task_name as _resolve
-
-    return _resolve(task)
-
-
 def list_tasks() -> list[str]:
     """Names of the simulated tasks, e.g. ``["CubeTransfer", "PegInsertion", ...]``."""
-    from fovit_robot.sim.registry import list_tasks as _list_tasks
-
-    return _list_tasks()
+    return list(TASK_NAMES)
 
 
 if importlib.util.find_spec("gymnasium") is not None:

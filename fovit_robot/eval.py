@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from fovit_robot.vocab import PIXELS_KEY, resolve_task_name
+
 DEFAULT_SEED_BASE = 100_000
 
 
@@ -130,7 +132,7 @@ def run_episode(
         action = policy.select_action(observation)
         if record:
             gaze = None if policy.last_gaze is None else policy.last_gaze[0].cpu().numpy()
-            frames.append(draw_overlay(observation["pixels"][camera], policy.vit.pattern, gaze))
+            frames.append(draw_overlay(observation[PIXELS_KEY][camera], policy.vit.pattern, gaze))
         observation, reward, terminated, truncated, info = env.step(action)
         steps += 1
         max_stage = max(max_stage, int(info["stage"]))
@@ -138,7 +140,7 @@ def run_episode(
         if terminated or truncated:
             break
     if record:
-        frames.append(draw_overlay(observation["pixels"][camera], policy.vit.pattern, gaze))
+        frames.append(draw_overlay(observation[PIXELS_KEY][camera], policy.vit.pattern, gaze))
     return EpisodeResult(int(seed), success, max_stage, steps), frames
 
 
@@ -201,7 +203,6 @@ def evaluate_policy(
         raise ValueError(f"evaluate_policy: episodes must be a positive int, got {episodes!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"evaluate_policy: workers must be a positive int, got {workers!r}")
-    from fovit_robot import resolve_task_name
     from fovit_robot.policy import GazePolicy
     from fovit_robot.policy.modeling import policy_file
 

@@ -35,6 +35,7 @@ import numpy as np
 import torch
 
 from fovit_robot.sim._deps import INSTALL_HINT, import_mujoco
+from fovit_robot.sim.layout import ARM_HOME, AV_CAMERA_SITE, AV_HOME, BASE_BODIES, GRIP_SITES
 
 __all__ = [
     "IKResult",
@@ -461,8 +462,6 @@ def arm_kinematics(side: str, mjcf: str | None = None) -> Kinematics:
         mjcf: the workcell MJCF to read (default: the standard workcell; the arms are the same in
             every task).
     """
-    from fovit_robot.sim.workcell import ARM_HOME, BASE_BODIES, GRIP_SITES
-
     if side not in ("left", "right"):
         raise ValueError(f"side must be 'left' or 'right', got {side!r}")
     return _build(mjcf, BASE_BODIES[side], GRIP_SITES[side], ARM_HOME, side)
@@ -471,6 +470,4 @@ def arm_kinematics(side: str, mjcf: str | None = None) -> Kinematics:
 @functools.lru_cache(maxsize=4)
 def av_kinematics(mjcf: str | None = None) -> Kinematics:
     """The 7-DoF active-vision chain, base to the stereo head's centre site (cached)."""
-    from fovit_robot.sim.workcell import AV_CAMERA_SITE, AV_HOME, BASE_BODIES
-
     return _build(mjcf, BASE_BODIES["av"], AV_CAMERA_SITE, AV_HOME, "av")

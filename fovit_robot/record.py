@@ -33,6 +33,15 @@ from typing import Any
 
 import numpy as np
 
+from fovit_robot.sim.options import check_image_size, check_lighting
+from fovit_robot.vocab import (
+    AGENT_POS_KEY,
+    FRAME_FIELDS,
+    PIXELS_KEY,
+    UPSTREAM_FPS,
+    resolve_task_name,
+)
+
 __all__ = ["RecordSummary", "main", "record"]
 
 
@@ -113,13 +122,11 @@ def _rollout(seed: int) -> Episode:
     from fovit_robot.experts import run_episode
 
     env, expert = _WORKER["env"], _WORKER["expert"]
-    frames: dict[str, list[Any]] = {
-        k: [] for k in ("image", "state", "action", "gaze", "gaze_right", "stage")
-    }
+    frames: dict[str, list[Any]] = {field: [] for field in FRAME_FIELDS}
 
     def keep(observation, info, action, gaze, gaze_right) -> None:
-        frames["image"].append(observation["pixels"]["left_eye"])
-        frames["state"].append(np.asarray(observation["agent_pos"], dtype=np.float32))
+        frames["image"].append(observation[PIXELS_KEY]["left_eye"])
+        frames["state"].append(np.asarray(observation[AGENT_POS_KEY], dtype=np.float32))
         frames["action"].append(np.asarray(action, dtype=np.float32))
         frames["gaze"].append(np.asarray(gaze, dtype=np.float32))
         frames["gaze_right"].append(np.asarray(gaze_right, dtype=np.float32))
@@ -187,9 +194,6 @@ def record(
     """
     from fovit.training import ProgressBar
     from fovit_robot.data import DatasetWriter
-    from fovit_robot.experts import resolve_task_name
-    from fovit_robot.experts.base import UPSTREAM_FPS
-    from fovit_robot.sim.env import LIGHTING_MODES, check_image_size
 
     # everything is checked before the dataset is opened: a bad argument writes nothing
     name = resolve_task_name(task)
@@ -200,8 +204,7 @@ def record(
         _check_int(max_attempts, "max_attempts", 1)
     if not isinstance(distractors, bool):
         raise TypeError(f"distractors must be a bool, got {distractors!r}")
-    if not isinstance(lighting, str) or lighting not in LIGHTING_MODES:
-        raise ValueError(f"lighting must be one of {LIGHTING_MODES}, got {lighting!r}")
+    check_lighting(lighting)
     height, width = check_image_size(image_size)
 
     # the recording conditions: a resume must keep them (DatasetWriter names any change)
@@ -237,14 +240,7 @@ def record(
                     frames += episode.num_frames
                     writer.start_episode(episode.seed, distractors=distractors, lighting=lighting)
                     for t in range(episode.num_frames):
-                        writer.add_frame(
-                            image=episode.frames["image"][t],
-                            state=episode.frames["state"][t],
-                            action=episode.frames["action"][t],
-                            gaze=episode.frames["gaze"][t],
-                            gaze_right=episode.frames["gaze_right"][t],
-                            stage=episode.frames["stage"][t],
-                        )
+                        writer.add_frame(**{f: episode.frames[f][t] for f in FRAME_FIELDS})
                     entry = writer.end_episode(episode.success, max_stage=episode.max_stage)
                     kept += entry is not None
                     bar.update(

@@ -34,6 +34,7 @@ import torch
 
 from fovit import training
 from fovit_robot.policy.modeling import LEGACY_POLICY_FILE, POLICY_FILE
+from fovit_robot.vocab import UNET_GAZE_KEY, resolve_task_name
 
 logger = logging.getLogger(__name__)
 
@@ -95,8 +96,6 @@ class GazeCacheDataset(torch.utils.data.Dataset):
         return len(self.dataset)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        from fovit_robot.policy.modeling import UNET_GAZE_KEY
-
         sample = dict(self.dataset[index])
         sample[UNET_GAZE_KEY] = self.gaze[index]
         return sample
@@ -286,8 +285,6 @@ class PolicyTrainConfig(training.RunConfig):
         if self.eval_task is not None:
             if not isinstance(self.eval_task, str):
                 self._fail("eval_task", "None or a task name", TypeError)
-            from fovit_robot import resolve_task_name  # a misspelt task fails now, not later
-
             self.eval_task = resolve_task_name(self.eval_task)
         self.check_int("checkpoint_every", minimum=0)
         self.check_int("log_every", minimum=1)

@@ -5,10 +5,11 @@ import json
 import numpy as np
 import pytest
 
+from fovit_robot import vocab
 from fovit_robot.data import format as fmt
 from fovit_robot.data.format import CorruptEpisodeError, load_episode, read_meta, verify_dataset
 from fovit_robot.data.recorder import DatasetWriter
-from fovit_robot.sim.workcell import WORKCELL_VERSION
+from fovit_robot.sim.layout import WORKCELL_VERSION
 
 SIZE = (24, 32)
 FPS = 25 / 3
@@ -16,33 +17,33 @@ FPS = 25 / 3
 
 def make_episode(rng, frames, state_dim=21):
     return {
-        fmt.IMAGE_KEY: rng.integers(0, 256, (frames, *SIZE, 3), dtype=np.uint8),
-        fmt.STATE_KEY: rng.normal(size=(frames, state_dim)).astype(np.float32),
-        fmt.ACTION_KEY: rng.normal(size=(frames, state_dim)).astype(np.float32),
-        fmt.GAZE_KEY: rng.uniform(-1, 1, (frames, 2)).astype(np.float32),
-        fmt.GAZE_RIGHT_KEY: rng.uniform(-1, 1, (frames, 2)).astype(np.float32),
-        fmt.STAGE_KEY: rng.integers(0, 5, frames).astype(np.int32),
+        vocab.IMAGE_KEY: rng.integers(0, 256, (frames, *SIZE, 3), dtype=np.uint8),
+        vocab.STATE_KEY: rng.normal(size=(frames, state_dim)).astype(np.float32),
+        vocab.ACTION_KEY: rng.normal(size=(frames, state_dim)).astype(np.float32),
+        vocab.GAZE_KEY: rng.uniform(-1, 1, (frames, 2)).astype(np.float32),
+        vocab.GAZE_RIGHT_KEY: rng.uniform(-1, 1, (frames, 2)).astype(np.float32),
+        vocab.STAGE_KEY: rng.integers(0, 5, frames).astype(np.int32),
     }
 
 
 def record(writer, episode, seed, success=True, stop_after=None):
     writer.start_episode(seed)
-    for t in range(len(episode[fmt.STATE_KEY])):
+    for t in range(len(episode[vocab.STATE_KEY])):
         if stop_after is not None and t == stop_after:
             raise RuntimeError("simulated crash")
         writer.add_frame(
-            image=episode[fmt.IMAGE_KEY][t],
-            state=episode[fmt.STATE_KEY][t],
-            action=episode[fmt.ACTION_KEY][t],
-            gaze=episode[fmt.GAZE_KEY][t],
-            gaze_right=episode[fmt.GAZE_RIGHT_KEY][t],
-            stage=int(episode[fmt.STAGE_KEY][t]),
+            image=episode[vocab.IMAGE_KEY][t],
+            state=episode[vocab.STATE_KEY][t],
+            action=episode[vocab.ACTION_KEY][t],
+            gaze=episode[vocab.GAZE_KEY][t],
+            gaze_right=episode[vocab.GAZE_RIGHT_KEY][t],
+            stage=int(episode[vocab.STAGE_KEY][t]),
         )
     return writer.end_episode(success=success)
 
 
 def assert_stats_match(meta, episodes):
-    for key in fmt.STATS_KEYS:
+    for key in vocab.STATS_KEYS:
         values = np.concatenate([e[key] for e in episodes]).astype(np.float64)
         stats = meta.stats[key]
         assert stats.count == len(values)
@@ -64,7 +65,7 @@ def test_round_trip_is_exact(tmp_path, codec):
         for i, episode in enumerate(episodes):
             entry = record(writer, episode, seed=10 + i)
             assert entry["episode_index"] == i and entry["num_frames"] == len(
-                episode[fmt.STATE_KEY]
+                episode[vocab.STATE_KEY]
             )
         assert writer.num_episodes == 3 and writer.seeds == [10, 11, 12]
     meta = read_meta(tmp_path)
@@ -74,17 +75,17 @@ def test_round_trip_is_exact(tmp_path, codec):
         3,
         17,
     )
-    assert meta.features[fmt.IMAGE_KEY] == {"dtype": "uint8", "shape": [*SIZE, 3]}
-    assert meta.features[fmt.STATE_KEY] == {"dtype": "float32", "shape": [21]}
+    assert meta.features[vocab.IMAGE_KEY] == {"dtype": "uint8", "shape": [*SIZE, 3]}
+    assert meta.features[vocab.STATE_KEY] == {"dtype": "float32", "shape": [21]}
     assert [e["success"] for e in meta.episodes] == [True] * 3
     for i, episode in enumerate(episodes):
         loaded = load_episode(tmp_path, i)
         for key, value in episode.items():
             np.testing.assert_array_equal(loaded[key], value)
             assert loaded[key].dtype == value.dtype
-        frames = len(episode[fmt.STATE_KEY])
-        np.testing.assert_array_equal(loaded[fmt.FRAME_INDEX_KEY], np.arange(frames))
-        np.testing.assert_allclose(loaded[fmt.TIMESTAMP_KEY], np.arange(frames) / FPS, rtol=1e-6)
+        frames = len(episode[vocab.STATE_KEY])
+        np.testing.assert_array_equal(loaded[vocab.FRAME_INDEX_KEY], np.arange(frames))
+        np.testing.assert_allclose(loaded[vocab.TIMESTAMP_KEY], np.arange(frames) / FPS, rtol=1e-6)
     assert verify_dataset(tmp_path) == []
     assert_stats_match(meta, episodes)
 
@@ -93,10 +94,10 @@ def test_jpeg_is_close_and_smaller(tmp_path):
     rng = np.random.default_rng(1)
     smooth = np.linspace(0, 255, SIZE[0] * SIZE[1] * 3).reshape(*SIZE, 3).astype(np.uint8)
     episode = make_episode(rng, 4)
-    episode[fmt.IMAGE_KEY][:] = smooth
+    episode[vocab.IMAGE_KEY][:] = smooth
     with DatasetWriter(tmp_path, task="t", fps=FPS, image_codec="jpeg") as writer:
         record(writer, episode, seed=0)
-    loaded = load_episode(tmp_path, 0)[fmt.IMAGE_KEY]
+    loaded = load_episode(tmp_path, 0)[vocab.IMAGE_KEY]
     assert loaded.shape == (4, *SIZE, 3)
     assert np.abs(loaded.astype(int) - smooth).mean() < 4
 
@@ -143,7 +144,7 @@ def test_crash_mid_episode_keeps_earlier_episodes_and_resume_continues(tmp_path)
     kept = [episodes[0], episodes[2], episodes[3]]
     for i, episode in enumerate(kept):
         np.testing.assert_array_equal(
-            load_episode(tmp_path, i)[fmt.ACTION_KEY], episode[fmt.ACTION_KEY]
+            load_episode(tmp_path, i)[vocab.ACTION_KEY], episode[vocab.ACTION_KEY]
         )
     assert_stats_match(meta, kept)  # merged across the resume
 
@@ -232,19 +233,19 @@ def test_modified_and_truncated_episodes_are_detected(small_dataset):
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        (lambda a: a.pop(fmt.ACTION_KEY), r"missing keys \['action'\]"),
-        (lambda a: a.update({fmt.ACTION_KEY: a[fmt.ACTION_KEY][:-1]}), "'action' has 3 frames"),
+        (lambda a: a.pop(vocab.ACTION_KEY), r"missing keys \['action'\]"),
+        (lambda a: a.update({vocab.ACTION_KEY: a[vocab.ACTION_KEY][:-1]}), "'action' has 3 frames"),
         (
-            lambda a: a.update({fmt.STATE_KEY: a[fmt.STATE_KEY][:-1]}),
+            lambda a: a.update({vocab.STATE_KEY: a[vocab.STATE_KEY][:-1]}),
             "3 frames of state, expected 4",
         ),
         (
-            lambda a: a.update({fmt.GAZE_KEY: a[fmt.GAZE_KEY][:, :1]}),
+            lambda a: a.update({vocab.GAZE_KEY: a[vocab.GAZE_KEY][:, :1]}),
             r"'observation.gaze' frames are \(1,\), expected \(2,\)",
         ),
-        (lambda a: a[fmt.ACTION_KEY].__setitem__((0, 0), np.nan), "'action' holds NaN"),
+        (lambda a: a[vocab.ACTION_KEY].__setitem__((0, 0), np.nan), "'action' holds NaN"),
         (
-            lambda a: a[fmt.IMAGE_KEY + ".encoded"].__setitem__(slice(0, 64), 0),
+            lambda a: a[vocab.IMAGE_KEY + ".encoded"].__setitem__(slice(0, 64), 0),
             "frame 0: image bytes do not decode",
         ),
     ],
@@ -269,11 +270,11 @@ def test_bad_frames_are_rejected_with_clear_errors(tmp_path):
     rng = np.random.default_rng(7)
     episode = make_episode(rng, 2)
     frame = {
-        "image": episode[fmt.IMAGE_KEY][0],
-        "state": episode[fmt.STATE_KEY][0],
-        "action": episode[fmt.ACTION_KEY][0],
-        "gaze": episode[fmt.GAZE_KEY][0],
-        "gaze_right": episode[fmt.GAZE_RIGHT_KEY][0],
+        "image": episode[vocab.IMAGE_KEY][0],
+        "state": episode[vocab.STATE_KEY][0],
+        "action": episode[vocab.ACTION_KEY][0],
+        "gaze": episode[vocab.GAZE_KEY][0],
+        "gaze_right": episode[vocab.GAZE_RIGHT_KEY][0],
     }
     writer = DatasetWriter(tmp_path, task="t", fps=FPS)
     with pytest.raises(RuntimeError, match="before start_episode"):
@@ -338,7 +339,7 @@ def test_lost_index_is_rebuilt_from_the_verified_episode_files(tmp_path):
         == {"distractors": False, "workcell_version": WORKCELL_VERSION}
     )
     assert rebuilt.discarded == []  # only the lost index knew seed 11
-    for key in fmt.STATS_KEYS:  # the same statistics, merged in the same order
+    for key in vocab.STATS_KEYS:  # the same statistics, merged in the same order
         assert rebuilt.stats[key].to_dict() == original.stats[key].to_dict()
     assert_stats_match(rebuilt, kept)
     new = make_episode(rng, 3)
@@ -346,7 +347,8 @@ def test_lost_index_is_rebuilt_from_the_verified_episode_files(tmp_path):
     now = snapshot(tmp_path / "episodes")
     assert len(now) == 4 and all(now[name] == data for name, data in files.items())  # untouched
     assert read_meta(tmp_path).seeds == [10, 12, 13, 14] and verify_dataset(tmp_path) == []
-    np.testing.assert_array_equal(load_episode(tmp_path, 3)[fmt.ACTION_KEY], new[fmt.ACTION_KEY])
+    loaded = load_episode(tmp_path, 3)
+    np.testing.assert_array_equal(loaded[vocab.ACTION_KEY], new[vocab.ACTION_KEY])
 
 
 def _rewrite_arrays(path, change):
@@ -362,7 +364,7 @@ def _rewrite_arrays(path, change):
         (lambda p: p.write_bytes(p.read_bytes()[:-40]), r"episode_000001.npz: unreadable npz"),
         (lambda p: p.unlink(), r"episodes \[1\] are missing between 0 and 2"),
         (  # a valid file whose arrays no longer match the checksum it holds
-            lambda p: _rewrite_arrays(p, lambda a: a[fmt.ACTION_KEY].__iadd__(1)),
+            lambda p: _rewrite_arrays(p, lambda a: a[vocab.ACTION_KEY].__iadd__(1)),
             r"episode_000001.npz: content SHA-256 differs",
         ),
         (  # a file copied under another episode's name

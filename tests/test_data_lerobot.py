@@ -17,6 +17,7 @@ pa = pytest.importorskip("pyarrow")
 pq = pytest.importorskip("pyarrow.parquet")
 av = pytest.importorskip("av")
 
+from fovit_robot import vocab  # noqa: E402
 from fovit_robot.data import format as fmt  # noqa: E402
 from fovit_robot.data.dataset import EpisodeDataset  # noqa: E402
 from fovit_robot.data.lerobot import (  # noqa: E402
@@ -30,8 +31,8 @@ from fovit_robot.data.lerobot import (  # noqa: E402
 from fovit_robot.data.synthetic import make_synthetic_dataset  # noqa: E402
 
 SIZE = (48, 64)
-IMAGE = fmt.IMAGE_KEY
-VECTORS = (fmt.STATE_KEY, fmt.ACTION_KEY, fmt.GAZE_KEY, fmt.GAZE_RIGHT_KEY)
+IMAGE = vocab.IMAGE_KEY
+VECTORS = (vocab.STATE_KEY, vocab.ACTION_KEY, vocab.GAZE_KEY, vocab.GAZE_RIGHT_KEY)
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +90,7 @@ def read_episodes_table(root: Path) -> list[dict]:
 def test_export_layout_and_metadata(lossless, source, episodes):
     meta = fmt.read_meta(source)
     info = json.loads((lossless / "meta" / "info.json").read_text())
-    lengths = [len(e[fmt.STATE_KEY]) for e in episodes]
+    lengths = [len(e[vocab.STATE_KEY]) for e in episodes]
     assert info["codebase_version"] == "v3.0"
     assert info["fps"] == pytest.approx(meta.fps)
     assert info["total_episodes"] == 3 and info["total_frames"] == sum(lengths)
@@ -102,13 +103,14 @@ def test_export_layout_and_metadata(lossless, source, episodes):
     assert features[IMAGE]["dtype"] == "video" and features[IMAGE]["shape"] == [*SIZE, 3]
     assert features[IMAGE]["names"] == ["height", "width", "channels"]
     assert features[IMAGE]["info"]["video.codec"] == "h264"
-    assert features[fmt.STATE_KEY] == {
+    assert features[vocab.STATE_KEY] == {
         "dtype": "float32",
         "shape": [21],
-        "names": features[fmt.STATE_KEY]["names"],
+        "names": features[vocab.STATE_KEY]["names"],
     }
-    assert len(features[fmt.STATE_KEY]["names"]) == 21
-    assert features[fmt.GAZE_KEY]["shape"] == [2] and features[fmt.STAGE_KEY]["dtype"] == "int32"
+    assert len(features[vocab.STATE_KEY]["names"]) == 21
+    assert features[vocab.GAZE_KEY]["shape"] == [2]
+    assert features[vocab.STAGE_KEY]["dtype"] == "int32"
     for key, dtype in [
         ("timestamp", "float32"),
         ("frame_index", "int64"),
@@ -141,7 +143,7 @@ def test_export_layout_and_metadata(lossless, source, episodes):
         assert row["tasks"] == [meta.task]
         assert row[f"videos/{IMAGE}/from_timestamp"] == 0.0  # each episode starts its own file
         assert row[f"videos/{IMAGE}/to_timestamp"] == pytest.approx(length / meta.fps)
-        assert row[f"stats/{fmt.STATE_KEY}/count"] == [length]
+        assert row[f"stats/{vocab.STATE_KEY}/count"] == [length]
 
 
 def test_export_data_video_and_stats_match_the_source(lossless, default_export, episodes, source):
@@ -155,7 +157,7 @@ def test_export_data_video_and_stats_match_the_source(lossless, default_export, 
             mine = table.filter(
                 pa.compute.equal(table.column("episode_index"), row["episode_index"])
             )
-            count = len(episode[fmt.STATE_KEY])
+            count = len(episode[vocab.STATE_KEY])
             assert mine.num_rows == count
             np.testing.assert_array_equal(mine.column("frame_index").to_numpy(), np.arange(count))
             np.testing.assert_array_equal(
@@ -164,12 +166,12 @@ def test_export_data_video_and_stats_match_the_source(lossless, default_export, 
             )
             assert set(mine.column("task_index").to_pylist()) == {0}
             np.testing.assert_array_equal(
-                mine.column("timestamp").to_numpy(), episode[fmt.TIMESTAMP_KEY]
+                mine.column("timestamp").to_numpy(), episode[vocab.TIMESTAMP_KEY]
             )
             for key in VECTORS:
                 values = np.stack(mine.column(key).to_numpy(zero_copy_only=False))
                 np.testing.assert_array_equal(values, episode[key])
-            np.testing.assert_array_equal(mine.column("stage").to_numpy(), episode[fmt.STAGE_KEY])
+            np.testing.assert_array_equal(mine.column("stage").to_numpy(), episode[vocab.STAGE_KEY])
 
         # Video: as many frames as rows, at from_timestamp + timestamp, of the stored size.
         video_rows: dict[str, list] = {}
@@ -182,11 +184,11 @@ def test_export_data_video_and_stats_match_the_source(lossless, default_export, 
             video_rows.setdefault(path, []).append((row, episode))
         for path, members in video_rows.items():
             frames, times = decode_all(root / path)
-            assert frames.shape == (sum(len(e[fmt.STATE_KEY]) for _, e in members), *SIZE, 3)
+            assert frames.shape == (sum(len(e[vocab.STATE_KEY]) for _, e in members), *SIZE, 3)
             offset = 0
             for row, episode in members:
-                count = len(episode[fmt.STATE_KEY])
-                expected = row[f"videos/{IMAGE}/from_timestamp"] + episode[fmt.TIMESTAMP_KEY]
+                count = len(episode[vocab.STATE_KEY])
+                expected = row[f"videos/{IMAGE}/from_timestamp"] + episode[vocab.TIMESTAMP_KEY]
                 np.testing.assert_allclose(times[offset : offset + count], expected, atol=1e-4)
                 assert row[f"videos/{IMAGE}/to_timestamp"] == pytest.approx(
                     row[f"videos/{IMAGE}/from_timestamp"] + count / fps
@@ -213,7 +215,7 @@ def test_export_data_video_and_stats_match_the_source(lossless, default_export, 
         np.testing.assert_allclose(np.ravel(stats[IMAGE]["mean"]), pixels.mean((0, 1, 2)))
         np.testing.assert_allclose(np.ravel(stats[IMAGE]["std"]), pixels.std((0, 1, 2)))
         np.testing.assert_allclose(np.ravel(stats[IMAGE]["max"]), pixels.max((0, 1, 2)))
-        assert stats["frame_index"]["max"] == [max(len(e[fmt.STATE_KEY]) for e in episodes) - 1]
+        assert stats["frame_index"]["max"] == [max(len(e[vocab.STATE_KEY]) for e in episodes) - 1]
 
 
 # -- round trips -----------------------------------------------------------------------------------
@@ -226,7 +228,7 @@ def assert_same_dataset(root_a: Path, root_b: Path, max_image_error: int = 0) ->
     errors = []
     for i in range(meta_a.num_episodes):
         a, b = fmt.load_episode(root_a, i, meta=meta_a), fmt.load_episode(root_b, i, meta=meta_b)
-        for key in (*VECTORS, fmt.STAGE_KEY, fmt.FRAME_INDEX_KEY, fmt.TIMESTAMP_KEY):
+        for key in (*VECTORS, vocab.STAGE_KEY, vocab.FRAME_INDEX_KEY, vocab.TIMESTAMP_KEY):
             assert a[key].dtype == b[key].dtype, key
             np.testing.assert_array_equal(a[key], b[key], err_msg=key)
         assert a[IMAGE].shape == b[IMAGE].shape
@@ -274,7 +276,7 @@ def write_v21(root: Path, episodes: list[dict], fps: float, task: str) -> Path:
             ]
         },
     }
-    lengths = [len(e[fmt.STATE_KEY]) for e in episodes]
+    lengths = [len(e[vocab.STATE_KEY]) for e in episodes]
     info = {
         "codebase_version": "v2.1",
         "robot_type": "aloha",
@@ -305,15 +307,15 @@ def write_v21(root: Path, episodes: list[dict], fps: float, task: str) -> Path:
     for i, episode in enumerate(episodes):
         count = lengths[i]
         columns = {
-            "observation.state": episode[fmt.STATE_KEY],
-            "action": episode[fmt.ACTION_KEY],
-            "left_eye": episode[fmt.GAZE_KEY],
-            "right_eye": episode[fmt.GAZE_RIGHT_KEY],
+            "observation.state": episode[vocab.STATE_KEY],
+            "action": episode[vocab.ACTION_KEY],
+            "left_eye": episode[vocab.GAZE_KEY],
+            "right_eye": episode[vocab.GAZE_RIGHT_KEY],
         }
         table = pa.table(
             {
                 **{k: pa.array(list(v), pa.list_(pa.float32())) for k, v in columns.items()},
-                "timestamp": pa.array(episode[fmt.TIMESTAMP_KEY]),
+                "timestamp": pa.array(episode[vocab.TIMESTAMP_KEY]),
                 "frame_index": pa.array(np.arange(count)),
                 "episode_index": pa.array(np.full(count, i)),
                 "index": pa.array(np.arange(start, start + count)),
@@ -361,9 +363,9 @@ def test_v21_import_with_a_key_mapping(v21, source, tmp_path):
     meta_a, meta_b = fmt.read_meta(source), fmt.read_meta(back)
     for i in range(meta_a.num_episodes):
         a, b = fmt.load_episode(source, i, meta=meta_a), fmt.load_episode(back, i, meta=meta_b)
-        for key in (*VECTORS, fmt.TIMESTAMP_KEY, IMAGE):
+        for key in (*VECTORS, vocab.TIMESTAMP_KEY, IMAGE):
             np.testing.assert_array_equal(a[key], b[key], err_msg=key)
-        np.testing.assert_array_equal(b[fmt.STAGE_KEY], 0)  # the dataset has no stage column
+        np.testing.assert_array_equal(b[vocab.STAGE_KEY], 0)  # the dataset has no stage column
     assert meta_b.info["lerobot"]["keys"]["gaze"] == "left_eye"
 
 
@@ -378,7 +380,7 @@ def test_cli_import_lists_the_keys_a_dataset_has(v21, tmp_path, capsys):
     argv = ["import", str(v21), str(out), "--image-key", "observation.images.zed_cam_left"]
     assert main([*argv, "--gaze-key", "left_eye", "--gaze-right-key", "none", "--no-progress"]) == 0
     meta = fmt.read_meta(out)
-    np.testing.assert_array_equal(fmt.load_episode(out, 0, meta=meta)[fmt.GAZE_RIGHT_KEY], 0)
+    np.testing.assert_array_equal(fmt.load_episode(out, 0, meta=meta)[vocab.GAZE_RIGHT_KEY], 0)
     assert main(["keys", str(v21)]) == 0
     assert "left_eye: float32 [2]" in capsys.readouterr().out
 
@@ -387,9 +389,9 @@ def test_explicit_keys_must_exist(lossless):
     with pytest.raises(LeRobotFormatError, match="no feature 'phase' for the stage"):
         LeRobotReader(lossless, KeyMap(stage="phase"))
     with pytest.raises(LeRobotFormatError, match="not a camera"):
-        LeRobotReader(lossless, KeyMap(image=fmt.STATE_KEY))
+        LeRobotReader(lossless, KeyMap(image=vocab.STATE_KEY))
     with pytest.raises(LeRobotFormatError, match=r"shape \[21\], not \[2\]"):
-        LeRobotReader(lossless, KeyMap(gaze=fmt.ACTION_KEY))
+        LeRobotReader(lossless, KeyMap(gaze=vocab.ACTION_KEY))
 
 
 # -- bad input -------------------------------------------------------------------------------------
@@ -458,7 +460,7 @@ def test_video_shorter_than_the_data_names_the_video(lossless, episodes, source,
     video = broken / "videos" / IMAGE / "chunk-000" / "file-000.mp4"
     write_mp4(video, episodes[0][IMAGE][:-2], fmt.read_meta(source).fps)
     reader = LeRobotReader(broken)
-    count = len(episodes[0][fmt.STATE_KEY])
+    count = len(episodes[0][vocab.STATE_KEY])
     with pytest.raises(LeRobotFormatError, match=f"{count - 2} of {count} frames found") as e:
         reader.read_episode(0)
     assert e.value.path == video
@@ -520,7 +522,7 @@ def test_episode_dataset_reads_a_lerobot_root(lossless, source, v21):
     mapped = EpisodeDataset(v21, chunk_size=4, episodes=[2, 0], keys=PAPER_KEYS, progress=False)
     subset = EpisodeDataset(source, chunk_size=4, episodes=[2, 0], progress=False)
     torch.testing.assert_close(mapped[:][IMAGE], subset[:][IMAGE], rtol=0, atol=0)
-    torch.testing.assert_close(mapped[:][fmt.GAZE_KEY], subset[:][fmt.GAZE_KEY], rtol=0, atol=0)
+    torch.testing.assert_close(mapped[:][vocab.GAZE_KEY], subset[:][vocab.GAZE_KEY], rtol=0, atol=0)
     with pytest.raises(ValueError, match="is a fovit dataset"):
         EpisodeDataset(source, keys=PAPER_KEYS, progress=False)
 
@@ -544,7 +546,7 @@ def test_train_on_a_lerobot_root_matches_training_on_the_source(tmp_path):
             "--batch", "4", "--checkpoint-every", "0", "--log-every", "1", "--set", *tiny,
         ]  # fmt: skip
         if name == "lerobot":  # the key options reach the dataset (here naming the defaults)
-            args += ["--image-key", IMAGE, "--gaze-key", fmt.GAZE_KEY]
+            args += ["--image-key", IMAGE, "--gaze-key", vocab.GAZE_KEY]
         assert train_main(args) == 0
         losses[name] = [r["loss"] for r in read_jsonl(out / "log.jsonl") if "loss" in r]
         run = json.loads((out / "run.json").read_text())
@@ -580,10 +582,10 @@ def test_lerobot_itself_loads_the_export(export, episodes, request):
     root = request.getfixturevalue(export)
     dataset = dataset_class("local/fovit_export", root=root, video_backend="torchcodec")
     assert dataset.num_episodes == 3
-    assert len(dataset) == sum(len(e[fmt.STATE_KEY]) for e in episodes)
+    assert len(dataset) == sum(len(e[vocab.STATE_KEY]) for e in episodes)
     position, errors = 0, []
     for index, episode in enumerate(episodes):
-        for t in range(len(episode[fmt.STATE_KEY])):
+        for t in range(len(episode[vocab.STATE_KEY])):
             item = dataset[position]  # its frame is looked up at from_timestamp + timestamp
             assert int(item["episode_index"]) == index and int(item["frame_index"]) == t
             for key in VECTORS:

@@ -7,11 +7,12 @@ import json
 import numpy as np
 import pytest
 
+from fovit_robot import vocab
 from fovit_robot.data import format as fmt
 from fovit_robot.data.dataset import EpisodeDataset
 from fovit_robot.data.recorder import DatasetWriter
 from fovit_robot.data.synthetic import make_synthetic_dataset
-from fovit_robot.sim.workcell import WORKCELL_VERSION
+from fovit_robot.sim.layout import WORKCELL_VERSION
 
 FPS = 25 / 3
 
@@ -56,7 +57,7 @@ def test_a_dataset_without_a_version_loads_and_reads_as_version_1(tmp_path):
 
     meta = fmt.read_meta(tmp_path)
     assert meta.workcell_version == 1 and fmt.workcell_version(meta.episodes[0]) == 1
-    assert len(fmt.load_episode(tmp_path, 0)[fmt.STATE_KEY]) == 4
+    assert len(fmt.load_episode(tmp_path, 0)[vocab.STATE_KEY]) == 4
     assert len(EpisodeDataset(tmp_path, chunk_size=2, progress=False)) == 4
     # appending images of another workcell to it is refused, not silently mixed
     with pytest.raises(ValueError, match="workcell version 1.*renders version 2"):

@@ -10,12 +10,9 @@ mujoco = pytest.importorskip("mujoco")
 pk = pytest.importorskip("pytorch_kinematics")
 
 from fovit_robot import kinematics as kin  # noqa: E402
+from fovit_robot.sim.layout import AV_CAMERA_SITE, GRIP_SITES  # noqa: E402
 from fovit_robot.sim.tasks import TASKS  # noqa: E402
-from fovit_robot.sim.workcell import (  # noqa: E402
-    AV_CAMERA_SITE,
-    GRIP_SITES,
-    build_mjcf,
-)
+from fovit_robot.sim.workcell import build_mjcf  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -461,6 +461,7 @@ def frames(draw, state_dim=5):
     episode=st.lists(frames(), min_size=1, max_size=3),
 )
 def test_dataset_writer(args, episode):
+    from fovit_robot import vocab
     from fovit_robot.data import DatasetWriter, load_episode
     from fovit_robot.data import format as fmt
 
@@ -483,9 +484,9 @@ def test_dataset_writer(args, episode):
             return
         loaded = load_episode(root, 0)
         expected_state = np.stack([np.asarray(f["state"], np.float32) for f in accepted])
-        np.testing.assert_array_equal(loaded[fmt.STATE_KEY], expected_state)
+        np.testing.assert_array_equal(loaded[vocab.STATE_KEY], expected_state)
         if codec != "jpeg":
             images = np.stack([np.asarray(f["image"], np.uint8) for f in accepted])
-            np.testing.assert_array_equal(loaded[fmt.IMAGE_KEY], images)
-        assert loaded[fmt.STAGE_KEY].tolist() == [int(f["stage"]) for f in accepted]
+            np.testing.assert_array_equal(loaded[vocab.IMAGE_KEY], images)
+        assert loaded[vocab.STAGE_KEY].tolist() == [int(f["stage"]) for f in accepted]
         assert math.isclose(fmt.read_meta(root).fps, float(fps))

@@ -8,7 +8,10 @@ import pytest
 pytest.importorskip("mujoco")
 pytest.importorskip("pytorch_kinematics")
 
-from fovit_robot import record  # noqa: E402
+from fovit_robot import (
+    record,  # noqa: E402
+    vocab,  # noqa: E402
+)
 from fovit_robot.data import format as fmt  # noqa: E402
 from fovit_robot.data import load_episode, read_meta, verify_dataset  # noqa: E402
 
@@ -25,16 +28,16 @@ def test_record_resume_and_export(tmp_path, capsys):
     assert verify_dataset(out) == []
 
     frames = load_episode(out, 0)
-    count = len(frames[fmt.STATE_KEY])
-    assert frames[fmt.IMAGE_KEY].shape == (count, 48, 64, 3)
-    assert frames[fmt.ACTION_KEY].shape == (count, 21)
-    for key in (fmt.GAZE_KEY, fmt.GAZE_RIGHT_KEY):
+    count = len(frames[vocab.STATE_KEY])
+    assert frames[vocab.IMAGE_KEY].shape == (count, 48, 64, 3)
+    assert frames[vocab.ACTION_KEY].shape == (count, 21)
+    for key in (vocab.GAZE_KEY, vocab.GAZE_RIGHT_KEY):
         assert frames[key].shape == (count, 2) and np.all(np.abs(frames[key]) <= 1)
-    stages = frames[fmt.STAGE_KEY]
+    stages = frames[vocab.STAGE_KEY]
     assert stages[0] == 0 and np.all(np.diff(stages) >= -1) and stages.max() == 3
     # the state is the observation the action was computed from: the arm follows the targets
     np.testing.assert_allclose(
-        frames[fmt.STATE_KEY][1:, :6], frames[fmt.ACTION_KEY][:-1, :6], atol=0.1
+        frames[vocab.STATE_KEY][1:, :6], frames[vocab.ACTION_KEY][:-1, :6], atol=0.1
     )
 
     # without --resume an existing dataset is never overwritten

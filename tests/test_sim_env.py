@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import fovit_robot
-from fovit_robot.sim import workcell
+from fovit_robot.sim import layout
 from fovit_robot.sim.env import AlohaEnv
 
 pytestmark = pytest.mark.sim
@@ -90,7 +90,7 @@ def test_observation_layout_and_home_pose() -> None:
     assert obs["environment_state"].shape == (21,)  # ball, tube1, tube2 poses
     np.testing.assert_allclose(obs["environment_state"][7:10], env.object_pose("tube1")[0])
     assert set(obs["pixels"]) == {"left_eye", "overhead"}
-    assert workcell.ACTUATOR_NAMES[6] == "left_gripper" and len(workcell.ACTUATOR_NAMES) == 21
+    assert layout.ACTUATOR_NAMES[6] == "left_gripper" and len(layout.ACTUATOR_NAMES) == 21
     # Holding the home action keeps the robot at home.
     for _ in range(5):
         obs, *_ = env.step(env.home_action())
@@ -138,10 +138,10 @@ def test_left_eye_projection_matches_the_render() -> None:
 
     # Both grippers, the table from in front of the grippers to its far edge, are in view.
     for side in ("left", "right"):
-        u, v = project(env.site_pose(workcell.GRIP_SITES[side])[0])
+        u, v = project(env.site_pose(layout.GRIP_SITES[side])[0])
         assert 0 < u < 160 and 0 < v < 120
     for x in (-0.25, 0.25):
-        for y in (0.0, workcell.TABLE_HALF[1]):
+        for y in (0.0, layout.TABLE_HALF[1]):
             u, v = project(np.array([x, y, 0.0]))
             assert 0 < u < 160 and 0 < v < 120, (x, y)
     image = obs["pixels"]["left_eye"].astype(int)
@@ -150,7 +150,7 @@ def test_left_eye_projection_matches_the_render() -> None:
     r, g, b = image[int(v), int(u)]
     assert r > 120 and g < 80 and b < 80
     # Above the table's far edge: the blue backdrop; just in front of it: the (brown) table top.
-    _, far_edge = project(np.array([0.0, workcell.TABLE_HALF[1], 0.0]))
+    _, far_edge = project(np.array([0.0, layout.TABLE_HALF[1], 0.0]))
     r, g, b = image[: int(far_edge) - 10].reshape(-1, 3).mean(0)
     assert b > g > r and b > 60
     r, g, b = image[int(far_edge) + 3, 70:90].mean(0)

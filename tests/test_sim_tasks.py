@@ -14,8 +14,7 @@ import pytest
 
 import fovit_robot
 from fovit_robot.sim.env import AlohaEnv
-from fovit_robot.sim.tasks import ContactQuery, hook_package
-from fovit_robot.sim.workcell import (
+from fovit_robot.sim.layout import (
     ACTION_SLICES,
     FINGER_CLOSED,
     FINGER_OPEN,
@@ -23,6 +22,7 @@ from fovit_robot.sim.workcell import (
     LEFT_ARM_JOINTS,
     RIGHT_ARM_JOINTS,
 )
+from fovit_robot.sim.tasks import ContactQuery, hook_package
 
 pytestmark = pytest.mark.sim
 

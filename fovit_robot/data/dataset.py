@@ -47,16 +47,21 @@ import torch
 from torch.utils.data import Dataset, default_collate
 
 from fovit_robot.data import format as fmt
-from fovit_robot.data.format import (
+from fovit_robot.data.format import RunningStats
+from fovit_robot.vocab import (
+    ACTION_GAZE_KEY,
+    ACTION_IS_PAD_KEY,
     ACTION_KEY,
+    EPISODE_INDEX_KEY,
+    FRAME_INDEX_KEY,
     GAZE_KEY,
     GAZE_RIGHT_KEY,
     IMAGE_KEY,
+    INDEX_KEY,
     STAGE_KEY,
     STATE_KEY,
     STATS_KEYS,
     TIMESTAMP_KEY,
-    RunningStats,
 )
 
 __all__ = [
@@ -68,9 +73,6 @@ __all__ = [
     "ACTION_IS_PAD_KEY",
 ]
 
-ACTION_GAZE_KEY = "action.gaze"
-ACTION_IS_PAD_KEY = "action_is_pad"
-
 
 class SampleBatch(Sequence):
     """A gathered batch that also reads as a sequence of B per-sample dicts (views, made lazily).
@@ -81,7 +83,7 @@ class SampleBatch(Sequence):
 
     def __init__(self, batch: dict[str, torch.Tensor]) -> None:
         self.batch = batch
-        self._size = len(batch["index"])
+        self._size = len(batch[INDEX_KEY])
 
     def __len__(self) -> int:
         return self._size
@@ -408,9 +410,9 @@ class EpisodeDataset(Dataset):
             .reshape(chunk_shape),
             ACTION_IS_PAD_KEY: rows(self._chunk_is_pad),
             STAGE_KEY: rows(self._stage),
-            "episode_index": rows(self._episode_index),
-            "frame_index": rows(self._frame_index),
-            "index": positions.clone(),
+            EPISODE_INDEX_KEY: rows(self._episode_index),
+            FRAME_INDEX_KEY: rows(self._frame_index),
+            INDEX_KEY: positions.clone(),
             TIMESTAMP_KEY: rows(self._timestamp),
         }
 

@@ -8,7 +8,7 @@ A dataset is one directory::
       episodes/episode_000001.npz
 
 An episode file is an uncompressed ``.npz`` (a zip of ``.npy`` arrays, loaded without pickle). Per
-frame (T frames, LeRobot key names):
+frame (T frames, LeRobot key names, spelt once in ``fovit_robot.vocab``):
 
 =================================  ================  ==========================================
 key                                dtype (shape)     meaning
@@ -55,6 +55,18 @@ from typing import Any
 
 import numpy as np
 
+from fovit_robot.vocab import (
+    ACTION_KEY,
+    FRAME_INDEX_KEY,
+    GAZE_KEY,
+    GAZE_RIGHT_KEY,
+    IMAGE_KEY,
+    STAGE_KEY,
+    STATE_KEY,
+    STATS_KEYS,
+    TIMESTAMP_KEY,
+)
+
 __all__ = [
     "FORMAT_NAME",
     "FORMAT_VERSION",
@@ -89,25 +101,16 @@ FORMAT_NAME = "fovit-episodes"
 FORMAT_VERSION = 1
 META_FILE = "meta.json"
 #: Key, in ``meta.json``'s ``info`` and in each episode's index entry, of the simulator workcell
-#: version the images were rendered with (``fovit_robot.sim.workcell.WORKCELL_VERSION``).
+#: version the images were rendered with (``fovit_robot.sim.layout.WORKCELL_VERSION``).
 WORKCELL_VERSION_KEY = "workcell_version"
 #: The workcell version of datasets that do not store one (recorded before it was stored).
 UNVERSIONED_WORKCELL = 1
 EPISODES_DIR = "episodes"
 
-IMAGE_KEY = "observation.images.left_eye"
-STATE_KEY = "observation.state"
-ACTION_KEY = "action"
-GAZE_KEY = "observation.gaze"
-GAZE_RIGHT_KEY = "observation.gaze_right"
-STAGE_KEY = "stage"
-FRAME_INDEX_KEY = "frame_index"
-TIMESTAMP_KEY = "timestamp"
 EPISODE_META_KEY = "episode_meta"
 ENCODED_SUFFIX = ".encoded"
 OFFSETS_SUFFIX = ".offsets"
 
-STATS_KEYS = (STATE_KEY, ACTION_KEY, GAZE_KEY, GAZE_RIGHT_KEY)
 VECTOR_DTYPES = {
     STATE_KEY: np.float32,
     ACTION_KEY: np.float32,

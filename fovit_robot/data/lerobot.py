@@ -35,8 +35,10 @@ from typing import Any
 import numpy as np
 
 from fovit_robot.data import format as fmt
-from fovit_robot.data.format import (
+from fovit_robot.sim.layout import ACTUATOR_NAMES
+from fovit_robot.vocab import (
     ACTION_KEY,
+    FRAME_FIELDS,
     FRAME_INDEX_KEY,
     GAZE_KEY,
     GAZE_RIGHT_KEY,
@@ -178,14 +180,7 @@ class KeyMap:
     stage: str | None = STAGE_KEY
 
     def to_dict(self) -> dict[str, str | None]:
-        return {
-            "image": self.image,
-            "state": self.state,
-            "action": self.action,
-            "gaze": self.gaze,
-            "gaze_right": self.gaze_right,
-            "stage": self.stage,
-        }
+        return {name: getattr(self, name) for name in FRAME_FIELDS}
 
 
 def add_key_arguments(parser: argparse.ArgumentParser) -> None:
@@ -215,7 +210,7 @@ def keys_from_args(args: argparse.Namespace) -> KeyMap | None:
     """The :class:`KeyMap` given by :func:`add_key_arguments`'s options; None when none was
     given."""
     given = {}
-    for name in ("image", "state", "action", "gaze", "gaze_right", "stage"):
+    for name in FRAME_FIELDS:
         value = getattr(args, f"{name}_key")
         if value is not None:
             optional = name in ("gaze", "gaze_right", "stage")
@@ -932,8 +927,6 @@ def _probe_video(path: Path) -> dict[str, Any]:
 
 
 def _names(dim: int) -> list[str] | None:
-    from fovit_robot.sim.workcell import ACTUATOR_NAMES
-
     return list(ACTUATOR_NAMES) if dim == len(ACTUATOR_NAMES) else None
 
 

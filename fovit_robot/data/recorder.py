@@ -51,9 +51,10 @@ from typing import Any
 import numpy as np
 
 from fovit_robot.data import format as fmt
-from fovit_robot.data.format import (
+from fovit_robot.data.format import EPISODES_DIR, CorruptEpisodeError, DatasetMeta, RunningStats
+from fovit_robot.sim.layout import WORKCELL_VERSION
+from fovit_robot.vocab import (
     ACTION_KEY,
-    EPISODES_DIR,
     FRAME_INDEX_KEY,
     GAZE_KEY,
     GAZE_RIGHT_KEY,
@@ -62,11 +63,8 @@ from fovit_robot.data.format import (
     STATE_KEY,
     STATS_KEYS,
     TIMESTAMP_KEY,
-    CorruptEpisodeError,
-    DatasetMeta,
-    RunningStats,
+    resolve_task_name,
 )
-from fovit_robot.sim.workcell import WORKCELL_VERSION
 
 __all__ = ["DatasetWriter"]
 
@@ -87,8 +85,6 @@ def _image_size(value: Any) -> list[int]:
 
 def _canonical_task(task: str) -> str:
     """The simulator's name of a known task (``cube_transfer`` -> ``CubeTransfer``), else as is."""
-    from fovit_robot.sim.registry import resolve_task_name
-
     try:
         return resolve_task_name(task)
     except (TypeError, ValueError):
@@ -148,7 +144,7 @@ class DatasetWriter:
         image_size: ``(H, W)`` of every image, if known before the first frame: stored in
             ``info["image_size"]`` and checked on resume and by :meth:`add_frame`.
         workcell_version: the simulator workcell the images are rendered with (default: the
-            current ``fovit_robot.sim.workcell.WORKCELL_VERSION``), stored in ``meta.json``'s
+            current ``fovit_robot.sim.layout.WORKCELL_VERSION``), stored in ``meta.json``'s
             ``info`` and in every episode's index entry under ``"workcell_version"``; None for data
             not rendered by the simulator (nothing is stored).
 

@@ -13,14 +13,14 @@ from pathlib import Path
 import numpy as np
 
 from fovit_robot.data.recorder import DatasetWriter
+from fovit_robot.sim.layout import ACTION_SLICES, HOME_ACTION
+from fovit_robot.vocab import FRAME_FIELDS, UPSTREAM_FPS
 
 __all__ = ["make_synthetic_dataset", "gaze_to_pixel", "synthetic_episode"]
 
-# AV-ALOHA home pose: arms [0, -0.082, 1.06, 0, -0.953, 0] + gripper open (1), AV arm.
-_ARM_HOME = [0.0, -0.082, 1.06, 0.0, -0.953, 0.0, 1.0]
-_AV_HOME = [0.0, -0.6, 0.5, 0.0, 0.5, 0.0, 0.0]
-HOME_STATE = np.array(_ARM_HOME + _ARM_HOME + _AV_HOME, dtype=np.float32)
-GRIPPER_DIMS = (6, 13)
+# The AV-ALOHA home pose (grippers open), around which the joints wander.
+HOME_STATE = np.array(HOME_ACTION, dtype=np.float32)
+GRIPPER_DIMS = (ACTION_SLICES["left_gripper"].start, ACTION_SLICES["right_gripper"].start)
 SQUARE_COLOR = (230, 40, 40)  # RGB
 
 
@@ -91,7 +91,7 @@ def make_synthetic_dataset(
     seed: int = 0,
     *,
     task: str = "synthetic",
-    fps: float = 25 / 3,
+    fps: float = UPSTREAM_FPS,
     state_dim: int = 21,
     image_codec: str = "png",
     frames_jitter: int = 0,
@@ -126,13 +126,6 @@ def make_synthetic_dataset(
             arrays = synthetic_episode(length, image_size, rng, state_dim)
             writer.start_episode(seed + i)
             for k in range(length):
-                writer.add_frame(
-                    image=arrays["image"][k],
-                    state=arrays["state"][k],
-                    action=arrays["action"][k],
-                    gaze=arrays["gaze"][k],
-                    gaze_right=arrays["gaze_right"][k],
-                    stage=int(arrays["stage"][k]),
-                )
+                writer.add_frame(**{field: arrays[field][k] for field in FRAME_FIELDS})
             writer.end_episode(success=True)
     return Path(root)

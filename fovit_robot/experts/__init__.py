@@ -17,35 +17,20 @@ import importlib
 import importlib.util
 from typing import Any
 
+from fovit_robot.vocab import TASK_NAMES, resolve_task_name, snake_case
+
 __all__ = ["EpisodeResult", "get", "list_experts", "resolve_task_name", "run_episode"]
-
-
-def resolve_task_name(task: str) -> str:
-    """``"cube_transfer"`` / ``"CubeTransfer"`` -> ``"CubeTransfer"`` (the simulator's vocabulary:
-    ``fovit_robot.sim.resolve_task_name``).
-
-    Raises:
-        TypeError: not a str.
-        ValueError: not one of the six tasks (the message lists them).
-    """
-    from fovit_robot.sim.registry import resolve_task_name as _resolve
-
-    return _resolve(task)
 
 
 def _expert_location(name: str) -> tuple[str, str]:
     """(module, class) of a task's expert: ``experts/<snake_case>.py``, ``<Task>Expert``."""
-    from fovit_robot.sim.registry import snake_case
-
     return snake_case(name), f"{name}Expert"
 
 
 def list_experts() -> list[str]:
     """Task names that have a scripted expert whose module exists."""
-    from fovit_robot.sim.registry import list_tasks
-
     available = []
-    for name in list_tasks():
+    for name in TASK_NAMES:
         module, _ = _expert_location(name)
         if importlib.util.find_spec(f"{__name__}.{module}") is not None:
             available.append(name)

@@ -29,6 +29,7 @@ import torch
 
 from fovit_robot.experts.gaze import GazeParams, HumanGaze, eye_camera
 from fovit_robot.kinematics import arm_kinematics, av_kinematics, gripper_rotation, rotation_error
+from fovit_robot.vocab import AGENT_POS_KEY, ENVIRONMENT_STATE_KEY, UPSTREAM_FPS
 
 __all__ = [
     "Context",
@@ -43,7 +44,6 @@ __all__ = [
 Pose = tuple[np.ndarray, np.ndarray]  # position (3,), rotation (3, 3)
 PoseFn = Callable[["Context"], Pose]
 SIDES = ("left", "right")
-UPSTREAM_FPS = 25 / 3
 EYES = ("left_eye", "right_eye")
 GRIP_RAMP = 0.75  # a phase's gripper command reaches its goal at this fraction of the phase
 
@@ -349,8 +349,8 @@ class Expert:
 
     # -- internals ------------------------------------------------------------------------------
     def _context(self, observation: dict[str, Any], info: dict[str, Any]) -> Context:
-        q = np.asarray(observation["agent_pos"], dtype=np.float64)
-        state = np.asarray(observation["environment_state"], dtype=np.float64)
+        q = np.asarray(observation[AGENT_POS_KEY], dtype=np.float64)
+        state = np.asarray(observation[ENVIRONMENT_STATE_KEY], dtype=np.float64)
         if q.shape != (21,) or state.shape != (7 * len(self.object_names),):
             raise ValueError(
                 f"{self.task} expert needs agent_pos (21,) and environment_state "

@@ -1,9 +1,10 @@
 """Camera projection and a synthetic, human-like gaze model for scripted demonstrations.
 
-``project`` maps a world point into a camera's image with the convention of REFERENCE.md section 6
-(MuJoCo cameras look along their -z axis, image y points up, gaze (-1, -1) is the top-left
-corner). ``HumanGaze`` turns a sequence of fixation targets (3-D points, one per task stage) into an
-eye-tracker-like signal: the expert asks for the target of the stage it will be in ``lead`` seconds
+``project`` maps a world point into a camera's image with the pinhole model of
+``fovit_robot.vocab`` (``docs/workcell.md``, "Cameras and gaze": MuJoCo cameras look along their
+-z axis, image y points up, gaze (-1, -1) is the top-left corner). ``HumanGaze`` turns a
+sequence of fixation targets (3-D points, one per task stage) into an eye-tracker-like signal:
+the expert asks for the target of the stage it will be in ``lead`` seconds
 from now (the eyes lead the hand), the gaze jumps there in a short saccade, holds fixations of a
 few hundred milliseconds (each with its own small offset from the target, as real fixations land
 near, not on, the point of interest), follows a moving target smoothly in between, and trembles
@@ -17,6 +18,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+from fovit_robot.sim.layout import EYE_BASELINE, EYE_FOVY
+from fovit_robot.vocab import camera_description
 
 __all__ = ["GazeParams", "HumanGaze", "eye_camera", "project"]
 
@@ -68,24 +72,17 @@ def eye_camera(
         eye: "left_eye" or "right_eye".
         image_size: (H, W) of the images the gaze refers to.
     """
-    from fovit_robot.sim.workcell import EYE_BASELINE, EYE_FOVY
-
     if eye not in ("left_eye", "right_eye"):
         raise ValueError(f"eye must be 'left_eye' or 'right_eye', got {eye!r}")
     head_rotation = np.asarray(head_rotation, dtype=np.float64).reshape(3, 3)
     side = 1.0 if eye == "left_eye" else -1.0
     offset = head_rotation @ np.array([0.0, side * EYE_BASELINE / 2, 0.0])
-    height, width = image_size
-    return {
-        "fovy": EYE_FOVY,
-        "f": (height / 2) / math.tan(math.radians(EYE_FOVY) / 2),
-        "cx": width / 2,
-        "cy": height / 2,
-        "height": height,
-        "width": width,
-        "position": np.asarray(head_position, dtype=np.float64).reshape(3) + offset,
-        "rotation": head_rotation @ HEAD_TO_CAMERA,
-    }
+    return camera_description(
+        EYE_FOVY,
+        image_size,
+        np.asarray(head_position, dtype=np.float64).reshape(3) + offset,
+        head_rotation @ HEAD_TO_CAMERA,
+    )
 
 
 @dataclass(frozen=True)

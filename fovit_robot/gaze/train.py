@@ -29,11 +29,9 @@ from fovit_robot.gaze.unet import (
     load_gaze_model,
     save_gaze_model,
 )
+from fovit_robot.vocab import GAZE_KEY, IMAGE_KEY
 
 logger = logging.getLogger(__name__)
-
-IMAGE_KEY = "observation.images.left_eye"
-GAZE_KEY = "observation.gaze"
 
 
 def _frame_dataset(

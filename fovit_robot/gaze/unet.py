@@ -20,11 +20,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from fovit import checkpoint
+from fovit_robot.vocab import IMAGENET_MEAN, IMAGENET_STD
 
 logger = logging.getLogger(__name__)
-
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 DEFAULT_INPUT_SIZE = (120, 160)
 DEFAULT_DECODER_CHANNELS = (256, 128, 64, 32, 16)
 

@@ -17,6 +17,7 @@ from typing import Any
 import torch
 
 from fovit_robot.policy.config import VARIANTS, make_config
+from fovit_robot.vocab import ACTION_GAZE_KEY, ACTION_IS_PAD_KEY, ACTION_KEY, GAZE_KEY, STATE_KEY
 
 MODES = ("train", "infer")
 DEFAULT_ITEMS = tuple(f"{v}:{m}" for m in MODES for v in ("fine", "coarse", "fov-act", "fov-unet"))
@@ -38,13 +39,6 @@ def parse_item(item: Any) -> tuple[str, str]:
 
 def fake_batch(config, batch: int, device: torch.device, seed: int = 0) -> dict[str, torch.Tensor]:
     """A training batch of random data shaped like the recorded dataset's samples."""
-    from fovit_robot.policy.modeling import (
-        ACTION_GAZE_KEY,
-        ACTION_KEY,
-        GAZE_KEY,
-        PAD_KEY,
-        STATE_KEY,
-    )
 
     height, width = config.image_size
     k = config.chunk_size
@@ -59,7 +53,7 @@ def fake_batch(config, batch: int, device: torch.device, seed: int = 0) -> dict[
         GAZE_KEY: make(batch, 2) * 2 - 1,
         ACTION_KEY: make(batch, k, config.action_dim),
         ACTION_GAZE_KEY: make(batch, k, 2) * 2 - 1,
-        PAD_KEY: torch.zeros(batch, k, dtype=torch.bool, device=device),
+        ACTION_IS_PAD_KEY: torch.zeros(batch, k, dtype=torch.bool, device=device),
     }
 
 

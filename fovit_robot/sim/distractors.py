@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fovit_robot.sim.workcell import sub
+from fovit_robot.sim.mjcf import sub
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ For scripted experts and tests the env also exposes:
 
 * the raw MuJoCo ``model`` / ``data`` and the ``mjcf`` text it was compiled from (e.g. for
   ``pytorch_kinematics.build_chain_from_mjcf(env.mjcf, body="left_base_link")``; pytorch-kinematics
-  0.10 needs its ``mjcf.JOINT_TYPE_MAP`` keyed by int, see REFERENCE.md section 7);
+  0.10 needs its ``mjcf.JOINT_TYPE_MAP`` keyed by int, see ``docs/workcell.md``, "Kinematics");
 * names: ``ACTUATOR_NAMES`` / ``ACTION_SLICES`` (action layout), ``ARM_JOINTS`` (per arm),
   ``FINGER_JOINTS``, ``GRIP_SITES`` (a site midway between each gripper's finger pads, x axis
   along the fingers, y axis along the opening), ``AV_CAMERA_SITE`` (between the eyes) and
@@ -47,14 +47,11 @@ import numpy as np
 
 from fovit_robot.sim._deps import gl_help, import_gymnasium, import_mujoco, load_triton_before_gl
 from fovit_robot.sim.distractors import DISTRACTORS, PARKED_POSITION, sample_distractors
-from fovit_robot.sim.registry import resolve_task_name
-from fovit_robot.sim.tasks import TASKS, ContactQuery, Task
-from fovit_robot.sim.tasks.base import yaw_quat
-from fovit_robot.sim.textures import paint_textures
-from fovit_robot.sim.workcell import (
+from fovit_robot.sim.layout import (
     ACTION_DIM,
     ACTION_SLICES,
     ACTUATOR_NAMES,
+    ARM_JOINTS,
     AV_CAMERA_SITE,
     AV_JOINTS,
     CAMERA_NAMES,
@@ -68,13 +65,29 @@ from fovit_robot.sim.workcell import (
     MAIN_LIGHT,
     RIGHT_ARM_JOINTS,
     TICK_PHYSICS_STEPS,
-    build_mjcf,
+)
+from fovit_robot.sim.options import (
+    check_bool,
+    check_cameras,
+    check_count,
+    check_image_size,
+    check_lighting,
+    ticks_per_step,
+)
+from fovit_robot.sim.registry import resolve_task_name
+from fovit_robot.sim.tasks import TASKS, ContactQuery, Task
+from fovit_robot.sim.tasks.base import yaw_quat
+from fovit_robot.sim.textures import paint_textures
+from fovit_robot.sim.workcell import build_mjcf
+from fovit_robot.vocab import (
+    AGENT_POS_KEY,
+    ENVIRONMENT_STATE_KEY,
+    PIXELS_KEY,
+    UPSTREAM_FPS,
+    camera_description,
 )
 
 gym = import_gymnasium()
-
-LIGHTING_MODES = ("default", "random")
-UPSTREAM_FPS = 8.33  # task episode limits are given in steps at this rate
 
 
 @dataclass
@@ -137,10 +150,10 @@ class AlohaEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
 
-    #: Names for scripted experts (the same constants as in ``fovit_robot.sim.workcell``).
+    #: Names for scripted experts (the same constants as in ``fovit_robot.sim.layout``).
     ACTUATOR_NAMES = ACTUATOR_NAMES
     ACTION_SLICES = ACTION_SLICES
-    ARM_JOINTS = {"left": LEFT_ARM_JOINTS, "right": RIGHT_ARM_JOINTS, "av": AV_JOINTS}
+    ARM_JOINTS = ARM_JOINTS
     FINGER_JOINTS = FINGER_JOINTS
     GRIP_SITES = GRIP_SITES
     AV_CAMERA_SITE = AV_CAMERA_SITE
@@ -162,23 +175,23 @@ class AlohaEnv(gym.Env):
     ) -> None:
         super().__init__()
         self.task = resolve_task(task)
-        self.distractors = _check_bool(distractors, "distractors")
-        self.lighting = _check_lighting(lighting)
-        self.cameras = _check_cameras(cameras)
+        self.distractors = check_bool(distractors, "distractors")
+        self.lighting = check_lighting(lighting)
+        self.cameras = check_cameras(cameras)
         self.image_size = check_image_size(image_size)
-        self.ticks_per_step = _ticks_per_step(fps)
+        self.ticks_per_step = ticks_per_step(fps)
         self.fps = 1.0 / (self.ticks_per_step * CONTROL_DT)
-        self.shadows = _check_bool(shadows, "shadows")
+        self.shadows = check_bool(shadows, "shadows")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": self.fps}
         if max_episode_steps is None:
             max_episode_steps = math.ceil(self.task.episode_steps * 3 / self.ticks_per_step)
-        self.max_episode_steps = _check_count(max_episode_steps, "max_episode_steps", minimum=1)
+        self.max_episode_steps = check_count(max_episode_steps, "max_episode_steps", minimum=1)
 
         self._mj = import_mujoco()
-        self.antialias = _check_bool(antialias, "antialias")
+        self.antialias = check_bool(antialias, "antialias")
         self.mjcf = build_mjcf(self.task, self.image_size, antialias=self.antialias)
         self.model = self._mj.MjModel.from_xml_string(self.mjcf)
         paint_textures(self._mj, self.model)  # before any renderer uploads the textures
@@ -194,14 +207,14 @@ class AlohaEnv(gym.Env):
         low, high = self.model.actuator_ctrlrange[self._actuators].T
         self.action_space = gym.spaces.Box(low=low, high=high, dtype=np.float64)
         spaces = {
-            "agent_pos": gym.spaces.Box(-np.inf, np.inf, (ACTION_DIM,), np.float64),
-            "environment_state": gym.spaces.Box(
+            AGENT_POS_KEY: gym.spaces.Box(-np.inf, np.inf, (ACTION_DIM,), np.float64),
+            ENVIRONMENT_STATE_KEY: gym.spaces.Box(
                 -np.inf, np.inf, (7 * len(self.task.objects),), np.float64
             ),
         }
         if self.cameras:
             h, w = self.image_size
-            spaces["pixels"] = gym.spaces.Dict(
+            spaces[PIXELS_KEY] = gym.spaces.Dict(
                 {c: gym.spaces.Box(0, 255, (h, w, 3), np.uint8) for c in self.cameras}
             )
         self.observation_space = gym.spaces.Dict(spaces)
@@ -227,7 +240,7 @@ class AlohaEnv(gym.Env):
             ValueError: a negative seed, an unknown option or lighting mode.
         """
         if seed is not None:
-            seed = _check_count(seed, "seed", minimum=0)
+            seed = check_count(seed, "seed", minimum=0)
         if options is not None and not isinstance(options, dict):
             raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
         options = dict(options or {})
@@ -236,8 +249,8 @@ class AlohaEnv(gym.Env):
             raise ValueError(
                 f"unknown reset options [{', '.join(unknown)}]; known: ['distractors', 'lighting']"
             )
-        distractors = _check_bool(options.get("distractors", self.distractors), "distractors")
-        lighting = _check_lighting(options.get("lighting", self.lighting))
+        distractors = check_bool(options.get("distractors", self.distractors), "distractors")
+        lighting = check_lighting(options.get("lighting", self.lighting))
         super().reset(seed=seed)
         self._needs_reset = False
         layout_seed, distractor_seed, light_seed = self.np_random.integers(0, 2**63, size=3)
@@ -415,18 +428,12 @@ class AlohaEnv(gym.Env):
             (x_c, y_c, z_c) = rotation.T @ (p - position).
         """
         camera = self._camera_id(name)
-        height, width = self.image_size
-        fovy = float(self.model.cam_fovy[camera])
-        return {
-            "fovy": fovy,
-            "f": (height / 2) / math.tan(math.radians(fovy) / 2),
-            "cx": width / 2,
-            "cy": height / 2,
-            "height": height,
-            "width": width,
-            "position": self.data.cam_xpos[camera].copy(),
-            "rotation": self.data.cam_xmat[camera].reshape(3, 3).copy(),
-        }
+        return camera_description(
+            float(self.model.cam_fovy[camera]),
+            self.image_size,
+            self.data.cam_xpos[camera].copy(),
+            self.data.cam_xmat[camera].reshape(3, 3).copy(),
+        )
 
     def render_camera(self, name: str) -> np.ndarray:
         """Render one camera (any of ``CAMERA_NAMES``) at the current state: (H, W, 3) uint8."""
@@ -543,11 +550,11 @@ class AlohaEnv(gym.Env):
 
     def _observation(self) -> dict[str, Any]:
         obs: dict[str, Any] = {
-            "agent_pos": self.agent_pos(),
-            "environment_state": self._environment_state(),
+            AGENT_POS_KEY: self.agent_pos(),
+            ENVIRONMENT_STATE_KEY: self._environment_state(),
         }
         if self.cameras:
-            obs["pixels"] = {c: self.render_camera(c) for c in self.cameras}
+            obs[PIXELS_KEY] = {c: self.render_camera(c) for c in self.cameras}
         return obs
 
     def _environment_state(self) -> np.ndarray:
@@ -577,81 +584,3 @@ class AlohaEnv(gym.Env):
             flags[self._mj.mjtRndFlag.mjRND_REFLECTION] = False
             flags[self._mj.mjtRndFlag.mjRND_SKYBOX] = True  # the blue gradient backdrop
         return self._renderer
-
-
-def _check_bool(value: Any, name: str) -> bool:
-    """A bool means a bool (numpy's included): ``"no"`` or ``1`` are refused, not read as true."""
-    if not isinstance(value, (bool, np.bool_)):
-        raise TypeError(f"{name} must be a bool, got {type(value).__name__} {value!r}")
-    return bool(value)
-
-
-def _check_int(value: Any, name: str) -> int:
-    """An int, numpy integers included; bools and floats are refused."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an int, got {type(value).__name__} {value!r}")
-    return int(value)
-
-
-def _check_count(value: Any, name: str, minimum: int) -> int:
-    """An int (see :func:`_check_int`) of at least ``minimum``."""
-    value = _check_int(value, name)
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    return value
-
-
-def _check_lighting(lighting: Any) -> str:
-    if not isinstance(lighting, str) or lighting not in LIGHTING_MODES:
-        raise ValueError(f"lighting must be one of {LIGHTING_MODES}, got {lighting!r}")
-    return lighting
-
-
-def _check_cameras(cameras: Any) -> tuple[str, ...]:
-    if isinstance(cameras, str):
-        cameras = (cameras,)
-    if not isinstance(cameras, (tuple, list)):
-        raise TypeError(f"cameras must be a tuple of camera names, got {cameras!r}")
-    for camera in cameras:
-        if not isinstance(camera, str) or camera not in CAMERA_NAMES:
-            raise ValueError(f"unknown camera {camera!r}; known cameras: {', '.join(CAMERA_NAMES)}")
-    return tuple(dict.fromkeys(cameras))
-
-
-MIN_IMAGE_SIDE, MAX_IMAGE_SIDE = 8, 4096
-
-
-def check_image_size(image_size: Any) -> tuple[int, int]:
-    """``image_size`` as ``(height, width)`` ints in [8, 4096], or a ValueError/TypeError.
-
-    Shared by the env and the recording CLI, which checks it before writing anything.
-    """
-    if isinstance(image_size, (str, bytes)) or not isinstance(image_size, (tuple, list)):
-        raise TypeError(f"image_size must be (height, width), got {image_size!r}")
-    if len(image_size) != 2:
-        raise ValueError(f"image_size must be (height, width), got {image_size!r}")
-    height, width = (_check_int(v, "image_size") for v in image_size)
-    if not (
-        MIN_IMAGE_SIDE <= height <= MAX_IMAGE_SIDE and MIN_IMAGE_SIDE <= width <= MAX_IMAGE_SIDE
-    ):
-        raise ValueError(
-            f"image_size must be between {MIN_IMAGE_SIDE} and {MAX_IMAGE_SIDE} pixels per side, "
-            f"got {tuple(image_size)}"
-        )
-    return height, width
-
-
-def _ticks_per_step(fps: Any) -> int:
-    try:
-        fps = float(fps)
-    except (TypeError, ValueError):
-        raise ValueError(f"fps must be a number, got {fps!r}") from None
-    if not fps > 0 or not math.isfinite(fps):
-        raise ValueError(f"fps must be positive, got {fps}")
-    ticks = round(1.0 / (fps * CONTROL_DT))
-    if ticks < 1 or abs(ticks * CONTROL_DT * fps - 1.0) > 0.01:
-        raise ValueError(
-            f"fps must be 25 Hz divided by a whole number of 0.04 s control ticks "
-            f"(25, 12.5, 8.33, 6.25, ...), got {fps}"
-        )
-    return ticks

@@ -1,9 +1,13 @@
-"""Task names (:func:`resolve_task_name`), ``make``, gymnasium ids ``fovit_robot/<Task>-v0``."""
+"""``make``, gymnasium ids ``fovit_robot/<Task>-v0``, and the task names (``list_tasks``;
+:func:`resolve_task_name` and :func:`snake_case` are ``fovit_robot.vocab``'s)."""
 
 from __future__ import annotations
 
-import re
 from typing import Any
+
+from fovit_robot.vocab import TASK_NAMES, resolve_task_name, snake_case
+
+__all__ = ["gym_id", "list_tasks", "make", "register_envs", "resolve_task_name", "snake_case"]
 
 ENV_ENTRY_POINT = "fovit_robot.sim.env:AlohaEnv"
 GYM_NAMESPACE = "fovit_robot"
@@ -11,35 +15,7 @@ GYM_NAMESPACE = "fovit_robot"
 
 def list_tasks() -> list[str]:
     """Names of the six AV-ALOHA tasks, e.g. ``["CubeTransfer", ...]``."""
-    from fovit_robot.sim.tasks import TASKS
-
-    return list(TASKS)
-
-
-def snake_case(task: str) -> str:
-    """``"CubeTransfer"`` -> ``"cube_transfer"`` (the other accepted spelling of a task name)."""
-    return re.sub(r"(?<!^)(?=[A-Z])", "_", task).lower()
-
-
-def resolve_task_name(task: str) -> str:
-    """The one place task names are read: ``"CubeTransfer"`` or ``"cube_transfer"`` ->
-    ``"CubeTransfer"``.
-
-    Every entry point that takes a task (``make``, ``AlohaEnv``, ``experts.get``, the record, train
-    and eval CLIs, the benchmarks) goes through here, so all accept both spellings.
-
-    Raises:
-        TypeError: ``task`` is not a str.
-        ValueError: not one of the six tasks (the message lists both spellings of each).
-    """
-    if not isinstance(task, str):
-        raise TypeError(f"task must be a task name (str), got {type(task).__name__} {task!r}")
-    tasks = list_tasks()
-    for name in tasks:
-        if task in (name, snake_case(name)):
-            return name
-    known = ", ".join(f"{name} ({snake_case(name)})" for name in tasks)
-    raise ValueError(f"unknown task {task!r}; known tasks: {known}")
+    return list(TASK_NAMES)
 
 
 def gym_id(task: str) -> str:

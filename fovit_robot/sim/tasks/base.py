@@ -28,7 +28,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 from fovit_robot.sim.distractors import Footprint
-from fovit_robot.sim.workcell import GRIPPER_BODIES, TABLE_GEOM, sub
+from fovit_robot.sim.layout import GRIPPER_BODIES, TABLE_GEOM
+from fovit_robot.sim.mjcf import sub
 
 Pose = tuple[np.ndarray, np.ndarray]  # position (3,), quaternion (4,) w x y z
 IDENTITY_QUAT = np.array([1.0, 0.0, 0.0, 0.0])

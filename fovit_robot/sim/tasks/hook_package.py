@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from fovit_robot.sim.mjcf import sub
 from fovit_robot.sim.tasks.base import (
     IDENTITY_QUAT,
     ContactQuery,
@@ -18,7 +19,6 @@ from fovit_robot.sim.tasks.base import (
     bimanual_stage,
     uniform_position,
 )
-from fovit_robot.sim.workcell import sub
 
 HOOK_RADIUS = 0.006
 HOOK_LENGTH = 0.2

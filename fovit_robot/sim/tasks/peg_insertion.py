@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from fovit_robot.sim.mjcf import sub
 from fovit_robot.sim.tasks.base import (
     IDENTITY_QUAT,
     ContactQuery,
@@ -17,7 +18,6 @@ from fovit_robot.sim.tasks.base import (
     bimanual_stage,
     uniform_position,
 )
-from fovit_robot.sim.workcell import sub
 
 PEG_HALF = (0.06, 0.01, 0.01)  # 12 x 2 x 2 cm, long axis x
 BORE_HALF = 0.018  # 3.6 cm square bore along x

@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from fovit_robot.sim.mjcf import sub
 from fovit_robot.sim.tasks.base import (
     IDENTITY_QUAT,
     ContactQuery,
@@ -17,7 +18,6 @@ from fovit_robot.sim.tasks.base import (
     bimanual_stage,
     uniform_position,
 )
-from fovit_robot.sim.workcell import sub
 
 TUBE_HALF_HEIGHT = 0.05  # 10 cm tall
 TUBE_INNER_HALF = 0.0115  # 2.3 cm square bore

@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from fovit_robot.sim.mjcf import sub
 from fovit_robot.sim.tasks.base import (
     IDENTITY_QUAT,
     ContactQuery,
@@ -17,7 +18,6 @@ from fovit_robot.sim.tasks.base import (
     bimanual_stage,
     uniform_position,
 )
-from fovit_robot.sim.workcell import sub
 
 BLOCK_HALF = (0.1, 0.015, 0.02)  # two 20 x 3 x 4 cm blocks
 SLOT_HALF_WIDTH = 0.017  # 3.4 cm slot between them

@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from fovit_robot.sim.mjcf import sub
 from fovit_robot.sim.tasks.base import (
     IDENTITY_QUAT,
     ContactQuery,
@@ -16,7 +17,6 @@ from fovit_robot.sim.tasks.base import (
     add_object_geom,
     uniform_position,
 )
-from fovit_robot.sim.workcell import sub
 
 NEEDLE_HALF = (0.05, 0.01, 0.01)  # 10 x 2 x 2 cm, long axis x
 NEEDLE_PIN_HALF = (0.005, 0.008, 0.008)  # the last centimetre of the needle's -x tip
