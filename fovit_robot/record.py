@@ -263,15 +263,13 @@ def _check_int(value: Any, name: str, minimum: int) -> int:
     return int(value)
 
 
-class _ArgumentParser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line and status 2, like the checks in main()
-        self.exit(2, f"error: {message} (see {self.prog} --help)\n")
-
-
 def _parser() -> argparse.ArgumentParser:
-    parser = _ArgumentParser(
+    from fovit.cli import OneLineArgumentParser  # imports torch: not for `import record`
+
+    parser = OneLineArgumentParser(
         prog="python -m fovit_robot.record",
         description="Record scripted-expert demonstrations (with synthetic gaze) into a dataset.",
+        error_format="error: {message} (see {prog} --help)",  # like the checks in main()
     )
     parser.add_argument("--task", default="cube_transfer", help="e.g. cube_transfer")
     parser.add_argument(

@@ -86,7 +86,12 @@ def test_layer_norm_is_five_macs_per_element_with_affine(device: str, affine: bo
 def closed_form_macs(
     pattern: fovit.Pattern, width: int, depth: int, registers: int, batch: int
 ) -> int:
-    """REFERENCE.md section 3, plus the LayerNorms (2 per block, 5 MACs per element)."""
+    """A ViT forward's MACs in closed form, counted as "Look, Focus, Act" Table II counts them.
+
+    Per block 12 T d^2 (QKV, output projection, the 4x MLP) + 2 T^2 d (the two attention
+    matmuls), T tokens including registers, d the width; the linear patch embedding N (3 p^2) d;
+    the LayerNorms at 5 MACs per element, 2 per block (README, "Profiling").
+    """
     tokens = pattern.num_tokens + registers
     blocks = depth * (12 * tokens * width**2 + 2 * tokens**2 * width)
     embedding = pattern.num_tokens * 3 * pattern.token_size**2 * width

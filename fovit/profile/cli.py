@@ -9,6 +9,7 @@ from typing import Any
 
 import torch
 
+from fovit.cli import OneLineArgumentParser
 from fovit.profile.inputs import DTYPES, parse_device, parse_dtype, positive_int
 from fovit.profile.measure import profile
 from fovit.profile.tables import format_records, make_header
@@ -25,13 +26,8 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-class _ArgumentParser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, no usage block
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-
 def _build_parser() -> argparse.ArgumentParser:
-    parser = _ArgumentParser(
+    parser = OneLineArgumentParser(
         prog="python -m fovit.profile",
         description="Tokens, parameters, GMACs, latency, throughput and peak memory per pattern.",
         epilog="Ratios are relative to the first pattern. Conventions: see the table header.",
@@ -132,7 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             progress=not args.quiet,
         )
     except (ValueError, TypeError, WorkloadUnavailableError) as error:
-        parser.exit(2, f"{parser.prog}: error: {error}\n")
+        parser.error(str(error))
     settings["dtype"] = parse_dtype(args.dtype)
     header = make_header(records, settings, args.flops_only)
     text = format_records(records, header, args.format, flops_only=args.flops_only)

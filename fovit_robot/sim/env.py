@@ -74,7 +74,6 @@ from fovit_robot.sim.options import (
     check_lighting,
     ticks_per_step,
 )
-from fovit_robot.sim.registry import resolve_task_name
 from fovit_robot.sim.tasks import TASKS, ContactQuery, Task
 from fovit_robot.sim.tasks.base import yaw_quat
 from fovit_robot.sim.textures import paint_textures
@@ -85,6 +84,7 @@ from fovit_robot.vocab import (
     PIXELS_KEY,
     UPSTREAM_FPS,
     camera_description,
+    resolve_task_name,
 )
 
 gym = import_gymnasium()

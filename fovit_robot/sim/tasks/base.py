@@ -2,9 +2,9 @@
 
 A task contributes its objects to the MJCF (``add_objects``), draws their initial poses from a
 ``numpy.random.Generator`` (``sample_layout``) and maps the current contacts to an integer stage
-(``stage``); success is ``stage == max_reward``. Stages follow upstream AV-ALOHA (REFERENCE.md
-section 6): gripper geoms touching objects, objects touching the table, and overlap of sensor
-"pin" geoms.
+(``stage``); success is ``stage == max_reward``. Stages follow upstream AV-ALOHA
+(``docs/workcell.md``, "Tasks"): gripper geoms touching objects, objects touching the table, and
+overlap of sensor "pin" geoms.
 
 How "touch" and "overlap" are detected:
 

@@ -1,0 +1,148 @@
+"""fovit_robot.vocab: the data path's names are spelt once, and importing them is free."""
+
+from __future__ import annotations
+
+import ast
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fovit_robot import vocab
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _imports(path: Path) -> set[str]:
+    """Every module ``path`` imports by name, at any level (functions and TYPE_CHECKING too)."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found.add(node.module)
+        elif isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+    return found
+
+
+def test_vocabulary_is_a_leaf_and_imports_no_torch() -> None:
+    """Everything in fovit_robot may import the vocabulary: it imports none of fovit_robot, and
+    fovit only lazily, for the normalisation constants."""
+    imported = _imports(REPO / "fovit_robot" / "vocab.py")
+    assert not {m for m in imported if m.startswith("fovit_robot")}
+    code = (
+        "import sys\n"
+        "import fovit_robot.vocab, fovit_robot.sim.workcell, fovit_robot.data.format\n"
+        "assert 'torch' not in sys.modules and 'mujoco' not in sys.modules, 'heavy import'\n"
+        "from fovit_robot.vocab import IMAGENET_MEAN\n"
+        "import fovit.images\n"
+        "assert IMAGENET_MEAN is fovit.images.IMAGENET_MEAN\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert result.returncode == 0, result.stderr
+
+
+def test_one_definition_of_the_normalisation_constants() -> None:
+    """The gaze UNet used to define its own copy of the ImageNet mean and std."""
+    import fovit.images
+    from fovit_robot.gaze import unet
+
+    assert vocab.IMAGENET_MEAN is fovit.images.IMAGENET_MEAN is unet.IMAGENET_MEAN
+    assert vocab.IMAGENET_STD is fovit.images.IMAGENET_STD is unet.IMAGENET_STD
+    with pytest.raises(AttributeError, match="no attribute 'IMAGENET_VAR'"):
+        vocab.IMAGENET_VAR  # noqa: B018
+
+
+def test_a_sample_speaks_only_the_vocabulary(tmp_path: Path) -> None:
+    """Every key of a training sample is a vocabulary name, and the pad key is spelt once."""
+    from fovit_robot.data import dataset
+    from fovit_robot.data.synthetic import make_synthetic_dataset
+
+    root = make_synthetic_dataset(tmp_path / "d", episodes=1, frames=4, image_size=(16, 24))
+    sample = dataset.EpisodeDataset(root, chunk_size=3)[0]
+    assert set(sample) == {
+        vocab.IMAGE_KEY,
+        vocab.STATE_KEY,
+        vocab.GAZE_KEY,
+        vocab.GAZE_RIGHT_KEY,
+        vocab.ACTION_KEY,
+        vocab.ACTION_GAZE_KEY,
+        vocab.ACTION_IS_PAD_KEY,
+        vocab.STAGE_KEY,
+        vocab.EPISODE_INDEX_KEY,
+        vocab.FRAME_INDEX_KEY,
+        vocab.INDEX_KEY,
+        vocab.TIMESTAMP_KEY,
+    }
+    assert dataset.ACTION_IS_PAD_KEY is vocab.ACTION_IS_PAD_KEY == "action_is_pad"
+    assert sample[vocab.ACTION_IS_PAD_KEY].tolist() == [False, False, False]
+
+
+def test_frame_fields_name_the_writers_arguments_and_the_episode_arrays(tmp_path: Path) -> None:
+    from fovit_robot.data.format import load_episode
+    from fovit_robot.data.recorder import DatasetWriter
+
+    rng = np.random.default_rng(0)
+    frame = {
+        "image": rng.integers(0, 256, (8, 8, 3), dtype=np.uint8),
+        "state": rng.normal(size=21).astype(np.float32),
+        "action": rng.normal(size=21).astype(np.float32),
+        "gaze": np.array([0.25, -0.5], np.float32),
+        "gaze_right": np.array([0.2, -0.5], np.float32),
+        "stage": 3,
+    }
+    assert set(frame) == set(vocab.FRAME_FIELDS)
+    with DatasetWriter(tmp_path, task="t", fps=vocab.UPSTREAM_FPS, workcell_version=None) as w:
+        w.start_episode(seed=0)
+        w.add_frame(**frame)
+        w.end_episode(success=True)
+    episode = load_episode(tmp_path, 0)
+    for field, key in vocab.FRAME_KEYS.items():
+        np.testing.assert_array_equal(episode[key][0], frame[field])
+
+
+def test_pinhole_intrinsics_and_the_env_camera_agree() -> None:
+    intrinsics = vocab.pinhole_intrinsics(90.0, (240, 320))
+    assert intrinsics == pytest.approx((120.0, 120.0, 160.0, 120.0))
+    eye = vocab.pinhole_intrinsics(95.0, (240, 320))
+    assert eye.fx == pytest.approx(120 / math.tan(math.radians(47.5)))
+    described = vocab.camera_description(95.0, (240, 320), np.zeros(3), np.eye(3))
+    assert described["f"] == eye.fy and (described["cx"], described["cy"]) == (160.0, 120.0)
+    assert (described["height"], described["width"]) == (240, 320)
+
+
+@pytest.mark.sim
+def test_projection_with_the_camera_model_hits_the_rendered_pixel() -> None:
+    """A red marker at a projected point is where the pinhole model says it is in the render."""
+    pytest.importorskip("mujoco")
+    import fovit_robot
+    from fovit_robot.experts.gaze import project
+
+    env = fovit_robot.make("CubeTransfer", cameras=("left_eye",), image_size=(60, 80))
+    try:
+        obs, info = env.reset(seed=0)
+        cube, _ = env.object_pose("cube")
+        x, y = project(cube, info["cameras"]["left_eye"])
+        image = obs["pixels"]["left_eye"].astype(int)
+        red = (image[..., 0] > 120) & (image[..., 1] < 60) & (image[..., 2] < 60)
+        rows, cols = np.nonzero(red)
+        assert len(rows) > 0
+        u, v = (x + 1) / 2 * 80, (y + 1) / 2 * 60
+        assert abs(cols.mean() + 0.5 - u) < 2.5 and abs(rows.mean() + 0.5 - v) < 2.5
+    finally:
+        env.close()
+
+
+def test_task_names_are_the_simulators_and_read_in_both_spellings() -> None:
+    from fovit_robot.sim.tasks import TASKS
+
+    assert tuple(TASKS) == vocab.TASK_NAMES
+    assert [cls.name for cls in TASKS.values()] == list(vocab.TASK_NAMES)
+    assert vocab.resolve_task_name("pour_test_tube") == "PourTestTube"
+    assert pytest.approx(8.333, abs=1e-3) == vocab.UPSTREAM_FPS
