@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fovit_robot import vocab
 from fovit_robot.data import format as fmt
 from fovit_robot.data.lerobot import VIDEO_CODECS, LeRobotReader, export_lerobot
 
@@ -30,8 +31,8 @@ def main() -> None:
     args = parser.parse_args()
     meta = fmt.read_meta(args.data)
     stored = [fmt.load_episode(args.data, i, meta=meta) for i in range(meta.num_episodes)]
-    frames = sum(len(e[fmt.STATE_KEY]) for e in stored)
-    height, width = meta.features[fmt.IMAGE_KEY]["shape"][:2]
+    frames = sum(len(e[vocab.STATE_KEY]) for e in stored)
+    height, width = meta.features[vocab.IMAGE_KEY]["shape"][:2]
     print(f"{args.data}: {meta.num_episodes} episodes, {frames} frames of {height}x{width}")
     print(
         f"{'codec':<9} {'encoder':<11} {'max err':>7} {'mean err':>8} {'PSNR dB':>8} "
@@ -49,7 +50,7 @@ def main() -> None:
             read_s = time.perf_counter() - start
             errors = np.concatenate(
                 [
-                    np.abs(r[fmt.IMAGE_KEY].astype(np.int16) - s[fmt.IMAGE_KEY]).ravel()
+                    np.abs(r[vocab.IMAGE_KEY].astype(np.int16) - s[vocab.IMAGE_KEY]).ravel()
                     for r, s in zip(read, stored, strict=True)
                 ]
             )
@@ -59,12 +60,12 @@ def main() -> None:
                 np.array_equal(r[k], s[k])
                 for r, s in zip(read, stored, strict=True)
                 for k in (
-                    fmt.STATE_KEY,
-                    fmt.ACTION_KEY,
-                    fmt.GAZE_KEY,
-                    fmt.GAZE_RIGHT_KEY,
-                    fmt.STAGE_KEY,
-                    fmt.TIMESTAMP_KEY,
+                    vocab.STATE_KEY,
+                    vocab.ACTION_KEY,
+                    vocab.GAZE_KEY,
+                    vocab.GAZE_RIGHT_KEY,
+                    vocab.STAGE_KEY,
+                    vocab.TIMESTAMP_KEY,
                 )
             )
             video_bytes = sum(p.stat().st_size for p in out.glob("videos/**/*.mp4"))

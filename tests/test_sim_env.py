@@ -31,14 +31,8 @@ def test_import_does_not_import_mujoco() -> None:
 
 
 def test_list_tasks() -> None:
-    assert TASKS == [
-        "CubeTransfer",
-        "PegInsertion",
-        "SlotInsertion",
-        "HookPackage",
-        "PourTestTube",
-        "ThreadNeedle",
-    ]
+    expected = "CubeTransfer PegInsertion SlotInsertion HookPackage PourTestTube ThreadNeedle"
+    assert expected.split() == TASKS
 
 
 @pytest.mark.parametrize("task", TASKS)

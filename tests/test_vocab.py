@@ -2,50 +2,13 @@
 
 from __future__ import annotations
 
-import ast
 import math
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from fovit_robot import vocab
-
-REPO = Path(__file__).resolve().parents[1]
-
-
-def _imports(path: Path) -> set[str]:
-    """Every module ``path`` imports by name, at any level (functions and TYPE_CHECKING too)."""
-    found = set()
-    for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            found.add(node.module)
-        elif isinstance(node, ast.Import):
-            found.update(alias.name for alias in node.names)
-    return found
-
-
-def test_vocabulary_is_a_leaf_and_imports_no_torch() -> None:
-    """Everything in fovit_robot may import the vocabulary: it imports none of fovit_robot, and
-    fovit only lazily, for the normalisation constants."""
-    imported = _imports(REPO / "fovit_robot" / "vocab.py")
-    assert not {m for m in imported if m.startswith("fovit_robot")}
-    code = (
-        "import sys\n"
-        "import fovit_robot.vocab, fovit_robot.sim.workcell, fovit_robot.data.format\n"
-        "assert 'torch' not in sys.modules and 'mujoco' not in sys.modules, 'heavy import'\n"
-        "from fovit_robot.vocab import IMAGENET_MEAN\n"
-        "import fovit.images\n"
-        "assert IMAGENET_MEAN is fovit.images.IMAGENET_MEAN\n"
-    )
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    result = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120
-    )
-    assert result.returncode == 0, result.stderr
 
 
 def test_one_definition_of_the_normalisation_constants() -> None:

@@ -10,6 +10,7 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+from fovit_robot import vocab
 from fovit_robot.data import format as fmt
 
 __all__ = ["export_frames"]
@@ -62,16 +63,16 @@ def export_frames(
     with bar:
         for episode in selected:
             frames = fmt.load_episode(root, episode, meta=meta, decode_images=False)
-            count = len(frames[fmt.STATE_KEY])
+            count = len(frames[vocab.STATE_KEY])
             for t in range(0, count, stride):
                 path = out / f"{meta.task}_ep{episode:06d}_f{t:06d}{suffix}"
                 if meta.image_codec == "raw":
                     from fovit.images import write_image
 
-                    write_image(path, frames[fmt.IMAGE_KEY][t])
+                    write_image(path, frames[vocab.IMAGE_KEY][t])
                 else:
-                    encoded = frames[fmt.IMAGE_KEY + fmt.ENCODED_SUFFIX]
-                    offsets = frames[fmt.IMAGE_KEY + fmt.OFFSETS_SUFFIX]
+                    encoded = frames[vocab.IMAGE_KEY + fmt.ENCODED_SUFFIX]
+                    offsets = frames[vocab.IMAGE_KEY + fmt.OFFSETS_SUFFIX]
                     atomic_write_bytes(encoded[offsets[t] : offsets[t + 1]].tobytes(), path)
                 written.append(path)
             bar.update(items=len(range(0, count, stride)))

@@ -34,19 +34,9 @@ from typing import Any
 
 import numpy as np
 
+from fovit_robot import vocab
 from fovit_robot.data import format as fmt
 from fovit_robot.sim.layout import ACTUATOR_NAMES
-from fovit_robot.vocab import (
-    ACTION_KEY,
-    FRAME_FIELDS,
-    FRAME_INDEX_KEY,
-    GAZE_KEY,
-    GAZE_RIGHT_KEY,
-    IMAGE_KEY,
-    STAGE_KEY,
-    STATE_KEY,
-    TIMESTAMP_KEY,
-)
 
 __all__ = [
     "CODEBASE_VERSION",
@@ -172,15 +162,15 @@ class KeyMap:
             the dataset has it and filled with 0 otherwise; any other name must exist.
     """
 
-    image: str = IMAGE_KEY
-    state: str = STATE_KEY
-    action: str = ACTION_KEY
-    gaze: str | None = GAZE_KEY
-    gaze_right: str | None = GAZE_RIGHT_KEY
-    stage: str | None = STAGE_KEY
+    image: str = vocab.IMAGE_KEY
+    state: str = vocab.STATE_KEY
+    action: str = vocab.ACTION_KEY
+    gaze: str | None = vocab.GAZE_KEY
+    gaze_right: str | None = vocab.GAZE_RIGHT_KEY
+    stage: str | None = vocab.STAGE_KEY
 
     def to_dict(self) -> dict[str, str | None]:
-        return {name: getattr(self, name) for name in FRAME_FIELDS}
+        return {name: getattr(self, name) for name in vocab.FRAME_FIELDS}
 
 
 def add_key_arguments(parser: argparse.ArgumentParser) -> None:
@@ -210,7 +200,7 @@ def keys_from_args(args: argparse.Namespace) -> KeyMap | None:
     """The :class:`KeyMap` given by :func:`add_key_arguments`'s options; None when none was
     given."""
     given = {}
-    for name in FRAME_FIELDS:
+    for name in vocab.FRAME_FIELDS:
         value = getattr(args, f"{name}_key")
         if value is not None:
             optional = name in ("gaze", "gaze_right", "stage")
@@ -376,7 +366,7 @@ class LeRobotReader:
             if key is not None and key not in self.features:
                 raise missing(role, key)
         if keys.stage is not None and keys.stage not in self.features:
-            if keys.stage != STAGE_KEY:
+            if keys.stage != vocab.STAGE_KEY:
                 raise missing("stage", keys.stage)
             keys = replace(keys, stage=None)  # the default, absent: no stage in this dataset
         image = self.features[keys.image]
@@ -480,14 +470,14 @@ class LeRobotReader:
             return {"dtype": "float32", "shape": [dim]}
 
         features = {
-            IMAGE_KEY: {"dtype": "uint8", "shape": [height, width, 3]},
-            STATE_KEY: vector(self.keys.state, 0),
-            ACTION_KEY: vector(self.keys.action, 0),
-            GAZE_KEY: vector(self.keys.gaze, 2),
-            GAZE_RIGHT_KEY: vector(self.keys.gaze_right, 2),
-            STAGE_KEY: {"dtype": "int32", "shape": []},
-            FRAME_INDEX_KEY: {"dtype": "int64", "shape": []},
-            TIMESTAMP_KEY: {"dtype": "float32", "shape": []},
+            vocab.IMAGE_KEY: {"dtype": "uint8", "shape": [height, width, 3]},
+            vocab.STATE_KEY: vector(self.keys.state, 0),
+            vocab.ACTION_KEY: vector(self.keys.action, 0),
+            vocab.GAZE_KEY: vector(self.keys.gaze, 2),
+            vocab.GAZE_RIGHT_KEY: vector(self.keys.gaze_right, 2),
+            vocab.STAGE_KEY: {"dtype": "int32", "shape": []},
+            vocab.FRAME_INDEX_KEY: {"dtype": "int64", "shape": []},
+            vocab.TIMESTAMP_KEY: {"dtype": "float32", "shape": []},
         }
         episodes = [
             {
@@ -637,16 +627,16 @@ class LeRobotReader:
                 video, start + timestamps, self.tolerance_s, self.image_size, episode.index
             )
         arrays = {
-            IMAGE_KEY: images,
-            STATE_KEY: vectors(keys.state, 0),
-            ACTION_KEY: vectors(keys.action, 0),
-            GAZE_KEY: vectors(keys.gaze, 2),
-            GAZE_RIGHT_KEY: vectors(keys.gaze_right, 2),
-            STAGE_KEY: stage,
-            FRAME_INDEX_KEY: np.arange(count, dtype=np.int64),
-            TIMESTAMP_KEY: timestamps.astype(np.float32),
+            vocab.IMAGE_KEY: images,
+            vocab.STATE_KEY: vectors(keys.state, 0),
+            vocab.ACTION_KEY: vectors(keys.action, 0),
+            vocab.GAZE_KEY: vectors(keys.gaze, 2),
+            vocab.GAZE_RIGHT_KEY: vectors(keys.gaze_right, 2),
+            vocab.STAGE_KEY: stage,
+            vocab.FRAME_INDEX_KEY: np.arange(count, dtype=np.int64),
+            vocab.TIMESTAMP_KEY: timestamps.astype(np.float32),
         }
-        for key in (STATE_KEY, ACTION_KEY, GAZE_KEY, GAZE_RIGHT_KEY):
+        for key in (vocab.STATE_KEY, vocab.ACTION_KEY, vocab.GAZE_KEY, vocab.GAZE_RIGHT_KEY):
             if not np.all(np.isfinite(arrays[key])):
                 raise LeRobotFormatError(path, f"episode {episode.index}: {key!r} holds NaN or inf")
         return arrays
@@ -988,34 +978,34 @@ def export_lerobot(
     meta = fmt.read_meta(src)
     if meta.num_episodes == 0:
         raise ValueError(f"{src} holds no episodes")
-    height, width = meta.features[IMAGE_KEY]["shape"][:2]
+    height, width = meta.features[vocab.IMAGE_KEY]["shape"][:2]
     if video_codec.even_size and (height % 2 or width % 2):
         raise ValueError(
             f"codec {codec!r} ({video_codec.pix_fmt}) needs even frame sizes, the frames are "
             f"{height}x{width}; use codec='lossless'"
         )
-    state_dim = int(meta.features[STATE_KEY]["shape"][0])
-    action_dim = int(meta.features[ACTION_KEY]["shape"][0])
+    state_dim = int(meta.features[vocab.STATE_KEY]["shape"][0])
+    action_dim = int(meta.features[vocab.ACTION_KEY]["shape"][0])
     _quiet_encoders()
 
     def vector_feature(dim: int, names: list[str] | None) -> dict[str, Any]:
         return {"dtype": "float32", "shape": [dim], "names": names}
 
     features: dict[str, dict[str, Any]] = {
-        IMAGE_KEY: {
+        vocab.IMAGE_KEY: {
             "dtype": "video",
             "shape": [height, width, 3],
             "names": ["height", "width", "channels"],
         },
-        STATE_KEY: vector_feature(state_dim, _names(state_dim)),
-        ACTION_KEY: vector_feature(action_dim, _names(action_dim)),
-        GAZE_KEY: vector_feature(2, ["x", "y"]),
-        GAZE_RIGHT_KEY: vector_feature(2, ["x", "y"]),
-        STAGE_KEY: {"dtype": "int32", "shape": [1], "names": None},
+        vocab.STATE_KEY: vector_feature(state_dim, _names(state_dim)),
+        vocab.ACTION_KEY: vector_feature(action_dim, _names(action_dim)),
+        vocab.GAZE_KEY: vector_feature(2, ["x", "y"]),
+        vocab.GAZE_RIGHT_KEY: vector_feature(2, ["x", "y"]),
+        vocab.STAGE_KEY: {"dtype": "int32", "shape": [1], "names": None},
         **{k: {"dtype": t, "shape": [1], "names": None} for k, t in INDEX_FEATURES.items()},
     }
-    vector_keys = (STATE_KEY, ACTION_KEY, GAZE_KEY, GAZE_RIGHT_KEY)
-    scalar_keys = (STAGE_KEY, *INDEX_FEATURES)
+    vector_keys = (vocab.STATE_KEY, vocab.ACTION_KEY, vocab.GAZE_KEY, vocab.GAZE_RIGHT_KEY)
+    scalar_keys = (vocab.STAGE_KEY, *INDEX_FEATURES)
     schema = pa.schema(
         [pa.field(k, pa.list_(pa.float32(), features[k]["shape"][0])) for k in vector_keys]
         + [pa.field(k, pa.from_numpy_dtype(np.dtype(features[k]["dtype"]))) for k in scalar_keys]
@@ -1034,14 +1024,14 @@ def export_lerobot(
     with atomic_directory(out) as staging, bar:
         data = _RotatingParquet(staging, schema, data_files_size_in_mb, chunks_size)
         video = _RotatingVideo(
-            staging, IMAGE_KEY, video_codec, meta.fps, video_files_size_in_mb, chunks_size
+            staging, vocab.IMAGE_KEY, video_codec, meta.fps, video_files_size_in_mb, chunks_size
         )
         try:
             for index in range(meta.num_episodes):
                 frames = fmt.load_episode(src, index, meta=meta)
-                count = len(frames[STATE_KEY])
-                expected = frames[FRAME_INDEX_KEY] / meta.fps
-                drift = float(np.max(np.abs(frames[TIMESTAMP_KEY] - expected)))
+                count = len(frames[vocab.STATE_KEY])
+                expected = frames[vocab.FRAME_INDEX_KEY] / meta.fps
+                drift = float(np.max(np.abs(frames[vocab.TIMESTAMP_KEY] - expected)))
                 if drift > DEFAULT_TOLERANCE_S:
                     raise ValueError(
                         f"{Path(src) / meta.episodes[index]['file']}: timestamps differ from "
@@ -1050,8 +1040,8 @@ def export_lerobot(
                     )
                 row = {
                     **{k: frames[k].astype(np.float32) for k in vector_keys},
-                    STAGE_KEY: frames[STAGE_KEY].astype(np.int32),
-                    "timestamp": frames[TIMESTAMP_KEY].astype(np.float32),
+                    vocab.STAGE_KEY: frames[vocab.STAGE_KEY].astype(np.int32),
+                    "timestamp": frames[vocab.TIMESTAMP_KEY].astype(np.float32),
                     "frame_index": np.arange(count, dtype=np.int64),
                     "episode_index": np.full(count, index, dtype=np.int64),
                     "index": np.arange(total, total + count, dtype=np.int64),
@@ -1067,11 +1057,11 @@ def export_lerobot(
                     schema=schema,
                 )
                 where_data = data.write(table)
-                where_video = video.write(frames[IMAGE_KEY])
-                episode_histogram = _image_histogram(frames[IMAGE_KEY])
+                where_video = video.write(frames[vocab.IMAGE_KEY])
+                episode_histogram = _image_histogram(frames[vocab.IMAGE_KEY])
                 histogram += episode_histogram
                 stats = {k: _vector_stats(v.reshape(count, -1)) for k, v in row.items()}
-                stats[IMAGE_KEY] = _image_stats(episode_histogram, count)
+                stats[vocab.IMAGE_KEY] = _image_stats(episode_histogram, count)
                 episode_rows.append(
                     {
                         "episode_index": index,
@@ -1081,10 +1071,10 @@ def export_lerobot(
                         "data/file_index": where_data["file_index"],
                         "dataset_from_index": total,
                         "dataset_to_index": total + count,
-                        f"videos/{IMAGE_KEY}/chunk_index": where_video["chunk_index"],
-                        f"videos/{IMAGE_KEY}/file_index": where_video["file_index"],
-                        f"videos/{IMAGE_KEY}/from_timestamp": where_video["from_timestamp"],
-                        f"videos/{IMAGE_KEY}/to_timestamp": where_video["to_timestamp"],
+                        f"videos/{vocab.IMAGE_KEY}/chunk_index": where_video["chunk_index"],
+                        f"videos/{vocab.IMAGE_KEY}/file_index": where_video["file_index"],
+                        f"videos/{vocab.IMAGE_KEY}/from_timestamp": where_video["from_timestamp"],
+                        f"videos/{vocab.IMAGE_KEY}/to_timestamp": where_video["to_timestamp"],
                         "meta/episodes/chunk_index": 0,
                         "meta/episodes/file_index": 0,
                         **{
@@ -1102,7 +1092,7 @@ def export_lerobot(
             data.close()
             video.close()
 
-        features[IMAGE_KEY]["info"] = _probe_video(video.first_path)
+        features[vocab.IMAGE_KEY]["info"] = _probe_video(video.first_path)
         episodes_path = staging / EPISODES_PATH.format(chunk_index=0, file_index=0)
         episodes_path.parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(pa.Table.from_pylist(episode_rows), episodes_path, compression="snappy")
@@ -1110,7 +1100,7 @@ def export_lerobot(
         dataset_stats = {
             k: _vector_stats(np.concatenate(v).reshape(total, -1)) for k, v in columns.items()
         }
-        dataset_stats[IMAGE_KEY] = _image_stats(histogram, total)
+        dataset_stats[vocab.IMAGE_KEY] = _image_stats(histogram, total)
         atomic_write_text(
             json.dumps(_tolist(dataset_stats), indent=2, allow_nan=False), staging / STATS_PATH
         )
@@ -1198,7 +1188,7 @@ def import_lerobot(
         with writer:
             for position, arrays in enumerate(reader.episodes()):
                 episode = reader._episodes[position]
-                for key in (GAZE_KEY, GAZE_RIGHT_KEY):
+                for key in (vocab.GAZE_KEY, vocab.GAZE_RIGHT_KEY):
                     peak = float(np.abs(arrays[key]).max())
                     if peak > 1.0 + 1e-3:
                         warnings.warn(
@@ -1209,19 +1199,19 @@ def import_lerobot(
                 writer.start_episode(
                     None, lerobot_episode_index=episode.index, lerobot_tasks=episode.tasks
                 )
-                for t in range(len(arrays[STATE_KEY])):
-                    image = arrays[IMAGE_KEY][t]
+                for t in range(len(arrays[vocab.STATE_KEY])):
+                    image = arrays[vocab.IMAGE_KEY][t]
                     writer.add_frame(
                         image=image if image_size is None else _resize(image, image_size),
-                        state=arrays[STATE_KEY][t],
-                        action=arrays[ACTION_KEY][t],
-                        gaze=arrays[GAZE_KEY][t],
-                        gaze_right=arrays[GAZE_RIGHT_KEY][t],
-                        stage=int(arrays[STAGE_KEY][t]),
-                        timestamp=float(arrays[TIMESTAMP_KEY][t]),
+                        state=arrays[vocab.STATE_KEY][t],
+                        action=arrays[vocab.ACTION_KEY][t],
+                        gaze=arrays[vocab.GAZE_KEY][t],
+                        gaze_right=arrays[vocab.GAZE_RIGHT_KEY][t],
+                        stage=int(arrays[vocab.STAGE_KEY][t]),
+                        timestamp=float(arrays[vocab.TIMESTAMP_KEY][t]),
                     )
                 writer.end_episode(success=True)
-                bar.update(items=len(arrays[STATE_KEY]))
+                bar.update(items=len(arrays[vocab.STATE_KEY]))
     return Path(out)
 
 

@@ -50,21 +50,10 @@ from typing import Any
 
 import numpy as np
 
+from fovit_robot import vocab
 from fovit_robot.data import format as fmt
 from fovit_robot.data.format import EPISODES_DIR, CorruptEpisodeError, DatasetMeta, RunningStats
 from fovit_robot.sim.layout import WORKCELL_VERSION
-from fovit_robot.vocab import (
-    ACTION_KEY,
-    FRAME_INDEX_KEY,
-    GAZE_KEY,
-    GAZE_RIGHT_KEY,
-    IMAGE_KEY,
-    STAGE_KEY,
-    STATE_KEY,
-    STATS_KEYS,
-    TIMESTAMP_KEY,
-    resolve_task_name,
-)
 
 __all__ = ["DatasetWriter"]
 
@@ -86,7 +75,7 @@ def _image_size(value: Any) -> list[int]:
 def _canonical_task(task: str) -> str:
     """The simulator's name of a known task (``cube_transfer`` -> ``CubeTransfer``), else as is."""
     try:
-        return resolve_task_name(task)
+        return vocab.resolve_task_name(task)
     except (TypeError, ValueError):
         return task
 
@@ -102,9 +91,9 @@ def _show(value: Any) -> str:
 
 def _detect_codec(raw: dict[str, np.ndarray]) -> str:
     """The image codec of an episode file written before files recorded it."""
-    if IMAGE_KEY in raw:
+    if vocab.IMAGE_KEY in raw:
         return "raw"
-    head = raw[IMAGE_KEY + fmt.ENCODED_SUFFIX][:4].tobytes()
+    head = raw[vocab.IMAGE_KEY + fmt.ENCODED_SUFFIX][:4].tobytes()
     return "png" if head.startswith(b"\x89PNG") else "jpeg"
 
 
@@ -303,7 +292,8 @@ class DatasetWriter:
                     f"(episode {self.meta.seeds.index(seed)}); see writer.seeds when resuming"
                 )
         json.dumps(extra, allow_nan=False)  # fail now, not after the episode was recorded
-        self._episode = {key: [] for key in (IMAGE_KEY, *STATS_KEYS, STAGE_KEY, TIMESTAMP_KEY)}
+        keys = (vocab.IMAGE_KEY, *vocab.STATS_KEYS, vocab.STAGE_KEY, vocab.TIMESTAMP_KEY)
+        self._episode = {key: [] for key in keys}
         self._episode_seed = seed
         self._episode_extra = extra
 
@@ -336,11 +326,11 @@ class DatasetWriter:
         if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3 or not image.size:
             raise ValueError(f"image must be (H, W, 3) uint8 RGB, got {image.dtype} {image.shape}")
         frames = self._episode
-        want_image = tuple(features[IMAGE_KEY]["shape"]) if features else None
+        want_image = tuple(features[vocab.IMAGE_KEY]["shape"]) if features else None
         if want_image is None and "image_size" in self.meta.info:
             want_image = (*self.meta.info["image_size"], 3)
-        if frames[IMAGE_KEY]:
-            want_image = frames[IMAGE_KEY][0].shape
+        if frames[vocab.IMAGE_KEY]:
+            want_image = frames[vocab.IMAGE_KEY][0].shape
         if want_image is not None and image.shape != tuple(want_image):
             raise ValueError(
                 f"image must be {tuple(want_image)} like the dataset, got {image.shape}"
@@ -352,28 +342,28 @@ class DatasetWriter:
             return tuple(features[key]["shape"]) if features else None
 
         vectors = {
-            STATE_KEY: _vector(state, "state", expected(STATE_KEY)),
-            ACTION_KEY: _vector(action, "action", expected(ACTION_KEY)),
-            GAZE_KEY: _vector(gaze, "gaze", (2,)),
-            GAZE_RIGHT_KEY: _vector(gaze_right, "gaze_right", (2,)),
+            vocab.STATE_KEY: _vector(state, "state", expected(vocab.STATE_KEY)),
+            vocab.ACTION_KEY: _vector(action, "action", expected(vocab.ACTION_KEY)),
+            vocab.GAZE_KEY: _vector(gaze, "gaze", (2,)),
+            vocab.GAZE_RIGHT_KEY: _vector(gaze_right, "gaze_right", (2,)),
         }
         if isinstance(stage, bool) or not isinstance(stage, int | np.integer):
             raise TypeError(f"stage must be an int, got {type(stage).__name__}")
         if not -(2**31) <= stage < 2**31:
             raise ValueError(f"stage must fit in int32, got {stage}")
-        count = len(frames[IMAGE_KEY])
+        count = len(frames[vocab.IMAGE_KEY])
         if timestamp is None:
             timestamp = count / self.meta.fps
         timestamp = fmt.finite_float(timestamp, "timestamp")
-        if frames[TIMESTAMP_KEY] and timestamp <= frames[TIMESTAMP_KEY][-1]:
+        if frames[vocab.TIMESTAMP_KEY] and timestamp <= frames[vocab.TIMESTAMP_KEY][-1]:
             raise ValueError(
-                f"timestamps must increase: {timestamp} after {frames[TIMESTAMP_KEY][-1]}"
+                f"timestamps must increase: {timestamp} after {frames[vocab.TIMESTAMP_KEY][-1]}"
             )
-        frames[IMAGE_KEY].append(image.copy())
+        frames[vocab.IMAGE_KEY].append(image.copy())
         for key, vector in vectors.items():
             frames[key].append(vector)
-        frames[STAGE_KEY].append(int(stage))
-        frames[TIMESTAMP_KEY].append(timestamp)
+        frames[vocab.STAGE_KEY].append(int(stage))
+        frames[vocab.TIMESTAMP_KEY].append(timestamp)
 
     def end_episode(self, success: bool, **extra: Any) -> dict[str, Any] | None:
         """Close the open episode; commit it if successful (or ``keep_failed``).
@@ -393,7 +383,7 @@ class DatasetWriter:
         frames, seed = self._episode, self._episode_seed
         extra = {**self._episode_extra, **extra}
         json.dumps(extra, allow_nan=False)
-        count = len(frames[IMAGE_KEY])
+        count = len(frames[vocab.IMAGE_KEY])
         if count == 0:
             self.discard_episode()
             raise ValueError("end_episode() on an episode without frames (it was discarded)")
@@ -406,11 +396,11 @@ class DatasetWriter:
             self._episode = None
             return None
         arrays = {
-            IMAGE_KEY: np.stack(frames[IMAGE_KEY]),
-            **{key: np.stack(frames[key]) for key in STATS_KEYS},
-            STAGE_KEY: np.asarray(frames[STAGE_KEY], dtype=np.int32),
-            FRAME_INDEX_KEY: np.arange(count, dtype=np.int64),
-            TIMESTAMP_KEY: np.asarray(frames[TIMESTAMP_KEY], dtype=np.float32),
+            vocab.IMAGE_KEY: np.stack(frames[vocab.IMAGE_KEY]),
+            **{key: np.stack(frames[key]) for key in vocab.STATS_KEYS},
+            vocab.STAGE_KEY: np.asarray(frames[vocab.STAGE_KEY], dtype=np.int32),
+            vocab.FRAME_INDEX_KEY: np.arange(count, dtype=np.int64),
+            vocab.TIMESTAMP_KEY: np.asarray(frames[vocab.TIMESTAMP_KEY], dtype=np.float32),
         }
         index = self.meta.num_episodes
         entry: dict[str, Any] = {
@@ -491,8 +481,8 @@ class DatasetWriter:
         if image_codec != meta.image_codec:
             changed.append(f"image_codec {meta.image_codec!r} -> {image_codec!r}")
         recorded_size = meta.info.get("image_size")
-        if recorded_size is None and IMAGE_KEY in meta.features:
-            recorded_size = list(meta.features[IMAGE_KEY]["shape"][:2])
+        if recorded_size is None and vocab.IMAGE_KEY in meta.features:
+            recorded_size = list(meta.features[vocab.IMAGE_KEY]["shape"][:2])
         for key, value in info.items():
             old = recorded_size if key == "image_size" else meta.info.get(key, _MISSING)
             if old is _MISSING or old is None:
@@ -584,7 +574,7 @@ class DatasetWriter:
         if not self.meta.features:
             self.meta.features = features
         entry = {**entry, "sha256": fmt.sha256_bytes(data), "bytes": len(data)}
-        for key in STATS_KEYS:
+        for key in vocab.STATS_KEYS:
             episode_stats = RunningStats.of(arrays[key])
             previous = self.meta.stats.get(key)
             self.meta.stats[key] = (

@@ -265,6 +265,8 @@ def _add_servos(
 def add_viperx(
     worldbody: ET.Element, equality: ET.Element, actuator: ET.Element, side: str
 ) -> None:
+    """Add the ``"left"`` or ``"right"`` ViperX: its chain, gripper and wrist camera under
+    ``worldbody``, the finger coupling to ``equality``, its seven servos to ``actuator``."""
     pos, yaw = ARM_BASES[side]
     base = sub(worldbody, "body", name=BASE_BODIES[side], pos=pos, euler=(0, 0, yaw))
     sub(base, "geom", class_="arm", type="box", pos=(0, 0, 0.02), size=(0.06, 0.06, 0.04))
@@ -341,6 +343,8 @@ def add_viperx(
 
 
 def add_av_arm(worldbody: ET.Element, actuator: ET.Element) -> None:
+    """Add the active-vision arm with the stereo head under ``worldbody``, its servos to
+    ``actuator``."""
     pos, yaw = AV_BASE
     base = sub(worldbody, "body", name=BASE_BODIES["av"], pos=pos, euler=(0, 0, yaw))
     sub(base, "geom", class_="av", type="box", pos=(0, 0, 0.02), size=(0.06, 0.06, 0.04))

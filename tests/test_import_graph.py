@@ -1,4 +1,5 @@
-"""The simulator's modules import one way: no cycle, not even one hidden in a function."""
+"""Imports run one way: the simulator's modules form no cycle (not even one hidden in a function)
+and the data path's vocabulary is a leaf that costs nothing to import."""
 
 from __future__ import annotations
 
@@ -19,20 +20,28 @@ def _module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def _sim_imports(path: Path) -> set[str]:
-    """The fovit_robot.sim modules ``path`` imports, at module level, in functions or only for
-    type checking."""
+def _imports(path: Path, prefix: str) -> set[str]:
+    """The modules under ``prefix`` that ``path`` imports, at module level, in functions or only
+    for type checking."""
     found = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             found.add(node.module)
         elif isinstance(node, ast.Import):
             found.update(alias.name for alias in node.names)
-    return {m for m in found if m.startswith("fovit_robot.sim")}
+    return {m for m in found if m.startswith(prefix)}
 
 
 def _import_graph() -> dict[str, set[str]]:
-    return {_module_name(p): _sim_imports(p) for p in sorted(SIM.rglob("*.py"))}
+    return {_module_name(p): _imports(p, "fovit_robot.sim") for p in sorted(SIM.rglob("*.py"))}
+
+
+def _python(code: str, *args: str) -> None:
+    """Run ``code`` in a fresh interpreter that imports this checkout; fail with its stderr."""
+    env = {**os.environ, "PYTHONPATH": str(REPO), "MUJOCO_GL": "disable"}
+    command = [sys.executable, "-c", code, *args]
+    run = subprocess.run(command, capture_output=True, env=env, timeout=300)
+    assert run.returncode == 0, run.stderr.decode()
 
 
 def test_sim_imports_form_no_cycle() -> None:
@@ -65,9 +74,19 @@ def test_every_sim_module_imports_first_and_the_layout_is_a_leaf() -> None:
         "        del sys.modules[loaded]\n"
         "    importlib.import_module(name)\n"
     )
-    modules = list(graph)
-    env = {**os.environ, "PYTHONPATH": str(REPO), "MUJOCO_GL": "disable"}
-    result = subprocess.run(
-        [sys.executable, "-c", code, *modules], capture_output=True, text=True, env=env, timeout=120
+    _python(code, *graph)
+
+
+def test_vocabulary_is_a_leaf_and_imports_no_torch() -> None:
+    """Everything in fovit_robot may import the vocabulary: it imports none of fovit_robot, and
+    fovit only lazily, for the normalisation constants."""
+    assert not _imports(REPO / "fovit_robot" / "vocab.py", "fovit_robot")
+    code = (
+        "import sys\n"
+        "import fovit_robot.vocab, fovit_robot.sim.workcell, fovit_robot.data.format\n"
+        "assert 'torch' not in sys.modules and 'mujoco' not in sys.modules, 'heavy import'\n"
+        "from fovit_robot.vocab import IMAGENET_MEAN\n"
+        "import fovit.images\n"
+        "assert IMAGENET_MEAN is fovit.images.IMAGENET_MEAN\n"
     )
-    assert result.returncode == 0, result.stderr
+    _python(code)
