@@ -26,7 +26,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from fovit.registry import Registry
+
 __all__ = [
+    "PATTERNS",
     "MAX_CANVAS_SIDE",
     "MAX_TOKENS",
     "Pattern",
@@ -500,8 +503,15 @@ def rings(
 
 # -- registry ------------------------------------------------------------------------------------
 PatternFactory = Callable[[], Pattern]
-_REGISTRY: dict[str, Pattern | PatternFactory] = {}
-_BUILT: dict[str, Pattern] = {}
+
+
+def _named(name: str, pattern: Pattern) -> Pattern:
+    """A registered pattern carries its registry name (what checkpoints and tables show)."""
+    return pattern if pattern.name == name else pattern.with_name(name)
+
+
+PATTERNS: Registry[Pattern] = Registry("pattern", value_type=Pattern, prepare=_named)
+"""The named patterns (``foveated``, ``fine``, ``coarse``, ``stt`` and any registered later)."""
 
 
 def register_pattern(
@@ -514,46 +524,39 @@ def register_pattern(
         pattern_or_factory: a :class:`Pattern`, or a zero-argument callable returning one (built
             lazily on first :func:`get_pattern`).
         overwrite: allow replacing an existing name.
+
+    Raises:
+        TypeError: ``pattern_or_factory`` is neither a Pattern nor callable.
+        ValueError: ``name`` is taken and ``overwrite`` is False.
     """
-    if not isinstance(name, str) or not name:
-        raise TypeError(f"pattern name must be a non-empty str, got {name!r}")
-    if not (isinstance(pattern_or_factory, Pattern) or callable(pattern_or_factory)):
+    if isinstance(pattern_or_factory, Pattern):
+        PATTERNS.register(name, pattern_or_factory, overwrite=overwrite)
+    elif callable(pattern_or_factory):
+        PATTERNS.register(name, factory=pattern_or_factory, overwrite=overwrite)
+    else:
         raise TypeError(
             f"register_pattern({name!r}, ...) expects a Pattern or a factory returning one, got "
             f"{type(pattern_or_factory).__name__}"
         )
-    if name in _REGISTRY and not overwrite:
-        raise ValueError(
-            f"pattern {name!r} is already registered; pass overwrite=True to replace it"
-        )
-    _REGISTRY[name] = pattern_or_factory
-    _BUILT.pop(name, None)
 
 
 def get_pattern(name: str | Pattern) -> Pattern:
     """Look a pattern up by name (a :class:`Pattern` is returned unchanged).
 
     Raises:
+        TypeError: ``name`` is neither a string nor a Pattern, or a factory returned no Pattern.
         ValueError: for an unknown name, listing the known ones.
     """
     if isinstance(name, Pattern):
         return name
     if not isinstance(name, str):
         raise TypeError(f"pattern must be a name or a Pattern, got {type(name).__name__}")
-    if name not in _REGISTRY:
-        raise ValueError(f"unknown pattern {name!r}; known patterns: {', '.join(list_patterns())}")
-    if name not in _BUILT:
-        entry = _REGISTRY[name]
-        pattern = entry if isinstance(entry, Pattern) else entry()
-        if not isinstance(pattern, Pattern):
-            raise TypeError(f"factory for pattern {name!r} returned {type(pattern).__name__}")
-        _BUILT[name] = pattern if pattern.name == name else pattern.with_name(name)
-    return _BUILT[name]
+    return PATTERNS.get(name)
 
 
 def list_patterns() -> list[str]:
     """Sorted names of all registered patterns."""
-    return sorted(_REGISTRY)
+    return sorted(PATTERNS)
 
 
 register_pattern("foveated", lambda: rings(16, [1, 2, 6], [2, 3, 3]))

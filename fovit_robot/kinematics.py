@@ -425,7 +425,7 @@ def _workcell(mjcf: str | None) -> tuple[str, Any, Any]:
         from fovit_robot.sim.tasks import TASKS
         from fovit_robot.sim.workcell import build_mjcf
 
-        mjcf = build_mjcf(TASKS["CubeTransfer"]())
+        mjcf = build_mjcf(TASKS.get("CubeTransfer")())
     model = mujoco.MjModel.from_xml_string(mjcf)
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)

@@ -33,6 +33,7 @@ from typing import Any
 import torch
 
 from fovit import training
+from fovit_robot.policy.config import POLICY_VARIANTS, SIZE_PRESETS
 from fovit_robot.policy.modeling import LEGACY_POLICY_FILE, POLICY_FILE
 from fovit_robot.vocab import UNET_GAZE_KEY, resolve_task_name
 
@@ -529,10 +530,8 @@ def main(argv: list[str] | None = None) -> int:
         required=True,
         help="dataset folder (python -m fovit_robot.record) or a LeRobot dataset root",
     )
-    parser.add_argument(
-        "--policy", default="fov-unet", choices=("fine", "coarse", "fov-unet", "fov-act")
-    )
-    parser.add_argument("--preset", default="cpu", choices=("paper", "cpu"), help="model size")
+    parser.add_argument("--policy", default="fov-unet", choices=list(POLICY_VARIANTS))
+    parser.add_argument("--preset", default="cpu", choices=list(SIZE_PRESETS), help="model size")
     parser.add_argument("--gaze-model", default=None, help="gaze run (fov-unet only)")
     parser.add_argument("--vit-weights", default=None, help="pretrained encoder (fovit.mae export)")
     parser.add_argument("--steps", type=int, required=True)

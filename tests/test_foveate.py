@@ -397,5 +397,5 @@ def test_bad_options():
         Foveator("foveated", scale=1e300)  # would resize a frame to 1e302 pixels
     with pytest.raises(TypeError, match="subpixel must be a bool, got 'no'"):
         Foveator("foveated", subpixel="no")
-    with pytest.raises(ValueError, match="unknown pattern 'nope'; known patterns"):
+    with pytest.raises(ValueError, match="unknown pattern 'nope'; expected one of: foveated"):
         Foveator("nope")

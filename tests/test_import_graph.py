@@ -90,3 +90,17 @@ def test_vocabulary_is_a_leaf_and_imports_no_torch() -> None:
         "assert IMAGENET_MEAN is fovit.images.IMAGENET_MEAN\n"
     )
     _python(code)
+
+
+def test_registries_and_the_simulator_import_no_torch() -> None:
+    """``import fovit`` is lazy, so the task and expert registries (fovit.registry) and the
+    simulator's modules cost no torch import; ``fovit.Foveator`` still imports it on use."""
+    code = (
+        "import sys\n"
+        "import fovit, fovit.registry, fovit_robot.sim.tasks, fovit_robot.experts\n"
+        "assert 'torch' not in sys.modules, 'torch imported'\n"
+        "assert fovit_robot.experts.list_experts() == fovit_robot.sim.tasks.TASKS.names()\n"
+        "assert fovit.Foveator.__module__ == 'fovit.foveate' and 'torch' in sys.modules\n"
+        "assert {'Foveator', 'checkpoint', 'create_vit'} <= set(dir(fovit))\n"
+    )
+    _python(code)

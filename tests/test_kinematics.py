@@ -17,7 +17,7 @@ from fovit_robot.sim.workcell import build_mjcf  # noqa: E402
 
 @pytest.fixture(scope="module")
 def model_data():
-    model = mujoco.MjModel.from_xml_string(build_mjcf(TASKS["CubeTransfer"]()))
+    model = mujoco.MjModel.from_xml_string(build_mjcf(TASKS.get("CubeTransfer")()))
     return model, mujoco.MjData(model)
 
 
@@ -59,12 +59,12 @@ def test_chain_build_leaves_pytorch_kinematics_untouched():
 
     before = pk_mjcf.JOINT_TYPE_MAP
     chain = kin.chain_from_mjcf(
-        build_mjcf(TASKS["PegInsertion"]()), "right_base_link", "right_grip_site"
+        build_mjcf(TASKS.get("PegInsertion")()), "right_base_link", "right_grip_site"
     )
     assert pk_mjcf.JOINT_TYPE_MAP is before
     assert len(chain.get_joint_parameter_names()) == 6
     with pytest.raises(ValueError, match="not a body or site"):
-        kin.chain_from_mjcf(build_mjcf(TASKS["PegInsertion"]()), "right_base_link", "nope")
+        kin.chain_from_mjcf(build_mjcf(TASKS.get("PegInsertion")()), "right_base_link", "nope")
 
 
 @pytest.mark.parametrize("name", ["left", "right", "av"])

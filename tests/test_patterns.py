@@ -67,7 +67,7 @@ def test_list_and_register():
         fovit.register_pattern("test_custom_grid", custom)
     fovit.register_pattern("test_custom_grid", grid(64, 32), overwrite=True)
     assert fovit.get_pattern("test_custom_grid").canvas == (64, 64)
-    with pytest.raises(ValueError, match="known patterns: .*foveated"):
+    with pytest.raises(ValueError, match="expected one of: .*foveated"):
         fovit.get_pattern("no_such_pattern")
     with pytest.raises(TypeError):
         fovit.register_pattern("bad", 3)

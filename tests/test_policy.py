@@ -60,7 +60,7 @@ def test_config_presets_and_validation():
     assert make_config("fov-act", "cpu").output_dim == 23
     assert make_config("fine").pattern == "fine" and make_config("coarse").proprio_dim == 21
     assert PolicyConfig.from_dict(paper.to_dict()) == paper
-    with pytest.raises(ValueError, match="variant must be one of"):
+    with pytest.raises(ValueError, match="unknown policy variant 'fov'; expected one of: fine, "):
         PolicyConfig(variant="fov")
     with pytest.raises(ValueError, match="divisible by num_heads"):
         PolicyConfig(width=100, num_heads=8)
@@ -70,11 +70,11 @@ def test_config_presets_and_validation():
         PolicyConfig(dropout=1.5)
     with pytest.raises(ValueError, match="chunk_size must be a positive int"):
         PolicyConfig(chunk_size=0)
-    with pytest.raises(ValueError, match="preset must be one of"):
+    with pytest.raises(ValueError, match="unknown size preset 'huge'; expected one of: paper, cpu"):
         make_config("fine", "huge")
     with pytest.raises(ValueError, match="unknown PolicyConfig fields"):
         make_config("fine", "cpu", widht=3)
-    with pytest.raises(ValueError, match="vit must be one of"):
+    with pytest.raises(ValueError, match="unknown ViT size 'resnet'; expected one of: vit_tiny"):
         PolicyConfig(vit="resnet")
 
 

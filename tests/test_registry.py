@@ -141,3 +141,84 @@ def test_repr_names_the_kind_and_keys() -> None:
     registry: Registry[int] = Registry("size")
     registry.register("s", 1)
     assert repr(registry) == "Registry('size', names=['s'])"
+
+
+def _policy_variant(name: str):
+    from fovit_robot.policy.config import PolicyConfig
+
+    return PolicyConfig(variant=name)
+
+
+def _size_preset(name: str):
+    from fovit_robot.policy.config import make_config
+
+    return make_config("fine", name)
+
+
+def _task(name: str):
+    from fovit_robot.sim.tasks import TASKS
+
+    return TASKS.get(name)
+
+
+def _expert(name: str):
+    from fovit_robot.experts import EXPERTS
+
+    return EXPERTS.get(name)
+
+
+def _pattern(name: str):
+    import fovit
+
+    return fovit.get_pattern(name)
+
+
+def _workload(name: str):
+    from fovit.profile.workloads import get_workload
+
+    return get_workload(name)
+
+
+@pytest.mark.parametrize(
+    "lookup, message",
+    [
+        (_pattern, "unknown pattern 'nope'; expected one of: foveated, fine, coarse, stt"),
+        (_task, "unknown task 'nope'; expected one of: CubeTransfer, PegInsertion, SlotInsertion"),
+        (_expert, "unknown scripted expert 'nope'; expected one of: CubeTransfer, PegInsertion"),
+        (_policy_variant, "PolicyConfig: unknown policy variant 'nope'; expected one of: fine, "
+                          "coarse, fov-unet, fov-act"),
+        (_size_preset, "make_config: unknown size preset 'nope'; expected one of: paper, cpu"),
+        (_workload, "unknown workload 'nope'; expected one of: foveate, "),
+    ],
+)  # fmt: skip
+def test_every_registry_names_its_choices_for_an_unknown_name(lookup, message) -> None:
+    with pytest.raises(ValueError) as caught:
+        lookup("nope")
+    assert str(caught.value).startswith(message)
+
+
+def test_the_project_registries_are_registry_objects() -> None:
+    import fovit.patterns
+    from fovit.profile import workloads
+    from fovit_robot.experts import EXPERTS
+    from fovit_robot.policy.config import POLICY_VARIANTS, SIZE_PRESETS, PolicyVariant
+    from fovit_robot.sim.tasks import TASKS
+
+    for registry in (fovit.patterns.PATTERNS, workloads._WORKLOADS, EXPERTS, TASKS,
+                     POLICY_VARIANTS, SIZE_PRESETS):  # fmt: skip
+        assert isinstance(registry, Registry)
+    assert EXPERTS.names() == TASKS.names()
+    assert POLICY_VARIANTS.get("fov-act") == PolicyVariant("foveated", "policy")
+    with pytest.raises(ValueError, match="gaze_source must be one of"):
+        PolicyVariant("foveated", "eyes")
+
+
+def test_a_registered_policy_variant_builds_a_config() -> None:
+    from fovit_robot.policy.config import POLICY_VARIANTS, PolicyVariant, make_config
+
+    POLICY_VARIANTS.register("stt-act", PolicyVariant("stt", "policy"))
+    try:
+        config = make_config("stt-act", "cpu")
+        assert (config.pattern, config.gaze_source, config.output_dim) == ("stt", "policy", 23)
+    finally:
+        POLICY_VARIANTS.unregister("stt-act")

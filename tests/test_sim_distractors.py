@@ -15,7 +15,7 @@ SEEDS = range(100)
 
 
 def _sample(task_name: str, seed: int):
-    task = TASKS[task_name]()
+    task = TASKS.get(task_name)()
     rng = np.random.default_rng(seed)
     layout = task.sample_layout(rng)
     positions, yaws = sample_distractors(

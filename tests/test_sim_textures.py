@@ -45,7 +45,7 @@ def test_the_env_paints_the_table_and_checks_the_model() -> None:
 
 def test_visual_parts_do_not_change_the_physics() -> None:
     """Dropping every ``visual`` geom leaves masses, inertias and collision geoms unchanged."""
-    xml = workcell.build_mjcf(TASKS["HookPackage"]())
+    xml = workcell.build_mjcf(TASKS.get("HookPackage")())
     root = ET.fromstring(xml)
     visuals = 0
     for parent in root.iter():

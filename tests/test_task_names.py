@@ -36,8 +36,8 @@ def test_unknown_and_non_string_tasks():
 
 def test_one_list_of_tasks():
     """The experts follow the simulator's list (one module per task); no second list to drift."""
-    assert experts.list_experts() == fovit_robot.list_tasks() == list(TASKS)
-    assert not hasattr(experts, "_EXPERTS")
+    assert experts.list_experts() == fovit_robot.list_tasks() == TASKS.names()
+    assert experts.EXPERTS.names() == TASKS.names()
 
 
 @pytest.mark.sim

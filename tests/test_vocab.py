@@ -106,6 +106,6 @@ def test_task_names_are_the_simulators_and_read_in_both_spellings() -> None:
     from fovit_robot.sim.tasks import TASKS
 
     assert tuple(TASKS) == vocab.TASK_NAMES
-    assert [cls.name for cls in TASKS.values()] == list(vocab.TASK_NAMES)
+    assert [TASKS.get(name).name for name in TASKS] == list(vocab.TASK_NAMES)
     assert vocab.resolve_task_name("pour_test_tube") == "PourTestTube"
     assert pytest.approx(8.333, abs=1e-3) == vocab.UPSTREAM_FPS

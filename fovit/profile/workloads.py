@@ -215,6 +215,8 @@ def get_workload(name: str) -> WorkloadEntry:
     if name not in _WORKLOADS:
         plugin = _plugins().get(name)
         if plugin is None:
-            raise ValueError(f"unknown workload {name!r}; expected one of {list_workloads()}")
+            raise ValueError(
+                f"unknown workload {name!r}; expected one of: {', '.join(list_workloads())}"
+            )
         _load_plugin(name, plugin)
     return _WORKLOADS.get(name)

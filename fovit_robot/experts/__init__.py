@@ -14,27 +14,28 @@ cheap; torch, MuJoCo and pytorch-kinematics load when an expert is built.
 from __future__ import annotations
 
 import importlib
-import importlib.util
 from typing import Any
 
+from fovit.registry import Registry
 from fovit_robot.vocab import TASK_NAMES, resolve_task_name, snake_case
 
-__all__ = ["EpisodeResult", "get", "list_experts", "resolve_task_name", "run_episode"]
+__all__ = ["EXPERTS", "EpisodeResult", "get", "list_experts", "resolve_task_name", "run_episode"]
 
 
-def _expert_location(name: str) -> tuple[str, str]:
-    """(module, class) of a task's expert: ``experts/<snake_case>.py``, ``<Task>Expert``."""
-    return snake_case(name), f"{name}Expert"
+def _expert_class(task: str) -> Any:
+    """A task's expert class: ``<Task>Expert`` in ``experts/<snake_case>.py`` (imported now)."""
+    return getattr(importlib.import_module(f"{__name__}.{snake_case(task)}"), f"{task}Expert")
+
+
+EXPERTS: Registry[type] = Registry("scripted expert", value_type=type)
+"""The expert class of each task, by task name; its module is imported on first :meth:`get`."""
+for _task in TASK_NAMES:
+    EXPERTS.register(_task, factory=lambda task=_task: _expert_class(task))
 
 
 def list_experts() -> list[str]:
-    """Task names that have a scripted expert whose module exists."""
-    available = []
-    for name in TASK_NAMES:
-        module, _ = _expert_location(name)
-        if importlib.util.find_spec(f"{__name__}.{module}") is not None:
-            available.append(name)
-    return available
+    """Task names that have a scripted expert, in the simulator's order."""
+    return EXPERTS.names()
 
 
 def get(task: str, **options: Any) -> Any:
@@ -48,12 +49,11 @@ def get(task: str, **options: Any) -> Any:
     Returns:
         An expert with ``reset(seed=None)`` and ``act(observation, info) -> (action (21,),
         gaze (2,))``; the right eye's gaze of the last step is ``expert.gaze_right``.
+
+    Raises:
+        ValueError: an unknown task (the message lists the known ones in both spellings).
     """
-    name = resolve_task_name(task)
-    module, cls = _expert_location(name)
-    if name not in list_experts():
-        raise NotImplementedError(f"no scripted expert for {name} yet")
-    return getattr(importlib.import_module(f"{__name__}.{module}"), cls)(**options)
+    return EXPERTS.get(resolve_task_name(task))(**options)
 
 
 def __getattr__(name: str) -> Any:

@@ -177,7 +177,7 @@ class Expert:
         self.head_distance = float(head_distance)
         self.head_lag = float(head_lag)
         self.image_size = tuple(image_size)
-        self.object_names = [spec.name for spec in TASKS[self.task].objects]
+        self.object_names = [spec.name for spec in TASKS.get(self.task).objects]
         self.arms = {side: arm_kinematics(side) for side in SIDES}
         self.av = av_kinematics()
         head_position, head_rotation = self.av.forward(self.av.home)

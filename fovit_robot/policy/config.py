@@ -19,15 +19,44 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-VARIANTS = ("fine", "coarse", "fov-unet", "fov-act")
-GAZE_SOURCES = {"fine": "none", "coarse": "none", "fov-unet": "unet", "fov-act": "policy"}
-DEFAULT_PATTERNS = {
-    "fine": "fine",
-    "coarse": "coarse",
-    "fov-unet": "foveated",
-    "fov-act": "foveated",
-}
-VIT_SIZES = ("vit_tiny", "vit_small", "vit_base")
+from fovit.registry import Registry
+
+GAZE_SOURCE_NAMES = ("none", "unet", "policy")
+
+
+@dataclass(frozen=True)
+class PolicyVariant:
+    """What sets a policy variant apart: its default token pattern and where its gaze comes from.
+
+    Attributes:
+        pattern: the registered fovit pattern a config of this variant uses unless it names one.
+        gaze_source: ``none`` (uniform, image centred), ``unet`` (a frozen GazeUNet) or
+            ``policy`` (fov-act: the policy's own previous plan).
+    """
+
+    pattern: str
+    gaze_source: str
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.pattern, str) or not self.pattern:
+            raise TypeError(f"PolicyVariant: pattern must be a pattern name, got {self.pattern!r}")
+        if self.gaze_source not in GAZE_SOURCE_NAMES:
+            raise ValueError(
+                f"PolicyVariant: gaze_source must be one of {GAZE_SOURCE_NAMES}, "
+                f"got {self.gaze_source!r}"
+            )
+
+
+POLICY_VARIANTS: Registry[PolicyVariant] = Registry("policy variant", value_type=PolicyVariant)
+"""The policy variants by name; ``POLICY_VARIANTS.register("stt-act", PolicyVariant("stt",
+"policy"))`` adds one."""
+POLICY_VARIANTS.register("fine", PolicyVariant("fine", "none"))
+POLICY_VARIANTS.register("coarse", PolicyVariant("coarse", "none"))
+POLICY_VARIANTS.register("fov-unet", PolicyVariant("foveated", "unet"))
+POLICY_VARIANTS.register("fov-act", PolicyVariant("foveated", "policy"))
+VARIANTS = tuple(POLICY_VARIANTS)  # the four of the paper
+GAZE_SOURCES = {name: POLICY_VARIANTS.get(name).gaze_source for name in VARIANTS}
+DEFAULT_PATTERNS = {name: POLICY_VARIANTS.get(name).pattern for name in VARIANTS}
 
 
 @dataclass
@@ -103,16 +132,21 @@ class PolicyConfig:
     ensemble_decay: float = 0.01
 
     def __post_init__(self) -> None:
-        if self.variant not in VARIANTS:
-            raise ValueError(
-                f"PolicyConfig: variant must be one of {VARIANTS}, got {self.variant!r}"
-            )
+        try:
+            variant = POLICY_VARIANTS.get(self.variant)
+        except (TypeError, ValueError) as error:
+            raise type(error)(f"PolicyConfig: {error}") from None
         if self.pattern is None:
-            self.pattern = DEFAULT_PATTERNS[self.variant]
+            self.pattern = variant.pattern
         if not isinstance(self.pattern, str) or not self.pattern:
             raise TypeError(f"PolicyConfig: pattern must be a pattern name, got {self.pattern!r}")
-        if self.vit not in VIT_SIZES:
-            raise ValueError(f"PolicyConfig: vit must be one of {VIT_SIZES}, got {self.vit!r}")
+        from fovit.vit import list_vit_sizes  # the ViT sizes are fovit's
+
+        if self.vit not in list_vit_sizes():
+            raise ValueError(
+                f"PolicyConfig: unknown ViT size {self.vit!r}; expected one of: "
+                f"{', '.join(list_vit_sizes())}"
+            )
         if self.vit_pos_embed not in ("slot", "geometry"):
             raise ValueError(
                 "PolicyConfig: vit_pos_embed must be 'slot' or 'geometry', "
@@ -169,7 +203,7 @@ class PolicyConfig:
     @property
     def gaze_source(self) -> str:
         """``none`` (uniform, centred), ``unet`` (frozen GazeUNet) or ``policy`` (fov-act)."""
-        return GAZE_SOURCES[self.variant]
+        return POLICY_VARIANTS.get(self.variant).gaze_source
 
     @property
     def uses_gaze(self) -> bool:
@@ -199,18 +233,18 @@ class PolicyConfig:
         return cls(**d)
 
 
-SIZE_PRESETS: dict[str, dict[str, Any]] = {
-    # Paper: ViT-B encoder, width 512, 8 AdaLN-Zero blocks, 8 heads, ~150 M parameters.
-    "paper": dict(
-        vit="vit_base", width=512, depth=8, num_heads=8, num_queries=16, qformer_layers=4,
-        timestep_dim=256, timestep_hidden=1024, dropout=0.1, vit_drop_path=0.1,
-    ),
-    # CPU: vit_tiny and a small flow transformer, trains in minutes on 2 cores.
-    "cpu": dict(
-        vit="vit_tiny", width=192, depth=4, num_heads=4, num_queries=16, qformer_layers=4,
-        timestep_dim=128, timestep_hidden=384, dropout=0.0, vit_drop_path=0.0,
-    ),
-}  # fmt: skip
+SIZE_PRESETS: Registry[dict[str, Any]] = Registry("size preset", value_type=dict)
+"""Model sizes by name: PolicyConfig fields that :func:`make_config` sets before overrides."""
+# Paper: ViT-B encoder, width 512, 8 AdaLN-Zero blocks, 8 heads, ~150 M parameters.
+SIZE_PRESETS.register("paper", dict(
+    vit="vit_base", width=512, depth=8, num_heads=8, num_queries=16, qformer_layers=4,
+    timestep_dim=256, timestep_hidden=1024, dropout=0.1, vit_drop_path=0.1,
+))  # fmt: skip
+# CPU: vit_tiny and a small flow transformer, trains in minutes on 2 cores.
+SIZE_PRESETS.register("cpu", dict(
+    vit="vit_tiny", width=192, depth=4, num_heads=4, num_queries=16, qformer_layers=4,
+    timestep_dim=128, timestep_hidden=384, dropout=0.0, vit_drop_path=0.0,
+))  # fmt: skip
 
 
 def make_config(variant: str = "fov-unet", preset: str = "paper", **overrides: Any) -> PolicyConfig:
@@ -219,12 +253,12 @@ def make_config(variant: str = "fov-unet", preset: str = "paper", **overrides: A
     Raises:
         ValueError: unknown preset or variant, or an invalid override.
     """
-    if preset not in SIZE_PRESETS:
-        raise ValueError(
-            f"make_config: preset must be one of {sorted(SIZE_PRESETS)}, got {preset!r}"
-        )
+    try:
+        sizes = SIZE_PRESETS.get(preset)
+    except (TypeError, ValueError) as error:
+        raise type(error)(f"make_config: {error}") from None
     fields = {f.name for f in dataclasses.fields(PolicyConfig)}
     unknown = sorted(set(overrides) - fields)
     if unknown:
         raise ValueError(f"make_config: unknown PolicyConfig fields {unknown}")
-    return PolicyConfig(variant=variant, **{**SIZE_PRESETS[preset], **overrides})
+    return PolicyConfig(variant=variant, **{**sizes, **overrides})

@@ -16,7 +16,7 @@ from typing import Any
 
 import torch
 
-from fovit_robot.policy.config import VARIANTS, make_config
+from fovit_robot.policy.config import POLICY_VARIANTS, make_config
 from fovit_robot.vocab import ACTION_GAZE_KEY, ACTION_IS_PAD_KEY, ACTION_KEY, GAZE_KEY, STATE_KEY
 
 MODES = ("train", "infer")
@@ -29,10 +29,10 @@ def parse_item(item: Any) -> tuple[str, str]:
         raise TypeError(f"policy workload: expected 'VARIANT:MODE', got {type(item).__name__}")
     variant, _, mode = item.partition(":")
     mode = mode or "train"
-    if variant not in VARIANTS or mode not in MODES:
+    if variant not in POLICY_VARIANTS or mode not in MODES:
         raise ValueError(
-            f"policy workload: expected VARIANT:MODE with VARIANT in {VARIANTS} and MODE in "
-            f"{MODES}, got {item!r}"
+            f"policy workload: expected VARIANT:MODE with VARIANT one of "
+            f"{', '.join(POLICY_VARIANTS)} and MODE one of {', '.join(MODES)}, got {item!r}"
         )
     return variant, mode
 

@@ -128,7 +128,7 @@ def resolve_task(task: str | Task) -> Task:
     """
     if isinstance(task, Task):
         return task
-    return TASKS[resolve_task_name(task)]()
+    return TASKS.get(resolve_task_name(task))()
 
 
 class AlohaEnv(gym.Env):
