@@ -57,6 +57,7 @@ POLICY_VARIANTS.register("fov-act", PolicyVariant("foveated", "policy"))
 VARIANTS = tuple(POLICY_VARIANTS)  # the four of the paper
 GAZE_SOURCES = {name: POLICY_VARIANTS.get(name).gaze_source for name in VARIANTS}
 DEFAULT_PATTERNS = {name: POLICY_VARIANTS.get(name).pattern for name in VARIANTS}
+VIT_SIZES = ("vit_tiny", "vit_small", "vit_base")
 
 
 @dataclass
