@@ -35,7 +35,7 @@ import torch
 from fovit import training
 from fovit_robot.policy.config import POLICY_VARIANTS, SIZE_PRESETS
 from fovit_robot.policy.modeling import LEGACY_POLICY_FILE, POLICY_FILE
-from fovit_robot.vocab import UNET_GAZE_KEY, resolve_task_name
+from fovit_robot.vocab import ACTION_KEY, UNET_GAZE_KEY, resolve_task_name
 
 logger = logging.getLogger(__name__)
 
@@ -149,6 +149,33 @@ def _make_dataset(
     from fovit_robot.data import EpisodeDataset
 
     return EpisodeDataset(data, chunk_size, episodes=episodes, image_dtype="uint8", keys=keys)
+
+
+def check_policy_inputs(config: Any, dataset: Any) -> None:
+    """Fail early, naming the field, when ``dataset``'s samples do not hold what the policy
+    ``config`` declares (``PolicyConfig.input_features`` / ``output_features``).
+
+    Raises:
+        ValueError: a declared key is missing from the samples, or a vector's size differs.
+    """
+    sample = dataset[0]
+    fields = {config.image_key: "image_key", config.state_key: "state_key"}
+    for key, shape in {**config.input_features, ACTION_KEY: (config.action_dim,)}.items():
+        if key not in sample:
+            field = fields.get(key, "action")
+            raise ValueError(
+                f"the policy reads {key!r} (PolicyConfig.{field}) but the dataset's samples hold "
+                f"{sorted(sample)}; set it with --set {field}=KEY"
+            )
+        if key == config.image_key:
+            continue  # images of any size are resized to config.image_size
+        size = int(sample[key].shape[-1])
+        if size != shape[0]:
+            field = "state_dim" if key == config.state_key else "action_dim"
+            raise ValueError(
+                f"the dataset's {key!r} has {size} values per step, the policy config's {field} "
+                f"is {shape[0]}; set --set {field}={size}"
+            )
 
 
 def _to_device(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]:
@@ -341,6 +368,7 @@ def train_policy(cfg: PolicyTrainConfig) -> Path:
 
         unet = load_gaze_model(cfg.gaze_model)
     dataset = _make_dataset(cfg.data, None, policy_config.chunk_size, cfg.data_keys)
+    check_policy_inputs(policy_config, dataset)
     data_task = dataset.task
     eval_task = cfg.eval_task or data_task
     policy = GazePolicy(policy_config, stats=dataset.stats, gaze_model=unet).to(info.device)

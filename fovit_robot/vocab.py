@@ -26,6 +26,7 @@ import re
 from typing import Any, NamedTuple
 
 __all__ = [
+    "ACTION_DIM",
     "ACTION_GAZE_KEY",
     "ACTION_IS_PAD_KEY",
     "ACTION_KEY",
@@ -35,6 +36,7 @@ __all__ = [
     "FRAME_FIELDS",
     "FRAME_INDEX_KEY",
     "FRAME_KEYS",
+    "GAZE_DIM",
     "GAZE_KEY",
     "GAZE_RIGHT_KEY",
     "IMAGENET_MEAN",  # noqa: F822 (module __getattr__, below)
@@ -43,6 +45,7 @@ __all__ = [
     "INDEX_KEY",
     "PIXELS_KEY",
     "STAGE_KEY",
+    "STATE_DIM",
     "STATE_KEY",
     "STATS_KEYS",
     "TASK_NAMES",
@@ -93,6 +96,14 @@ FRAME_KEYS = {
     "stage": STAGE_KEY,
 }
 FRAME_FIELDS = tuple(FRAME_KEYS)
+
+#: The robot's joint vector: 21 actuators in the workcell's action order (two 6-joint arms with a
+#: gripper each, then the 7-joint active-vision arm; ``sim.layout.ACTUATOR_NAMES``): the size of an
+#: ``action`` and, in the same layout, of ``agent_pos`` / ``observation.state``.
+ACTION_DIM = 21
+STATE_DIM = ACTION_DIM
+#: A gaze point: (x, y) in [-1, 1], image left/top at -1.
+GAZE_DIM = 2
 
 #: The rate (Hz) demonstrations are trained and policies run at: 25 Hz recordings, every third
 #: frame. Task episode limits are counted in steps at this rate.

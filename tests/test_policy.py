@@ -285,3 +285,72 @@ def test_bad_inputs_are_named(dataset):
         policy.train().select_action(env_observation(dataset[0]))
     with pytest.raises(KeyError, match="stats lack"):
         policy.set_stats({"action": dataset.stats["action"]})
+
+
+def test_inputs_are_declared_in_the_config(dataset):
+    """The policy reads the image and state keys and sizes its config declares (like LeRobot's
+    input_features), so a dataset with other names or sizes needs no code change."""
+    from fovit_robot.train import check_policy_inputs
+
+    config = tiny_config("fine")
+    assert config.input_features == {
+        "observation.images.left_eye": (3, *IMAGE_SIZE),
+        "observation.state": (21,),
+    }
+    assert config.output_features == {"action": (21,)}
+    assert tiny_config("fov-act").output_features == {"action": (21,), "action.gaze": (2,)}
+    check_policy_inputs(config, dataset)
+
+    wrist = tiny_config(
+        "fine", image_key="observation.images.wrist", state_key="observation.joints", state_dim=14
+    )
+    state_stats = dataset.stats["observation.state"]
+    stats = {"observation.joints": {k: v[:14] for k, v in state_stats.items()},
+             "action": dataset.stats["action"]}  # fmt: skip
+    torch.manual_seed(0)
+    policy = GazePolicy(wrist, stats=stats).eval()
+    sample = dataset[[0, 1]]
+    batch = {
+        "observation.images.wrist": sample["observation.images.left_eye"],
+        "observation.joints": sample["observation.state"][:, :14],
+    }
+    assert policy.predict_chunk(batch).shape == (2, 16, 21)
+    observation = env_observation(dataset[0])
+    observation = {"agent_pos": observation["agent_pos"][:14],
+                   "pixels": {"wrist": observation["pixels"]["left_eye"]}}  # fmt: skip
+    assert policy.select_action(observation).shape == (21,)
+    with pytest.raises(KeyError, match="lacks the state 'observation.joints'"):
+        policy.predict_chunk(
+            {**sample, "observation.images.wrist": batch["observation.images.wrist"]}
+        )
+    with pytest.raises(
+        ValueError, match=r"observation.joints must have 14 dims \(config.state_dim"
+    ):
+        policy.predict_chunk({**batch, "observation.joints": sample["observation.state"]})
+    with pytest.raises(
+        ValueError, match=r"PolicyConfig.image_key\) but the dataset.s samples hold"
+    ):
+        check_policy_inputs(wrist, dataset)
+    with pytest.raises(ValueError, match="policy config's state_dim is 14; set --set state_dim=21"):
+        check_policy_inputs(tiny_config("fine", state_dim=14), dataset)
+    with pytest.raises(TypeError, match="state_key must be a non-empty batch key"):
+        tiny_config("fine", state_key="")
+
+
+def test_policies_saved_before_the_inputs_were_declared_still_load(dataset, tmp_path):
+    """A config written before ``state_key`` existed takes the default keys and sizes."""
+    from fovit import checkpoint
+
+    torch.manual_seed(0)
+    policy = GazePolicy(tiny_config("fov-act"), stats=dataset.stats).eval()
+    old = policy.config.to_dict()
+    del old["state_key"]
+    path = tmp_path / "old_policy.safetensors"
+    checkpoint.save(path, "gaze_policy", policy.state_dict(), {"config": old, "step": 3})
+    again = GazePolicy.load(path)
+    assert again.config == policy.config and again.config.state_key == "observation.state"
+    assert PolicyConfig.from_dict(old) == policy.config
+    batch = dataset[[0, 1]]
+    first = policy.predict_chunk(batch, generator=torch.Generator().manual_seed(1))
+    second = again.predict_chunk(batch, generator=torch.Generator().manual_seed(1))
+    torch.testing.assert_close(first, second, rtol=0, atol=0)

@@ -102,6 +102,17 @@ def test_projection_with_the_camera_model_hits_the_rendered_pixel() -> None:
         env.close()
 
 
+def test_the_joint_vector_size_is_the_workcells_actuator_count() -> None:
+    from fovit_robot.policy.config import PolicyConfig
+    from fovit_robot.sim.layout import ACTION_SLICES, ACTUATOR_NAMES
+
+    assert vocab.ACTION_DIM == vocab.STATE_DIM == len(ACTUATOR_NAMES) == 21
+    assert max(part.stop for part in ACTION_SLICES.values()) == vocab.ACTION_DIM
+    config = PolicyConfig()
+    assert (config.state_dim, config.action_dim, config.gaze_dim) == (21, 21, vocab.GAZE_DIM)
+    assert (config.state_key, config.image_key) == (vocab.STATE_KEY, vocab.IMAGE_KEY)
+
+
 def test_task_names_are_the_simulators_and_read_in_both_spellings() -> None:
     from fovit_robot.sim.tasks import TASKS
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from fovit.registry import Registry
+from fovit_robot import vocab
 
 GAZE_SOURCE_NAMES = ("none", "unet", "policy")
 
@@ -74,10 +75,13 @@ class PolicyConfig:
         vit_drop_path: stochastic depth rate of the ViT during policy training.
         vit_pos_embed: ``slot`` or ``geometry`` positional embedding of the ViT.
         num_registers: ViT register tokens (their output is discarded).
-        image_key: observation key of the camera image.
+        image_key: batch key of the camera image the ViT reads (``observation.images.<camera>``;
+            the camera is the part after the last dot).
+        state_key: batch key of the proprioception vector.
         image_size: (H, W) frames are resized to before the ViT (240x320 as in the paper).
-        state_dim: proprioception size (21 joint positions).
+        state_dim: proprioception size (the workcell's 21 joint positions).
         action_dim: robot action size (21 absolute joint targets); fov-act adds ``gaze_dim``.
+            :attr:`input_features` and :attr:`output_features` give keys and shapes together.
         gaze_dim: 2 (x, y) in [-1, 1].
         chunk_size: K, actions per plan.
         width: model width of the Q-Former, proprio token and flow transformer.
@@ -108,11 +112,12 @@ class PolicyConfig:
     vit_drop_path: float = 0.1
     vit_pos_embed: str = "slot"
     num_registers: int = 1
-    image_key: str = "observation.images.left_eye"
+    image_key: str = vocab.IMAGE_KEY
+    state_key: str = vocab.STATE_KEY
     image_size: tuple[int, int] = (240, 320)
-    state_dim: int = 21
-    action_dim: int = 21
-    gaze_dim: int = 2
+    state_dim: int = vocab.STATE_DIM
+    action_dim: int = vocab.ACTION_DIM
+    gaze_dim: int = vocab.GAZE_DIM
     chunk_size: int = 16
     width: int = 512
     depth: int = 8
@@ -158,6 +163,10 @@ class PolicyConfig:
             raise ValueError(
                 f"PolicyConfig: image_size must be (H, W) >= 16, got {self.image_size}"
             )
+        for name in ("image_key", "state_key"):
+            key = getattr(self, name)
+            if not isinstance(key, str) or not key:
+                raise TypeError(f"PolicyConfig: {name} must be a non-empty batch key, got {key!r}")
         positive = (
             "state_dim", "action_dim", "gaze_dim", "chunk_size", "width", "depth", "num_heads",
             "num_queries", "qformer_layers", "timestep_dim", "timestep_hidden", "flow_steps",
@@ -220,6 +229,22 @@ class PolicyConfig:
         """Per-step size of the flow target: actions, plus the gaze for fov-act."""
         return self.action_dim + (self.gaze_dim if self.gaze_source == "policy" else 0)
 
+    @property
+    def input_features(self) -> dict[str, tuple[int, ...]]:
+        """What the policy reads from a batch (LeRobot's ``input_features``): key -> per-sample
+        shape, ``{image_key: (3, H, W), state_key: (state_dim,)}`` (H, W: ``image_size``; images
+        of another size are resized)."""
+        return {self.image_key: (3, *self.image_size), self.state_key: (self.state_dim,)}
+
+    @property
+    def output_features(self) -> dict[str, tuple[int, ...]]:
+        """What the policy predicts per chunk step: ``{"action": (action_dim,)}``, and for fov-act
+        ``"action.gaze": (gaze_dim,)`` too."""
+        features = {vocab.ACTION_KEY: (self.action_dim,)}
+        if self.gaze_source == "policy":
+            features[vocab.ACTION_GAZE_KEY] = (self.gaze_dim,)
+        return features
+
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["image_size"] = list(self.image_size)
@@ -227,6 +252,12 @@ class PolicyConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> PolicyConfig:
+        """The config of :meth:`to_dict`; fields a dict from an older fovit lacks (``state_key``)
+        take their defaults.
+
+        Raises:
+            ValueError: a field this PolicyConfig does not have, or an invalid value.
+        """
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:

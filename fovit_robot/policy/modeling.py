@@ -3,14 +3,16 @@
 ```
 image (B,3,H,W) --resize, ImageNet norm--> ViT(pattern)(image, gaze) --> features (B,N,Dv), valid
                                    Q-Former (16 queries, masked) --> image tokens (B,16,D)
-state (B,21) [+ gaze (B,2)] --min-max--> proprio MLP --> proprio token (B,1,D)
+state (B,S) [+ gaze (B,2)] --min-max--> proprio MLP --> proprio token (B,1,D)
 FlowTransformer(x_t (B,K,A), t | proprio token, image tokens) --8 Euler steps--> chunk (B,K,A)
 ```
 
 Where the gaze comes from depends on the variant (see ``config.py``). Batches use LeRobot key
-names: ``observation.images.left_eye`` (B, 3, H, W) uint8 or float in [0, 1], ``observation.state``
-(B, 21), ``observation.gaze`` (B, 2), ``action`` (B, K, 21), ``action_is_pad`` (B, K) bool and, for
-fov-act, ``action.gaze`` (B, K, 2) (the gaze over the chunk).
+names (:mod:`fovit_robot.vocab`); the inputs are the config's (``PolicyConfig.input_features``):
+``config.image_key`` (``observation.images.left_eye``) (B, 3, H, W) uint8 or float in [0, 1] and
+``config.state_key`` (``observation.state``) (B, S), S = ``config.state_dim`` (21); for training
+also ``observation.gaze`` (B, 2), ``action`` (B, K, A), A = ``config.action_dim`` (21),
+``action_is_pad`` (B, K) bool and, for fov-act, ``action.gaze`` (B, K, 2) (the gaze over the chunk).
 """
 
 from __future__ import annotations
@@ -25,19 +27,11 @@ import torch.nn.functional as F
 from torch import nn
 
 from fovit import checkpoint
+from fovit_robot import vocab
 from fovit_robot.policy.config import PolicyConfig
 from fovit_robot.policy.ensemble import TemporalEnsembler
 from fovit_robot.policy.flow import FlowTransformer, euler_sample, flow_matching_loss
 from fovit_robot.policy.qformer import QFormer
-
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
-STATE_KEY = "observation.state"
-GAZE_KEY = "observation.gaze"
-ACTION_KEY = "action"
-ACTION_GAZE_KEY = "action.gaze"
-PAD_KEY = "action_is_pad"
-UNET_GAZE_KEY = "observation.gaze_unet"  # optional: the frozen UNet's gaze, precomputed per frame
 
 
 class MinMaxNormalizer(nn.Module):
@@ -92,8 +86,9 @@ class GazePolicy(nn.Module):
 
     Args:
         config: a validated PolicyConfig.
-        stats: dataset statistics, ``{"observation.state": {"min", "max"}, "action": {...}}``
-            (arrays of 21); None keeps [-1, 1] ranges (set them later with ``set_stats``).
+        stats: dataset statistics, ``{config.state_key: {"min", "max"}, "action": {...}}``
+            (arrays of state_dim / action_dim values); None keeps [-1, 1] ranges (set them later
+            with ``set_stats``).
         gaze_model: for fov-unet, a trained GazeUNet (frozen here); None builds one from
             ``config.gaze_unet`` whose weights are expected to come from a checkpoint.
         load_vit_weights: read ``config.vit_weights`` (False when a checkpoint brings the weights).
@@ -175,10 +170,10 @@ class GazePolicy(nn.Module):
         weights[config.action_dim :] = config.gaze_loss_weight
         self.register_buffer("loss_dim_weights", weights, persistent=False)
         self.register_buffer(
-            "image_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False
+            "image_mean", torch.tensor(vocab.IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False
         )
         self.register_buffer(
-            "image_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False
+            "image_std", torch.tensor(vocab.IMAGENET_STD).view(1, 3, 1, 1), persistent=False
         )
         self.ensembler = TemporalEnsembler(
             config.chunk_size, config.ensemble_decay, config.temporal_ensemble
@@ -187,9 +182,10 @@ class GazePolicy(nn.Module):
 
     # ---------------------------------------------------------------------------------- setup
     def set_stats(self, stats: Mapping[str, Any]) -> None:
-        """Min-max stats from ``{"observation.state": {"min", "max"}, "action": {...}}``."""
-        self.state_norm.set_stats(*_stat_range(stats, STATE_KEY), name=STATE_KEY)
-        self.action_norm.set_stats(*_stat_range(stats, ACTION_KEY), name=ACTION_KEY)
+        """Min-max stats from ``{config.state_key: {"min", "max"}, "action": {...}}``."""
+        key = self.config.state_key
+        self.state_norm.set_stats(*_stat_range(stats, key), name=key)
+        self.action_norm.set_stats(*_stat_range(stats, vocab.ACTION_KEY), name=vocab.ACTION_KEY)
 
     def trainable_parameter_groups(self) -> dict[str, list[nn.Parameter]]:
         """Trainable parameters as ``vit`` and ``head`` (the rest; the frozen UNet has none)."""
@@ -220,8 +216,8 @@ class GazePolicy(nn.Module):
     def _unet_gaze(
         self, batch: Mapping[str, torch.Tensor], raw_images: torch.Tensor
     ) -> torch.Tensor:
-        if UNET_GAZE_KEY in batch:
-            return batch[UNET_GAZE_KEY].float()
+        if vocab.UNET_GAZE_KEY in batch:
+            return batch[vocab.UNET_GAZE_KEY].float()
         assert self.gaze_model is not None
         with torch.no_grad():
             return self.gaze_model(raw_images).float()
@@ -238,9 +234,11 @@ class GazePolicy(nn.Module):
         if source == "unet":
             gaze = self._unet_gaze(batch, raw_images)
         elif self.training:
-            if GAZE_KEY not in batch:
-                raise KeyError(f"GazePolicy: fov-act training needs the recorded gaze {GAZE_KEY!r}")
-            gaze = batch[GAZE_KEY].float()  # teacher forcing
+            if vocab.GAZE_KEY not in batch:
+                raise KeyError(
+                    f"GazePolicy: fov-act training needs the recorded gaze {vocab.GAZE_KEY!r}"
+                )
+            gaze = batch[vocab.GAZE_KEY].float()  # teacher forcing
         else:
             gaze = torch.zeros(raw_images.shape[0], 2, device=raw_images.device)  # image centre
         if self.training and self.config.gaze_noise_std > 0:
@@ -264,12 +262,13 @@ class GazePolicy(nn.Module):
         gaze = self._current_gaze(batch, raw, gaze)
         out = self.vit((raw - self.image_mean) / self.image_std, gaze)
         image_tokens = self.qformer(out.features, out.valid)
-        if STATE_KEY not in batch:
-            raise KeyError(f"GazePolicy: batch lacks {STATE_KEY!r} (has {sorted(batch)})")
-        state = batch[STATE_KEY].float()
+        key = self.config.state_key
+        if key not in batch:
+            raise KeyError(f"GazePolicy: batch lacks the state {key!r} (has {sorted(batch)})")
+        state = batch[key].float()
         if state.shape[-1] != self.config.state_dim:
             raise ValueError(
-                f"GazePolicy: {STATE_KEY} must have {self.config.state_dim} dims, "
+                f"GazePolicy: {key} must have {self.config.state_dim} dims (config.state_dim), "
                 f"got {tuple(state.shape)}"
             )
         proprio = self.state_norm.normalize(state)
@@ -278,22 +277,22 @@ class GazePolicy(nn.Module):
         return self.proprio_mlp(proprio).unsqueeze(1), image_tokens, gaze
 
     def _target(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        actions = batch[ACTION_KEY].float()
+        actions = batch[vocab.ACTION_KEY].float()
         if actions.dim() != 3 or actions.shape[1:] != (
             self.config.chunk_size,
             self.config.action_dim,
         ):
             raise ValueError(
-                f"GazePolicy: {ACTION_KEY} must be (B, {self.config.chunk_size}, "
+                f"GazePolicy: {vocab.ACTION_KEY} must be (B, {self.config.chunk_size}, "
                 f"{self.config.action_dim}), got {tuple(actions.shape)}"
             )
         target = self.action_norm.normalize(actions)
         if self.config.gaze_source == "policy":
-            if ACTION_GAZE_KEY not in batch:
+            if vocab.ACTION_GAZE_KEY not in batch:
                 raise KeyError(
-                    f"GazePolicy: fov-act training needs the gaze chunk {ACTION_GAZE_KEY!r}"
+                    f"GazePolicy: fov-act training needs the gaze chunk {vocab.ACTION_GAZE_KEY!r}"
                 )
-            target = torch.cat([target, batch[ACTION_GAZE_KEY].float()], dim=-1)
+            target = torch.cat([target, batch[vocab.ACTION_GAZE_KEY].float()], dim=-1)
         return target
 
     # ---------------------------------------------------------------------------------- training
@@ -311,9 +310,8 @@ class GazePolicy(nn.Module):
         def velocity(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
             return self.flow(x_t, t, proprio_token, image_tokens)
 
-        return flow_matching_loss(
-            velocity, target, batch.get(PAD_KEY), self.loss_dim_weights, generator=generator
-        )
+        pad = batch.get(vocab.ACTION_IS_PAD_KEY)
+        return flow_matching_loss(velocity, target, pad, self.loss_dim_weights, generator=generator)
 
     def forward(
         self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None
@@ -395,18 +393,19 @@ class GazePolicy(nn.Module):
         """One env step: replan every ``config.replan_every`` steps, ensemble, return the action.
 
         Args:
-            observation: an env observation (``agent_pos`` (21,), ``pixels`` {camera: (H, W, 3)
-                uint8}) or a LeRobot-style dict of one sample (unbatched or batch of 1).
+            observation: an env observation (``agent_pos`` (S,), ``pixels`` {camera: (H, W, 3)
+                uint8}) or a LeRobot-style dict of one sample (unbatched or batch of 1) with the
+                config's ``image_key`` and ``state_key``.
 
         Returns:
-            (21,) float32 absolute joint targets.
+            (A,) float32 absolute joint targets, A = ``config.action_dim`` (21).
         """
         if self.training:
             raise RuntimeError("GazePolicy.select_action: call policy.eval() first")
         cfg = self.config
         device = self.image_mean.device
         if self.step % cfg.replan_every == 0 or not self.ensembler.covers(self.step):
-            batch = observation_to_batch(observation, cfg.image_key, device)
+            batch = observation_to_batch(observation, cfg.image_key, device, cfg.state_key)
             gaze = None
             if cfg.gaze_source == "policy":
                 gaze = self._planned_gaze(self.step)
@@ -504,19 +503,23 @@ def policy_file(path: str | os.PathLike) -> str:
 
 
 def observation_to_batch(
-    observation: Mapping[str, Any], image_key: str, device: torch.device | str = "cpu"
+    observation: Mapping[str, Any],
+    image_key: str,
+    device: torch.device | str = "cpu",
+    state_key: str = vocab.STATE_KEY,
 ) -> dict[str, torch.Tensor]:
     """One observation (env-style or LeRobot-style) -> a batch of one.
 
-    Env style: ``{"agent_pos": (21,), "pixels": {"left_eye": (H, W, 3) uint8}}``. LeRobot style:
-    ``{"observation.state": (21,) or (1, 21), image_key: (3, H, W) / (1, 3, H, W) / (H, W, 3)}``.
+    Env style: ``{"agent_pos": (S,), "pixels": {"left_eye": (H, W, 3) uint8}}`` (the camera is
+    the part of ``image_key`` after its last dot). LeRobot style: ``{state_key: (S,) or (1, S),
+    image_key: (3, H, W) / (1, 3, H, W) / (H, W, 3)}``.
 
     Returns:
-        ``{image_key: (1, 3, H, W), "observation.state": (1, 21)}`` tensors on ``device``.
+        ``{image_key: (1, 3, H, W), state_key: (1, S)}`` tensors on ``device``.
     """
-    if "agent_pos" in observation:
-        state = observation["agent_pos"]
-        pixels = observation.get("pixels")
+    if vocab.AGENT_POS_KEY in observation:
+        state = observation[vocab.AGENT_POS_KEY]
+        pixels = observation.get(vocab.PIXELS_KEY)
         camera = image_key.rsplit(".", 1)[-1]
         if isinstance(pixels, Mapping):
             if camera not in pixels:
@@ -527,14 +530,14 @@ def observation_to_batch(
         elif pixels is not None:
             image = pixels
         else:
-            raise KeyError("observation_to_batch: env observation has no 'pixels'")
+            raise KeyError(f"observation_to_batch: env observation has no {vocab.PIXELS_KEY!r}")
     else:
-        if STATE_KEY not in observation or image_key not in observation:
+        if state_key not in observation or image_key not in observation:
             raise KeyError(
-                f"observation_to_batch: need 'agent_pos'+'pixels' or {STATE_KEY!r}+{image_key!r}, "
-                f"got {sorted(observation)}"
+                f"observation_to_batch: need {vocab.AGENT_POS_KEY!r}+{vocab.PIXELS_KEY!r} or "
+                f"{state_key!r}+{image_key!r}, got {sorted(observation)}"
             )
-        state, image = observation[STATE_KEY], observation[image_key]
+        state, image = observation[state_key], observation[image_key]
     state = torch.as_tensor(np.asarray(state, dtype=np.float32)).reshape(1, -1)
     image = torch.as_tensor(np.asarray(image)) if not isinstance(image, torch.Tensor) else image
     if image.dim() == 4:
@@ -547,4 +550,4 @@ def observation_to_batch(
         )
     if image.shape[-1] == 3 and image.shape[0] != 3:
         image = image.permute(2, 0, 1)
-    return {image_key: image.unsqueeze(0).contiguous().to(device), STATE_KEY: state.to(device)}
+    return {image_key: image.unsqueeze(0).contiguous().to(device), state_key: state.to(device)}

@@ -17,7 +17,7 @@ from typing import Any
 import torch
 
 from fovit_robot.policy.config import POLICY_VARIANTS, make_config
-from fovit_robot.vocab import ACTION_GAZE_KEY, ACTION_IS_PAD_KEY, ACTION_KEY, GAZE_KEY, STATE_KEY
+from fovit_robot.vocab import ACTION_GAZE_KEY, ACTION_IS_PAD_KEY, ACTION_KEY, GAZE_KEY
 
 MODES = ("train", "infer")
 DEFAULT_ITEMS = tuple(f"{v}:{m}" for m in MODES for v in ("fine", "coarse", "fov-act", "fov-unet"))
@@ -49,7 +49,7 @@ def fake_batch(config, batch: int, device: torch.device, seed: int = 0) -> dict[
         make = lambda *shape: torch.rand(shape, generator=generator).to(device)  # noqa: E731
     return {
         config.image_key: make(batch, 3, height, width),
-        STATE_KEY: make(batch, config.state_dim),
+        config.state_key: make(batch, config.state_dim),
         GAZE_KEY: make(batch, 2) * 2 - 1,
         ACTION_KEY: make(batch, k, config.action_dim),
         ACTION_GAZE_KEY: make(batch, k, 2) * 2 - 1,

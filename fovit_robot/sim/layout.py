@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 
+from fovit_robot.vocab import ACTION_DIM  # noqa: F401 (the 21 of ACTUATOR_NAMES, re-exported)
+
 #: Version of the workcell's look and geometry, stored in every recorded dataset's metadata
 #: (``fovit_robot.data``; datasets without it were recorded with version 1).
 #:
@@ -64,7 +66,6 @@ ACTUATOR_NAMES = (
     "right_gripper",
     *AV_JOINTS,
 )
-ACTION_DIM = len(ACTUATOR_NAMES)
 #: Where each part of the robot lives in an action / ``agent_pos`` vector.
 ACTION_SLICES = {
     "left_arm": slice(0, 6),
