@@ -1,0 +1,82 @@
+"""Where things are in a LeRobot dataset root (LeRobot's path templates, versions and file-size
+defaults), the error every reader and writer raises, and the small helpers they share.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+__all__ = ["CODEBASE_VERSION", "READABLE_VERSIONS", "LeRobotFormatError", "is_lerobot_dataset"]
+
+
+CODEBASE_VERSION = "v3.0"
+READABLE_VERSIONS = ("v3.0", "v2.1")
+
+INFO_PATH = "meta/info.json"
+STATS_PATH = "meta/stats.json"
+TASKS_PATH = "meta/tasks.parquet"
+EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+# v2.1: one parquet and one mp4 per episode, episode lists and tasks as JSON lines.
+LEGACY_EPISODES_PATH = "meta/episodes.jsonl"
+LEGACY_TASKS_PATH = "meta/tasks.jsonl"
+
+DEFAULT_CHUNK_SIZE = 1000  # files per chunk folder
+DEFAULT_DATA_FILE_SIZE_IN_MB = 100
+DEFAULT_VIDEO_FILE_SIZE_IN_MB = 200
+#: LeRobotDataset's default: a video frame belongs to a row when their times differ by <= this.
+DEFAULT_TOLERANCE_S = 1e-4
+QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
+#: Columns every LeRobot dataset has (besides its own features), with their dtype.
+INDEX_FEATURES = {
+    "timestamp": "float32",
+    "frame_index": "int64",
+    "episode_index": "int64",
+    "index": "int64",
+    "task_index": "int64",
+}
+
+
+class LeRobotFormatError(ValueError):
+    """A LeRobot dataset (or a file in it) is missing, malformed or inconsistent.
+
+    Attributes:
+        path: the offending file or folder.
+        reason: what is wrong with it.
+    """
+
+    def __init__(self, path: str | os.PathLike, reason: str) -> None:
+        self.path = Path(path)
+        self.reason = reason
+        super().__init__(f"{self.path}: {reason}")
+
+
+def is_lerobot_dataset(root: str | os.PathLike) -> bool:
+    """Whether ``root`` looks like a LeRobot dataset (it has ``meta/info.json``)."""
+    return (Path(root) / INFO_PATH).is_file()
+
+
+def require(module: str) -> Any:
+    """Import ``module`` (pyarrow, PyAV) on first use; without it, an ImportError that names the
+    extra to install."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as error:
+        raise ImportError(
+            f"LeRobot datasets need {module.split('.')[0]!r}: pip install 'fovit[lerobot]'"
+        ) from error
+
+
+def chunk_file(position: int, chunks_size: int) -> dict[str, int]:
+    """``chunk_index`` and ``file_index`` of the ``position``-th file, ``chunks_size`` a chunk."""
+    return {"chunk_index": position // chunks_size, "file_index": position % chunks_size}
+
+
+def json_number(value: float) -> int | float:
+    """``value`` as an int when it is integral (LeRobot's fps and file sizes are ints)."""
+    return int(value) if float(value).is_integer() else float(value)

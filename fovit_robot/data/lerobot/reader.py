@@ -1,0 +1,431 @@
+"""Reading a LeRobot v3.0 or v2.1 root into fovit's per-episode arrays: :class:`LeRobotReader`."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fovit_robot import vocab
+from fovit_robot.data import format as fmt
+from fovit_robot.data.lerobot.keys import KeyMap
+from fovit_robot.data.lerobot.layout import (
+    DEFAULT_CHUNK_SIZE,
+    DEFAULT_TOLERANCE_S,
+    INFO_PATH,
+    LEGACY_EPISODES_PATH,
+    LEGACY_TASKS_PATH,
+    READABLE_VERSIONS,
+    TASKS_PATH,
+    LeRobotFormatError,
+    require,
+)
+from fovit_robot.data.lerobot.tables import (
+    column_array,
+    read_json,
+    read_jsonl,
+    read_parquet,
+)
+from fovit_robot.data.lerobot.video import (
+    decode_video,
+)
+
+__all__ = ["LeRobotReader"]
+
+
+def _image_hw(feature: dict[str, Any], key: str, info_path: Path) -> tuple[int, int]:
+    shape = list(feature.get("shape") or [])
+    names = list(feature.get("names") or [])
+    if len(shape) != 3:
+        raise LeRobotFormatError(info_path, f"feature {key!r} has shape {shape}, not 3-D")
+    if names[:1] in (["channel"], ["channels"]) or (shape[0] == 3 and shape[2] != 3):
+        shape = shape[1:] + shape[:1]  # (C, H, W) -> (H, W, C)
+    if shape[2] != 3:
+        raise LeRobotFormatError(info_path, f"feature {key!r} is {shape}, not an RGB image")
+    return int(shape[0]), int(shape[1])
+
+
+@dataclass
+class _Episode:
+    index: int  # LeRobot episode_index
+    length: int
+    tasks: list[str]
+    row: dict[str, Any]  # the episode's metadata row (v3.0) or JSON line (v2.1)
+
+
+class LeRobotReader:
+    """Reads a LeRobot v3.0 or v2.1 dataset into fovit's per-episode arrays.
+
+    Args:
+        root: the dataset folder (holding ``meta/info.json``).
+        keys: which LeRobot features become which fovit arrays.
+        tolerance_s: a video frame belongs to a data row when their times differ by at most this
+            (LeRobotDataset's default 1e-4 s).
+
+    Attributes:
+        root, info (``meta/info.json``), version ("v3.0" or "v2.1"), fps, features (LeRobot's),
+        keys, image_size ((H, W) of the camera).
+
+    Raises:
+        LeRobotFormatError: not a LeRobot dataset, an unsupported codebase version, a missing or
+            inconsistent metadata file, or a key of ``keys`` that the dataset does not have (the
+            message lists the keys it has).
+    """
+
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        keys: KeyMap | None = None,
+        *,
+        tolerance_s: float = DEFAULT_TOLERANCE_S,
+    ) -> None:
+        self.root = Path(root)
+        info_path = self.root / INFO_PATH
+        if not info_path.is_file():
+            raise LeRobotFormatError(
+                self.root, f"not a LeRobot dataset (no {INFO_PATH}; a fovit dataset has meta.json)"
+            )
+        self.info = read_json(info_path)
+        if not isinstance(self.info, dict):
+            raise LeRobotFormatError(info_path, "is not a JSON object")
+        self.version = self.info.get("codebase_version")
+        if self.version not in READABLE_VERSIONS:
+            raise LeRobotFormatError(
+                info_path,
+                f"codebase_version {self.version!r} is not supported; this reader reads "
+                f"{' and '.join(READABLE_VERSIONS)}",
+            )
+        for name in ("fps", "features", "data_path"):
+            if name not in self.info:
+                raise LeRobotFormatError(info_path, f"has no {name!r}")
+        self.fps = fmt.finite_float(self.info["fps"], f"{info_path} fps")
+        self.features: dict[str, dict[str, Any]] = self.info["features"]
+        self.tolerance_s = float(tolerance_s)
+        self.keys = self._check_keys(keys or KeyMap(), info_path)
+        self.image_size = _image_hw(self.features[self.keys.image], self.keys.image, info_path)
+        self.tasks = self._read_tasks()
+        self._episodes = self._read_episodes()
+        total = self.info.get("total_frames")
+        lengths = sum(e.length for e in self._episodes)
+        if total is not None and int(total) != lengths:
+            raise LeRobotFormatError(
+                info_path, f"total_frames is {total} but the episodes hold {lengths} frames"
+            )
+        self._table_cache: tuple[Path, Any] | None = None
+
+    # -- metadata ------------------------------------------------------------------------------
+
+    def _check_keys(self, keys: KeyMap, info_path: Path) -> KeyMap:
+        available = sorted(self.features)
+
+        def missing(role: str, key: str) -> LeRobotFormatError:
+            option = "--" + role.replace("_", "-") + "-key"
+            return LeRobotFormatError(
+                info_path,
+                f"has no feature {key!r} for the {role.replace('_', ' ')} (choose one with "
+                f"{option}); the dataset has: {', '.join(available)}",
+            )
+
+        for role in ("image", "state", "action", "gaze", "gaze_right"):
+            key = getattr(keys, role)
+            if key is not None and key not in self.features:
+                raise missing(role, key)
+        if keys.stage is not None and keys.stage not in self.features:
+            if keys.stage != vocab.STAGE_KEY:
+                raise missing("stage", keys.stage)
+            keys = replace(keys, stage=None)  # the default, absent: no stage in this dataset
+        image = self.features[keys.image]
+        if image.get("dtype") not in ("video", "image"):
+            raise LeRobotFormatError(
+                info_path,
+                f"feature {keys.image!r} is {image.get('dtype')!r}, not a camera; cameras: "
+                + ", ".join(
+                    k for k, f in self.features.items() if f.get("dtype") in ("video", "image")
+                ),
+            )
+        for role in ("gaze", "gaze_right"):
+            key = getattr(keys, role)
+            if key is not None and list(self.features[key].get("shape", [])) != [2]:
+                raise LeRobotFormatError(
+                    info_path,
+                    f"gaze feature {key!r} has shape {self.features[key].get('shape')}, not [2]",
+                )
+        return keys
+
+    def _read_tasks(self) -> dict[int, str]:
+        if self.version == "v2.1":
+            path = self.root / LEGACY_TASKS_PATH
+            rows = read_jsonl(path)
+            try:
+                return {int(row["task_index"]): str(row["task"]) for row in rows}
+            except KeyError as error:
+                raise LeRobotFormatError(path, f"a line lacks {error}") from error
+        path = self.root / TASKS_PATH
+        table = read_parquet(path)
+        # pandas writes the task strings as the frame's index column "task".
+        names = table.column_names
+        if "task_index" not in names or "task" not in names:
+            raise LeRobotFormatError(path, f"needs columns 'task' and 'task_index', has {names}")
+        indices = column_array(table, "task_index", path)
+        strings = table.column("task").to_pylist()
+        return {int(i): str(s) for i, s in zip(indices, strings, strict=True)}
+
+    def _read_episodes(self) -> list[_Episode]:
+        if self.version == "v2.1":
+            path = self.root / LEGACY_EPISODES_PATH
+            rows = read_jsonl(path)
+        else:
+            folder = self.root / "meta" / "episodes"
+            files = sorted(folder.glob("chunk-*/file-*.parquet"))
+            if not files:
+                raise LeRobotFormatError(folder, "holds no chunk-XXX/file-XXX.parquet")
+            pq = require("pyarrow.parquet")
+            rows = []
+            for path in files:
+                try:
+                    names = pq.read_schema(path).names
+                except Exception as error:
+                    raise LeRobotFormatError(path, f"unreadable parquet ({error})") from error
+                # The per-episode statistics are not needed to read the frames.
+                columns = [n for n in names if not n.startswith("stats/")]
+                rows.extend(read_parquet(path, columns).to_pylist())
+            path = folder
+        episodes = []
+        for row in rows:
+            try:
+                episodes.append(
+                    _Episode(int(row["episode_index"]), int(row["length"]), list(row["tasks"]), row)
+                )
+            except (KeyError, TypeError, ValueError) as error:
+                raise LeRobotFormatError(
+                    path, f"an episode entry is malformed ({error!r})"
+                ) from error
+        episodes.sort(key=lambda e: e.index)
+        if not episodes:
+            raise LeRobotFormatError(path, "lists no episodes")
+        if len({e.index for e in episodes}) != len(episodes):
+            raise LeRobotFormatError(path, "lists an episode_index twice")
+        return episodes
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self._episodes)
+
+    @property
+    def episode_indices(self) -> list[int]:
+        """LeRobot ``episode_index`` of each episode, in reading order."""
+        return [e.index for e in self._episodes]
+
+    @property
+    def lengths(self) -> list[int]:
+        return [e.length for e in self._episodes]
+
+    @property
+    def task(self) -> str:
+        """The dataset's task: its only task string, or the first one when there are several."""
+        return self.tasks[min(self.tasks)] if self.tasks else "lerobot"
+
+    def fovit_meta(self) -> fmt.DatasetMeta:
+        """A :class:`~fovit_robot.data.format.DatasetMeta` describing this dataset in fovit's
+        terms (what :class:`~fovit_robot.data.EpisodeDataset` reads from an index)."""
+        height, width = self.image_size
+
+        def vector(key: str | None, default: int) -> dict[str, Any]:
+            dim = int(np.prod(self.features[key]["shape"])) if key is not None else default
+            return {"dtype": "float32", "shape": [dim]}
+
+        features = {
+            vocab.IMAGE_KEY: {"dtype": "uint8", "shape": [height, width, 3]},
+            vocab.STATE_KEY: vector(self.keys.state, 0),
+            vocab.ACTION_KEY: vector(self.keys.action, 0),
+            vocab.GAZE_KEY: vector(self.keys.gaze, 2),
+            vocab.GAZE_RIGHT_KEY: vector(self.keys.gaze_right, 2),
+            vocab.STAGE_KEY: {"dtype": "int32", "shape": []},
+            vocab.FRAME_INDEX_KEY: {"dtype": "int64", "shape": []},
+            vocab.TIMESTAMP_KEY: {"dtype": "float32", "shape": []},
+        }
+        episodes = [
+            {
+                "episode_index": position,
+                "num_frames": episode.length,
+                "task": episode.tasks[0] if episode.tasks else self.task,
+                "seed": None,
+                "success": True,
+                "lerobot_episode_index": episode.index,
+            }
+            for position, episode in enumerate(self._episodes)
+        ]
+        return fmt.DatasetMeta(
+            task=self.task,
+            fps=self.fps,
+            image_codec=str(self.features[self.keys.image]["dtype"]),
+            features=features,
+            episodes=episodes,
+            info={"lerobot": self.source_info()},
+        )
+
+    def source_info(self) -> dict[str, Any]:
+        """Where the data came from (stored with imported datasets)."""
+        return {
+            "root": str(self.root.resolve()),
+            "codebase_version": self.version,
+            "keys": self.keys.to_dict(),
+            "tasks": [self.tasks[i] for i in sorted(self.tasks)],
+        }
+
+    # -- files ---------------------------------------------------------------------------------
+
+    def _data_path(self, episode: _Episode) -> Path:
+        template = str(self.info["data_path"])
+        if self.version == "v2.1":
+            chunk = episode.index // int(self.info.get("chunks_size", DEFAULT_CHUNK_SIZE))
+            relative = template.format(episode_chunk=chunk, episode_index=episode.index)
+        else:
+            try:
+                relative = template.format(
+                    chunk_index=int(episode.row["data/chunk_index"]),
+                    file_index=int(episode.row["data/file_index"]),
+                )
+            except KeyError as error:
+                raise LeRobotFormatError(
+                    self.root / "meta" / "episodes",
+                    f"episode {episode.index} has no {error} entry",
+                ) from error
+        return self.root / relative
+
+    def _video_path(self, episode: _Episode, key: str) -> tuple[Path, float]:
+        """The mp4 holding ``key`` for ``episode`` and the time its first frame starts at."""
+        template = self.info.get("video_path")
+        if not template:
+            raise LeRobotFormatError(self.root / INFO_PATH, "has video features but no video_path")
+        if self.version == "v2.1":
+            chunk = episode.index // int(self.info.get("chunks_size", DEFAULT_CHUNK_SIZE))
+            relative = str(template).format(
+                episode_chunk=chunk, video_key=key, episode_index=episode.index
+            )
+            return self.root / relative, 0.0
+        prefix = f"videos/{key}/"
+        relative = str(template).format(
+            video_key=key,
+            chunk_index=int(episode.row[prefix + "chunk_index"]),
+            file_index=int(episode.row[prefix + "file_index"]),
+        )
+        return self.root / relative, float(episode.row[prefix + "from_timestamp"])
+
+    def _episode_rows(self, episode: _Episode, columns: list[str]) -> tuple[Any, Path]:
+        path = self._data_path(episode)
+        if self._table_cache is not None and self._table_cache[0] == path:
+            table = self._table_cache[1]
+        else:
+            table = read_parquet(path)
+            missing = [c for c in columns if c not in table.column_names]
+            if missing:
+                raise LeRobotFormatError(path, f"has no columns {missing}")
+            self._table_cache = (path, table)
+        pc = require("pyarrow.compute")
+        if "episode_index" in table.column_names:
+            rows = table.filter(pc.equal(table.column("episode_index"), episode.index))
+        else:
+            rows = table
+        if rows.num_rows != episode.length:
+            raise LeRobotFormatError(
+                path,
+                f"holds {rows.num_rows} frames of episode {episode.index}; the episode metadata "
+                f"says {episode.length}",
+            )
+        if "frame_index" in rows.column_names:
+            order = np.argsort(column_array(rows, "frame_index", path), kind="stable")
+            rows = rows.take(order)
+        return rows, path
+
+    def read_episode(self, position: int) -> dict[str, np.ndarray]:
+        """The arrays of the ``position``-th episode, under fovit's keys.
+
+        Returns:
+            ``observation.images.left_eye`` (T, H, W, 3) uint8 RGB, ``observation.state`` (T, S),
+            ``action`` (T, A), ``observation.gaze`` and ``observation.gaze_right`` (T, 2) float32,
+            ``stage`` (T,) int32, ``frame_index`` (T,) int64, ``timestamp`` (T,) float32.
+
+        Raises:
+            LeRobotFormatError: a data or video file is missing, or its frames do not match the
+                episode metadata (the message names the file).
+        """
+        if not 0 <= position < self.num_episodes:
+            raise IndexError(
+                f"episode {position} out of range: the dataset has {self.num_episodes}"
+            )
+        episode = self._episodes[position]
+        keys = self.keys
+        image_in_rows = self.features[keys.image]["dtype"] == "image"
+        wanted = [keys.state, keys.action, "timestamp"]
+        wanted += [k for k in (keys.gaze, keys.gaze_right, keys.stage) if k is not None]
+        rows, path = self._episode_rows(episode, wanted + ([keys.image] if image_in_rows else []))
+        count = episode.length
+
+        def vectors(key: str | None, width: int) -> np.ndarray:
+            if key is None:
+                return np.zeros((count, width), dtype=np.float32)
+            values = column_array(rows, key, path)
+            return np.ascontiguousarray(values.reshape(count, -1), dtype=np.float32)
+
+        timestamps = column_array(rows, "timestamp", path).astype(np.float64).reshape(count)
+        if not np.all(np.isfinite(timestamps)) or np.any(np.diff(timestamps) <= 0):
+            raise LeRobotFormatError(path, f"episode {episode.index}: timestamps do not increase")
+        if keys.stage is not None:
+            stage = column_array(rows, keys.stage, path).reshape(count)
+            if not np.issubdtype(stage.dtype, np.integer):
+                raise LeRobotFormatError(path, f"stage column {keys.stage!r} is {stage.dtype}")
+            stage = stage.astype(np.int32)
+        else:
+            stage = np.zeros(count, dtype=np.int32)
+        if image_in_rows:
+            images = self._decode_image_column(rows, keys.image, path)
+        else:
+            try:
+                video, start = self._video_path(episode, keys.image)
+            except KeyError as error:
+                raise LeRobotFormatError(
+                    self.root / "meta" / "episodes",
+                    f"episode {episode.index} has no {error} entry for its video",
+                ) from error
+            images = decode_video(
+                video, start + timestamps, self.tolerance_s, self.image_size, episode.index
+            )
+        arrays = {
+            vocab.IMAGE_KEY: images,
+            vocab.STATE_KEY: vectors(keys.state, 0),
+            vocab.ACTION_KEY: vectors(keys.action, 0),
+            vocab.GAZE_KEY: vectors(keys.gaze, 2),
+            vocab.GAZE_RIGHT_KEY: vectors(keys.gaze_right, 2),
+            vocab.STAGE_KEY: stage,
+            vocab.FRAME_INDEX_KEY: np.arange(count, dtype=np.int64),
+            vocab.TIMESTAMP_KEY: timestamps.astype(np.float32),
+        }
+        for key in (vocab.STATE_KEY, vocab.ACTION_KEY, vocab.GAZE_KEY, vocab.GAZE_RIGHT_KEY):
+            if not np.all(np.isfinite(arrays[key])):
+                raise LeRobotFormatError(path, f"episode {episode.index}: {key!r} holds NaN or inf")
+        return arrays
+
+    def _decode_image_column(self, rows: Any, key: str, path: Path) -> np.ndarray:
+        import cv2
+
+        height, width = self.image_size
+        images = np.empty((rows.num_rows, height, width, 3), dtype=np.uint8)
+        for i, cell in enumerate(rows.column(key).to_pylist()):
+            data = cell.get("bytes") if isinstance(cell, dict) else cell
+            if data is None and isinstance(cell, dict) and cell.get("path"):
+                data = (self.root / cell["path"]).read_bytes()
+            bgr = None if data is None else cv2.imdecode(np.frombuffer(data, np.uint8), 1)
+            if bgr is None or bgr.shape != (height, width, 3):
+                raise LeRobotFormatError(path, f"{key!r} row {i} is not a {height}x{width} image")
+            images[i] = bgr[..., ::-1]
+        return images
+
+    def episodes(self) -> Iterator[dict[str, np.ndarray]]:
+        """Every episode's arrays, in order (see :meth:`read_episode`)."""
+        for position in range(self.num_episodes):
+            yield self.read_episode(position)
