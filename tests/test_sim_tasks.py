@@ -373,6 +373,43 @@ def test_bimanual_stage_ladder_later_rungs_win():
     assert bimanual_stage(True, True, True, False, True, done_stage=3) == 3
 
 
+def test_two_handed_stages_read_the_declared_contacts():
+    """The declared ladder asks for exactly the contacts the two-handed tasks used to spell out."""
+    from fovit_robot.sim.tasks import TASKS
+    from fovit_robot.sim.tasks.base import Task, TwoHandedStages
+
+    class Contacts:  # a stand-in ContactQuery: which pairs touch, which bodies are lifted
+        def __init__(self, touching=(), lifted=(), overlap=()):
+            self.pairs, self.up, self.pins = set(touching), set(lifted), set(overlap)
+
+        def touching(self, a, b):
+            return (a, b) in self.pairs
+
+        def lifted(self, body):
+            return body in self.up
+
+        def overlap(self, a, b):
+            return (a, b) in self.pins
+
+    peg = TASKS.get("PegInsertion")()
+    assert peg.stages == TwoHandedStages("socket", "peg", ("peg", "socket_pin"), ("peg", "socket"))
+    held = [("socket", "left_gripper"), ("peg", "right_gripper")]
+    assert peg.stage(Contacts(held, lifted=["peg"])) == 1  # the socket is still down
+    assert peg.stage(Contacts(held, lifted=["peg", "socket"])) == 2
+    assert peg.stage(Contacts([*held, ("peg", "socket")], lifted=["peg", "socket"])) == 3
+    assert peg.stage(Contacts(overlap=[("peg", "socket_pin")])) == 4
+    pour = TASKS.get("PourTestTube")()
+    assert pour.stage(Contacts(overlap=[("ball", "tube2_pin")])) == 3 == pour.max_reward
+
+    class Unfinished(Task):
+        def add_objects(self, worldbody): ...
+
+        def sample_layout(self, rng): ...
+
+    with pytest.raises(NotImplementedError, match="Unfinished defines neither stage"):
+        Unfinished().stage(Contacts())
+
+
 @pytest.mark.parametrize("task, body", [("CubeTransfer", "cube"), ("HookPackage", "package")])
 def test_lifted_needs_clearance_not_only_no_contact(
     envs: dict[str, AlohaEnv], task: str, body: str

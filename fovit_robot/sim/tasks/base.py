@@ -36,6 +36,12 @@ IDENTITY_QUAT = np.array([1.0, 0.0, 0.0, 0.0])
 LIFT_MARGIN = 0.005  # m between an object and the table before it counts as lifted
 
 
+def upright(**positions: np.ndarray) -> dict[str, Pose]:
+    """Poses of objects standing as modelled (identity orientation) at the given (3,) positions:
+    ``upright(cube=position)`` -> ``{"cube": (position, [1, 0, 0, 0])}``."""
+    return {name: (position, IDENTITY_QUAT.copy()) for name, position in positions.items()}
+
+
 def yaw_quat(yaw: float) -> np.ndarray:
     """Quaternion (4,) w x y z of a rotation by ``yaw`` radians about +z."""
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
@@ -150,6 +156,8 @@ class Task(abc.ABC):
         distractor_region: ((x_min, x_max), (y_min, y_max)) for distractor centres.
         distractor_min_distance: minimum distance between distractors and to object centres.
         description: one line saying what has to be done.
+        stages: the stage ladder of a two-handed task (:class:`TwoHandedStages`), read by the
+            default :meth:`stage`.
     """
 
     name: ClassVar[str]
@@ -159,6 +167,7 @@ class Task(abc.ABC):
     distractor_region: ClassVar[tuple[tuple[float, float], tuple[float, float]]]
     distractor_min_distance: ClassVar[float] = 0.08
     description: ClassVar[str] = ""
+    stages: ClassVar[TwoHandedStages | None] = None
 
     def __init__(self) -> None:
         self.flags: dict[str, bool] = {}
@@ -172,9 +181,15 @@ class Task(abc.ABC):
     def sample_layout(self, rng: np.random.Generator) -> dict[str, Pose]:
         """Draw the initial pose of every object in ``objects`` (body frame, world coordinates)."""
 
-    @abc.abstractmethod
     def stage(self, contacts: ContactQuery) -> int:
-        """Current stage in 0..max_reward from the contacts (may update sticky ``flags``)."""
+        """Current stage in 0..max_reward from the contacts (may update sticky ``flags``).
+
+        A two-handed task declares its ladder as ``stages`` (a :class:`TwoHandedStages`); the
+        others override this method.
+        """
+        if self.stages is None:
+            raise NotImplementedError(f"{type(self).__name__} defines neither stage() nor stages")
+        return self.stages(contacts)
 
     def reset_flags(self) -> None:
         """Clear sticky per-episode flags (called on reset)."""
@@ -221,6 +236,36 @@ def bimanual_stage(
     if done:
         stage = done_stage
     return stage
+
+
+@dataclass(frozen=True)
+class TwoHandedStages:
+    """The contacts that drive :func:`bimanual_stage` for a two-handed task.
+
+    Attributes:
+        left, right: the body each gripper has to touch (the same name for one shared object).
+        done: the two geoms whose overlap is the final stage (pins).
+        target: (carried body, target) whose contact while lifted is stage 3; None for tasks
+            without that rung.
+        done_stage: the stage ``done`` gives (4, or 3 for tasks with three stages).
+    """
+
+    left: str
+    right: str
+    done: tuple[str, str]
+    target: tuple[str, str] | None = None
+    done_stage: int = 4
+
+    def __call__(self, contacts: ContactQuery) -> int:
+        """The current stage from ``contacts`` (held bodies count as lifted when all are)."""
+        return bimanual_stage(
+            contacts.touching(self.left, "left_gripper"),
+            contacts.touching(self.right, "right_gripper"),
+            all(contacts.lifted(body) for body in dict.fromkeys((self.right, self.left))),
+            meets_target=self.target is not None and contacts.touching(*self.target),
+            done=contacts.overlap(*self.done),
+            done_stage=self.done_stage,
+        )
 
 
 def uniform_position(

@@ -7,18 +7,8 @@ from typing import Any
 
 import numpy as np
 
+import fovit_robot.sim.tasks.base as base
 from fovit_robot.sim.mjcf import sub
-from fovit_robot.sim.tasks.base import (
-    IDENTITY_QUAT,
-    ContactQuery,
-    ObjectSpec,
-    Pose,
-    Task,
-    add_free_body,
-    add_object_geom,
-    bimanual_stage,
-    uniform_position,
-)
 
 HOOK_RADIUS = 0.006
 HOOK_LENGTH = 0.2
@@ -36,7 +26,7 @@ def _rod_axis() -> np.ndarray:
     return np.array([0.0, -math.sin(HOOK_TILT), math.cos(HOOK_TILT)])
 
 
-class HookPackage(Task):
+class HookPackage(base.Task):
     """Stages: 1 both grippers touch the package; 2 both hold it off the table; 3 the hook touches
     the package in the air; 4 the package's loop pin overlaps the hook's base pin (it hangs).
 
@@ -49,20 +39,26 @@ class HookPackage(Task):
     max_reward = 4
     episode_steps = 100
     objects = (
-        ObjectSpec("package", footprint=PACKAGE_HALF[:2]),
-        ObjectSpec("hook", mocap=True),
+        base.ObjectSpec("package", footprint=PACKAGE_HALF[:2]),
+        base.ObjectSpec("hook", mocap=True),
     )
     distractor_region = ((-0.15, 0.15), (-0.05, 0.2))
     description = "lift the package with both arms and hang its loop on the hook"
+    stages = base.TwoHandedStages(
+        left="package",
+        right="package",
+        target=("package", "hook"),
+        done=("package_pin", "hook_pin"),
+    )
 
     def add_objects(self, worldbody: Any) -> None:
         wall_rgba = (0.4, 0.4, 0.4, 1)
         wall_pos = (0, WALL_Y + 0.01, 0.3)
-        add_object_geom(worldbody, "hook_wall", (0.4, 0.01, 0.3), wall_rgba, pos=wall_pos)
+        base.add_object_geom(worldbody, "hook_wall", (0.4, 0.01, 0.3), wall_rgba, pos=wall_pos)
         hook = sub(worldbody, "body", name="hook", mocap=True, pos=(0, HOOK_Y, 0.25))
         mount_half = (WALL_Y - HOOK_Y) / 2
         mount_rgba = (0.35, 0.35, 0.35, 1)
-        add_object_geom(
+        base.add_object_geom(
             hook, "hook_mount", (0.02, mount_half, 0.02), mount_rgba, pos=(0, mount_half, 0)
         )
         axis = _rod_axis()
@@ -89,8 +85,8 @@ class HookPackage(Task):
             size=(2 * HOOK_RADIUS, HOOK_PIN_HALF_LENGTH),
         )
 
-        package = add_free_body(worldbody, "package", (0, 0.07, PACKAGE_HALF[2]))
-        add_object_geom(package, "package", PACKAGE_HALF, (1, 0, 0, 1), mass=0.2)
+        package = base.add_free_body(worldbody, "package", (0, 0.07, PACKAGE_HALF[2]))
+        base.add_object_geom(package, "package", PACKAGE_HALF, (1, 0, 0, 1), mass=0.2)
         top = PACKAGE_HALF[2]
         post_half_height = (LOOP_OPENING + 2 * LOOP_BAR) / 2
         post_x = LOOP_OPENING / 2 + LOOP_BAR
@@ -98,8 +94,8 @@ class HookPackage(Task):
         for name, x in (("package_loop_left", -post_x), ("package_loop_right", post_x)):
             post_half = (LOOP_BAR, LOOP_HALF_DEPTH, post_half_height)
             post_pos = (x, 0, top + post_half_height)
-            add_object_geom(package, name, post_half, loop_rgba, mass=0.005, pos=post_pos)
-        add_object_geom(
+            base.add_object_geom(package, name, post_half, loop_rgba, mass=0.005, pos=post_pos)
+        base.add_object_geom(
             package,
             "package_loop_top",
             (post_x + LOOP_BAR, LOOP_HALF_DEPTH, LOOP_BAR),
@@ -117,19 +113,7 @@ class HookPackage(Task):
             size=(LOOP_OPENING / 2 - 0.002, LOOP_HALF_DEPTH, LOOP_OPENING / 2 - 0.002),
         )
 
-    def sample_layout(self, rng: np.random.Generator) -> dict[str, Pose]:
+    def sample_layout(self, rng: np.random.Generator) -> dict[str, base.Pose]:
         hook = np.array([rng.uniform(-0.1, 0.1), HOOK_Y, rng.uniform(0.2, 0.3)])
-        package = uniform_position(rng, (-0.1, 0.1), (0.0, 0.15), PACKAGE_HALF[2])
-        return {"package": (package, IDENTITY_QUAT.copy()), "hook": (hook, IDENTITY_QUAT.copy())}
-
-    def stage(self, contacts: ContactQuery) -> int:
-        left = contacts.touching("package", "left_gripper")
-        right = contacts.touching("package", "right_gripper")
-        lifted = contacts.lifted("package")
-        return bimanual_stage(
-            left,
-            right,
-            lifted,
-            meets_target=contacts.touching("package", "hook"),
-            done=contacts.overlap("package_pin", "hook_pin"),
-        )
+        package = base.uniform_position(rng, (-0.1, 0.1), (0.0, 0.15), PACKAGE_HALF[2])
+        return base.upright(package=package, hook=hook)

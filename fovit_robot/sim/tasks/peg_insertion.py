@@ -6,18 +6,8 @@ from typing import Any
 
 import numpy as np
 
+import fovit_robot.sim.tasks.base as base
 from fovit_robot.sim.mjcf import sub
-from fovit_robot.sim.tasks.base import (
-    IDENTITY_QUAT,
-    ContactQuery,
-    ObjectSpec,
-    Pose,
-    Task,
-    add_free_body,
-    add_object_geom,
-    bimanual_stage,
-    uniform_position,
-)
 
 PEG_HALF = (0.06, 0.01, 0.01)  # 12 x 2 x 2 cm, long axis x
 BORE_HALF = 0.018  # 3.6 cm square bore along x
@@ -27,7 +17,7 @@ SOCKET_OUTER_HALF = BORE_HALF + 2 * PLATE_HALF_THICKNESS
 PIN_HALF = (0.02, 0.008, 0.008)  # 4 cm sensor pin centred in the bore
 
 
-class PegInsertion(Task):
+class PegInsertion(base.Task):
     """Stages: 1 left gripper on the socket and right gripper on the peg; 2 both lifted off the
     table; 3 peg touches the socket in the air; 4 peg overlaps the pin at the bore centre (the peg
     is at least 3 cm inside the 10 cm socket).
@@ -40,17 +30,20 @@ class PegInsertion(Task):
     max_reward = 4
     episode_steps = 100
     objects = (
-        ObjectSpec("peg", footprint=PEG_HALF[:2]),
-        ObjectSpec("socket", footprint=(SOCKET_HALF_LENGTH, SOCKET_OUTER_HALF)),
+        base.ObjectSpec("peg", footprint=PEG_HALF[:2]),
+        base.ObjectSpec("socket", footprint=(SOCKET_HALF_LENGTH, SOCKET_OUTER_HALF)),
     )
     distractor_region = ((-0.2, 0.2), (-0.1, 0.1))
     description = "lift the peg (right) and the socket (left) and insert the peg into the socket"
+    stages = base.TwoHandedStages(
+        left="socket", right="peg", target=("peg", "socket"), done=("peg", "socket_pin")
+    )
 
     def add_objects(self, worldbody: Any) -> None:
-        peg = add_free_body(worldbody, "peg", (0.15, 0, PEG_HALF[2]))
-        add_object_geom(peg, "peg", PEG_HALF, (1, 0, 0, 1), mass=0.05)
+        peg = base.add_free_body(worldbody, "peg", (0.15, 0, PEG_HALF[2]))
+        base.add_object_geom(peg, "peg", PEG_HALF, (1, 0, 0, 1), mass=0.05)
 
-        socket = add_free_body(worldbody, "socket", (-0.15, 0, SOCKET_OUTER_HALF))
+        socket = base.add_free_body(worldbody, "socket", (-0.15, 0, SOCKET_OUTER_HALF))
         offset = BORE_HALF + PLATE_HALF_THICKNESS
         horizontal = (SOCKET_HALF_LENGTH, SOCKET_OUTER_HALF, PLATE_HALF_THICKNESS)
         vertical = (SOCKET_HALF_LENGTH, PLATE_HALF_THICKNESS, BORE_HALF)
@@ -61,22 +54,10 @@ class PegInsertion(Task):
             ("socket_right", (0, -offset, 0), vertical),
         )
         for name, pos, size in plates:
-            add_object_geom(socket, name, size, (0, 0, 1, 1), mass=0.025, pos=pos)
+            base.add_object_geom(socket, name, size, (0, 0, 1, 1), mass=0.025, pos=pos)
         sub(socket, "geom", name="socket_pin", class_="sensor", type="box", size=PIN_HALF)
 
-    def sample_layout(self, rng: np.random.Generator) -> dict[str, Pose]:
-        peg = uniform_position(rng, (0.1, 0.2), (-0.1, 0.1), PEG_HALF[2])
-        socket = uniform_position(rng, (-0.2, -0.1), (-0.1, 0.1), SOCKET_OUTER_HALF)
-        return {"peg": (peg, IDENTITY_QUAT.copy()), "socket": (socket, IDENTITY_QUAT.copy())}
-
-    def stage(self, contacts: ContactQuery) -> int:
-        left = contacts.touching("socket", "left_gripper")
-        right = contacts.touching("peg", "right_gripper")
-        lifted = contacts.lifted("peg") and contacts.lifted("socket")
-        return bimanual_stage(
-            left,
-            right,
-            lifted,
-            meets_target=contacts.touching("peg", "socket"),
-            done=contacts.overlap("peg", "socket_pin"),
-        )
+    def sample_layout(self, rng: np.random.Generator) -> dict[str, base.Pose]:
+        peg = base.uniform_position(rng, (0.1, 0.2), (-0.1, 0.1), PEG_HALF[2])
+        socket = base.uniform_position(rng, (-0.2, -0.1), (-0.1, 0.1), SOCKET_OUTER_HALF)
+        return base.upright(peg=peg, socket=socket)

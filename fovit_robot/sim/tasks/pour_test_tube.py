@@ -6,18 +6,8 @@ from typing import Any
 
 import numpy as np
 
+import fovit_robot.sim.tasks.base as base
 from fovit_robot.sim.mjcf import sub
-from fovit_robot.sim.tasks.base import (
-    IDENTITY_QUAT,
-    ContactQuery,
-    ObjectSpec,
-    Pose,
-    Task,
-    add_free_body,
-    add_object_geom,
-    bimanual_stage,
-    uniform_position,
-)
 
 TUBE_HALF_HEIGHT = 0.05  # 10 cm tall
 TUBE_INNER_HALF = 0.0115  # 2.3 cm square bore
@@ -29,7 +19,7 @@ FLOOR_TOP = -TUBE_HALF_HEIGHT + 2 * TUBE_FLOOR_HALF  # in the tube frame
 
 
 def _add_tube(worldbody: Any, name: str, rgba: tuple[float, ...], x: float) -> Any:
-    tube = add_free_body(worldbody, name, (x, 0, TUBE_HALF_HEIGHT))
+    tube = base.add_free_body(worldbody, name, (x, 0, TUBE_HALF_HEIGHT))
     # The walls stand on the floor plate, so only the plate touches the table (fewer contacts).
     offset = TUBE_INNER_HALF + TUBE_WALL_HALF
     wall_half_height = TUBE_HALF_HEIGHT - TUBE_FLOOR_HALF
@@ -41,14 +31,14 @@ def _add_tube(worldbody: Any, name: str, rgba: tuple[float, ...], x: float) -> A
         (f"{name}_wall_nx", (-offset, 0, z), (TUBE_WALL_HALF, TUBE_INNER_HALF, wall_half_height)),
     )
     for geom, pos, size in walls:
-        add_object_geom(tube, geom, size, rgba, mass=0.01, pos=pos)
+        base.add_object_geom(tube, geom, size, rgba, mass=0.01, pos=pos)
     floor_half = (TUBE_OUTER_HALF, TUBE_OUTER_HALF, TUBE_FLOOR_HALF)
     floor_pos = (0, 0, -TUBE_HALF_HEIGHT + TUBE_FLOOR_HALF)
-    add_object_geom(tube, f"{name}_floor", floor_half, rgba, mass=0.01, pos=floor_pos)
+    base.add_object_geom(tube, f"{name}_floor", floor_half, rgba, mass=0.01, pos=floor_pos)
     return tube
 
 
-class PourTestTube(Task):
+class PourTestTube(base.Task):
     """Stages: 1 right gripper on tube 1 and left gripper on tube 2; 2 both tubes off the table;
     3 the ball overlaps the pin that fills tube 2's bore (the ball is inside tube 2).
 
@@ -61,12 +51,15 @@ class PourTestTube(Task):
     max_reward = 3
     episode_steps = 125
     objects = (
-        ObjectSpec("ball"),
-        ObjectSpec("tube1", footprint=(TUBE_OUTER_HALF, TUBE_OUTER_HALF)),
-        ObjectSpec("tube2", footprint=(TUBE_OUTER_HALF, TUBE_OUTER_HALF)),
+        base.ObjectSpec("ball"),
+        base.ObjectSpec("tube1", footprint=(TUBE_OUTER_HALF, TUBE_OUTER_HALF)),
+        base.ObjectSpec("tube2", footprint=(TUBE_OUTER_HALF, TUBE_OUTER_HALF)),
     )
     distractor_region = ((-0.15, 0.15), (-0.1, 0.1))
     description = "lift both test tubes and pour the ball from tube 1 into tube 2"
+    stages = base.TwoHandedStages(
+        left="tube2", right="tube1", done=("ball", "tube2_pin"), done_stage=3
+    )
 
     def add_objects(self, worldbody: Any) -> None:
         _add_tube(worldbody, "tube1", (1, 1, 1, 0.5), 0.075)
@@ -81,30 +74,13 @@ class PourTestTube(Task):
             pos=(0, 0, FLOOR_TOP + pin_half_height),
             size=(TUBE_INNER_HALF - 0.0005, TUBE_INNER_HALF - 0.0005, pin_half_height),
         )
-        ball = add_free_body(worldbody, "ball", (0.075, 0, 2 * TUBE_FLOOR_HALF + BALL_RADIUS))
+        ball = base.add_free_body(worldbody, "ball", (0.075, 0, 2 * TUBE_FLOOR_HALF + BALL_RADIUS))
         ball_rgba = (1, 0, 0, 1)
-        add_object_geom(ball, "ball", (BALL_RADIUS,), ball_rgba, mass=0.005, type="sphere")
+        base.add_object_geom(ball, "ball", (BALL_RADIUS,), ball_rgba, mass=0.005, type="sphere")
 
-    def sample_layout(self, rng: np.random.Generator) -> dict[str, Pose]:
-        tube1 = uniform_position(rng, (0.05, 0.1), (-0.05, 0.05), TUBE_HALF_HEIGHT)
-        tube2 = uniform_position(rng, (-0.1, -0.05), (-0.05, 0.05), TUBE_HALF_HEIGHT)
+    def sample_layout(self, rng: np.random.Generator) -> dict[str, base.Pose]:
+        tube1 = base.uniform_position(rng, (0.05, 0.1), (-0.05, 0.05), TUBE_HALF_HEIGHT)
+        tube2 = base.uniform_position(rng, (-0.1, -0.05), (-0.05, 0.05), TUBE_HALF_HEIGHT)
         ball = tube1.copy()
         ball[2] = 2 * TUBE_FLOOR_HALF + BALL_RADIUS
-        return {
-            "ball": (ball, IDENTITY_QUAT.copy()),
-            "tube1": (tube1, IDENTITY_QUAT.copy()),
-            "tube2": (tube2, IDENTITY_QUAT.copy()),
-        }
-
-    def stage(self, contacts: ContactQuery) -> int:
-        right = contacts.touching("tube1", "right_gripper")
-        left = contacts.touching("tube2", "left_gripper")
-        lifted = contacts.lifted("tube1") and contacts.lifted("tube2")
-        return bimanual_stage(
-            left,
-            right,
-            lifted,
-            meets_target=False,
-            done=contacts.overlap("ball", "tube2_pin"),
-            done_stage=3,
-        )
+        return base.upright(ball=ball, tube1=tube1, tube2=tube2)

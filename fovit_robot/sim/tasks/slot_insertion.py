@@ -6,18 +6,8 @@ from typing import Any
 
 import numpy as np
 
+import fovit_robot.sim.tasks.base as base
 from fovit_robot.sim.mjcf import sub
-from fovit_robot.sim.tasks.base import (
-    IDENTITY_QUAT,
-    ContactQuery,
-    ObjectSpec,
-    Pose,
-    Task,
-    add_free_body,
-    add_object_geom,
-    bimanual_stage,
-    uniform_position,
-)
 
 BLOCK_HALF = (0.1, 0.015, 0.02)  # two 20 x 3 x 4 cm blocks
 SLOT_HALF_WIDTH = 0.017  # 3.4 cm slot between them
@@ -29,7 +19,7 @@ SLOT_PIN_Z = 0.0055
 STICK_PIN_HALF = (0.1, 0.01, 0.003)
 
 
-class SlotInsertion(Task):
+class SlotInsertion(base.Task):
     """Stages: 1 both grippers touch the stick; 2 both hold it off the table; 3 the stick touches
     the slot blocks in the air; 4 the stick's pin overlaps the slot's pin (inserted to < 1 cm above
     the slot floor).
@@ -43,15 +33,18 @@ class SlotInsertion(Task):
     max_reward = 4
     episode_steps = 100
     objects = (
-        ObjectSpec("stick", footprint=STICK_HALF[:2]),
-        ObjectSpec("slot", footprint=(BLOCK_HALF[0], SLOT_HALF_WIDTH + 2 * BLOCK_HALF[1])),
+        base.ObjectSpec("stick", footprint=STICK_HALF[:2]),
+        base.ObjectSpec("slot", footprint=(BLOCK_HALF[0], SLOT_HALF_WIDTH + 2 * BLOCK_HALF[1])),
     )
     distractor_region = ((-0.2, 0.2), (-0.2, 0.05))
     description = "lift the stick with both arms and insert it into the slot"
+    stages = base.TwoHandedStages(
+        left="stick", right="stick", target=("stick", "slot"), done=("stick_pin", "slot_pin")
+    )
 
     def add_objects(self, worldbody: Any) -> None:
-        stick = add_free_body(worldbody, "stick", (0, -0.05, STICK_HALF[2]))
-        add_object_geom(stick, "stick", STICK_HALF, (0.4, 0.8, 0.4, 1), mass=0.1)
+        stick = base.add_free_body(worldbody, "stick", (0, -0.05, STICK_HALF[2]))
+        base.add_object_geom(stick, "stick", STICK_HALF, (0.4, 0.8, 0.4, 1), mass=0.1)
         sub(
             stick,
             "geom",
@@ -62,10 +55,11 @@ class SlotInsertion(Task):
             pos=(0, 0, -STICK_HALF[2] + STICK_PIN_HALF[2]),
         )
 
-        slot = add_free_body(worldbody, "slot", (0, 0.12, BLOCK_HALF[2]))
+        slot = base.add_free_body(worldbody, "slot", (0, 0.12, BLOCK_HALF[2]))
         offset = SLOT_HALF_WIDTH + BLOCK_HALF[1]
         for name, y in (("slot_block_near", -offset), ("slot_block_far", offset)):
-            add_object_geom(slot, name, BLOCK_HALF, (0.8, 0.4, 0.4, 1), mass=0.3, pos=(0, y, 0))
+            rgba = (0.8, 0.4, 0.4, 1)
+            base.add_object_geom(slot, name, BLOCK_HALF, rgba, mass=0.3, pos=(0, y, 0))
         sub(
             slot,
             "geom",
@@ -76,19 +70,7 @@ class SlotInsertion(Task):
             pos=(0, 0, SLOT_PIN_Z - BLOCK_HALF[2]),
         )
 
-    def sample_layout(self, rng: np.random.Generator) -> dict[str, Pose]:
-        slot = uniform_position(rng, (-0.05, 0.05), (0.1, 0.15), BLOCK_HALF[2])
-        stick = uniform_position(rng, (-0.08, 0.08), (-0.1, 0.0), STICK_HALF[2])
-        return {"stick": (stick, IDENTITY_QUAT.copy()), "slot": (slot, IDENTITY_QUAT.copy())}
-
-    def stage(self, contacts: ContactQuery) -> int:
-        left = contacts.touching("stick", "left_gripper")
-        right = contacts.touching("stick", "right_gripper")
-        lifted = contacts.lifted("stick")
-        return bimanual_stage(
-            left,
-            right,
-            lifted,
-            meets_target=contacts.touching("stick", "slot"),
-            done=contacts.overlap("stick_pin", "slot_pin"),
-        )
+    def sample_layout(self, rng: np.random.Generator) -> dict[str, base.Pose]:
+        slot = base.uniform_position(rng, (-0.05, 0.05), (0.1, 0.15), BLOCK_HALF[2])
+        stick = base.uniform_position(rng, (-0.08, 0.08), (-0.1, 0.0), STICK_HALF[2])
+        return base.upright(stick=stick, slot=slot)

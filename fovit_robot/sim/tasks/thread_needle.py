@@ -6,17 +6,8 @@ from typing import Any
 
 import numpy as np
 
+import fovit_robot.sim.tasks.base as base
 from fovit_robot.sim.mjcf import sub
-from fovit_robot.sim.tasks.base import (
-    IDENTITY_QUAT,
-    ContactQuery,
-    ObjectSpec,
-    Pose,
-    Task,
-    add_free_body,
-    add_object_geom,
-    uniform_position,
-)
 
 NEEDLE_HALF = (0.05, 0.01, 0.01)  # 10 x 2 x 2 cm, long axis x
 NEEDLE_PIN_HALF = (0.005, 0.008, 0.008)  # the last centimetre of the needle's -x tip
@@ -26,7 +17,7 @@ HOLE_HALF_WIDTH = 0.015
 WALL_MASS = 100.0
 
 
-class ThreadNeedle(Task):
+class ThreadNeedle(base.Task):
     """Stages: 1 right gripper touches the needle; 2 the right gripper holds it off the table;
     3 the needle touches the wall in the air; 4 the needle's tip has passed into the hole (sticky);
     5 only the left gripper holds it, off the table and clear of the hole, after 4.
@@ -40,16 +31,16 @@ class ThreadNeedle(Task):
     max_reward = 5
     episode_steps = 100
     objects = (
-        ObjectSpec("needle", footprint=NEEDLE_HALF[:2]),
-        ObjectSpec("wall", footprint=WALL_HALF[:2]),
+        base.ObjectSpec("needle", footprint=NEEDLE_HALF[:2]),
+        base.ObjectSpec("wall", footprint=WALL_HALF[:2]),
     )
     distractor_region = ((0.15, 0.3), (-0.075, 0.15))
     distractor_min_distance = 0.1
     description = "thread the needle through the hole in the wall and take it with the left arm"
 
     def add_objects(self, worldbody: Any) -> None:
-        needle = add_free_body(worldbody, "needle", (0.175, 0, NEEDLE_HALF[2]))
-        add_object_geom(needle, "needle", NEEDLE_HALF, (0.4, 0.8, 0.4, 1), mass=0.03)
+        needle = base.add_free_body(worldbody, "needle", (0.175, 0, NEEDLE_HALF[2]))
+        base.add_object_geom(needle, "needle", NEEDLE_HALF, (0.4, 0.8, 0.4, 1), mass=0.03)
         sub(
             needle,
             "geom",
@@ -60,7 +51,7 @@ class ThreadNeedle(Task):
             pos=(-NEEDLE_HALF[0] + NEEDLE_PIN_HALF[0], 0, 0),
         )
 
-        wall = add_free_body(worldbody, "wall", (0, 0.03, WALL_HALF[2]))
+        wall = base.add_free_body(worldbody, "wall", (0, 0.03, WALL_HALF[2]))
         bottom = -WALL_HALF[2]  # table level in the wall frame
         low, high = HOLE_Z[0] + bottom, HOLE_Z[1] + bottom
         top = WALL_HALF[2]
@@ -85,7 +76,7 @@ class ThreadNeedle(Task):
         )
         for name, pos, size in pieces:
             mass = WALL_MASS / len(pieces)
-            add_object_geom(wall, name, size, (0.8, 0.4, 0.4, 1), mass=mass, pos=pos)
+            base.add_object_geom(wall, name, size, (0.8, 0.4, 0.4, 1), mass=mass, pos=pos)
         sub(
             wall,
             "geom",
@@ -96,15 +87,15 @@ class ThreadNeedle(Task):
             size=(WALL_HALF[0], HOLE_HALF_WIDTH, (high - low) / 2),
         )
 
-    def sample_layout(self, rng: np.random.Generator) -> dict[str, Pose]:
-        needle = uniform_position(rng, (0.15, 0.2), (-0.025, 0.1), NEEDLE_HALF[2])
-        wall = uniform_position(rng, (-0.025, 0.025), (-0.025, 0.1), WALL_HALF[2])
-        return {"needle": (needle, IDENTITY_QUAT.copy()), "wall": (wall, IDENTITY_QUAT.copy())}
+    def sample_layout(self, rng: np.random.Generator) -> dict[str, base.Pose]:
+        needle = base.uniform_position(rng, (0.15, 0.2), (-0.025, 0.1), NEEDLE_HALF[2])
+        wall = base.uniform_position(rng, (-0.025, 0.025), (-0.025, 0.1), WALL_HALF[2])
+        return base.upright(needle=needle, wall=wall)
 
     def reset_flags(self) -> None:
         self.flags = {"threaded": False}
 
-    def stage(self, contacts: ContactQuery) -> int:
+    def stage(self, contacts: base.ContactQuery) -> int:
         right = contacts.touching("needle", "right_gripper")
         left = contacts.touching("needle", "left_gripper")
         lifted = contacts.lifted("needle")
