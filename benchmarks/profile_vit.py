@@ -23,6 +23,9 @@ import torch
 from fovit import profile as fp
 from fovit.profile.inputs import parse_device, parse_dtype
 
+#: The options handed to fovit.profile.profile_vit as they are.
+RUN_OPTIONS = ("model", "batch", "device", "dtype", "iters", "warmup", "clock")
+
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -41,31 +44,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
 
+    options = {name: getattr(args, name) for name in RUN_OPTIONS}
+    # what make_header reports, with the defaults profile_vit used for the rest
+    settings = {**options, "what": "vit", "num_registers": 1, "final_norm": False,
+                "dtype": parse_dtype(args.dtype), "device": parse_device(args.device)}  # fmt: skip
     runs = []
     for repeat in range(args.repeats):
-        records = fp.profile_vit(
-            args.patterns,
-            model=args.model,
-            batch=args.batch,
-            device=args.device,
-            dtype=args.dtype,
-            iters=args.iters,
-            warmup=args.warmup,
-            clock=args.clock,
-            progress=True,
-        )
-        settings = dict(
-            what="vit",
-            model=args.model,
-            num_registers=1,
-            final_norm=False,
-            batch=args.batch,
-            dtype=parse_dtype(args.dtype),
-            device=parse_device(args.device),
-            warmup=args.warmup,
-            iters=args.iters,
-            clock=args.clock,
-        )
+        records = fp.profile_vit(args.patterns, progress=True, **options)
         header = fp.make_header(records, settings, flops_only=False)
         print(f"\n## run {repeat + 1}/{args.repeats}", flush=True)
         print(fp.format_records(records, header), flush=True)

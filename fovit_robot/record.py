@@ -192,8 +192,8 @@ def record(
     Returns:
         A ``RecordSummary``.
     """
-    from fovit.training import ProgressBar
     from fovit_robot.data import DatasetWriter
+    from fovit_robot.data.progress import episode_bar
 
     # everything is checked before the dataset is opened: a bad argument writes nothing
     name = resolve_task_name(task)
@@ -222,13 +222,8 @@ def record(
         missing = max(0, episodes - writer.num_episodes)
         limit = 2 * missing + 10 if max_attempts is None else int(max_attempts)
         kept = attempts = frames = 0
-        bar = ProgressBar(
-            episodes,
-            initial=min(writer.num_episodes, episodes),
-            desc=f"record {name}",
-            unit="ep",
-            item_unit="frames",
-            enabled=None if progress else False,
+        bar = episode_bar(
+            episodes, f"record {name}", progress, initial=min(writer.num_episodes, episodes)
         )
         if missing:
             seeds = iter(range(next_seed, next_seed + limit))

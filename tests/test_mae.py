@@ -165,41 +165,20 @@ def test_encoder_instance_and_pattern_mismatch():
 # -- training, export, show ------------------------------------------------------------------------
 
 
-def _train_args(out, *extra):
-    return [
-        "train",
-        "--out",
-        str(out),
-        "--size",
-        "vit_tiny",
-        "--depth",
-        "1",
-        "--decoder-width",
-        "32",
-        "--decoder-depth",
-        "1",
-        "--decoder-heads",
-        "2",
-        "--batch",
-        "4",
-        "--synthetic-images",
-        "8",
-        "--image-size",
-        "96",
-        "--workers",
-        "0",
-        "--log-every",
-        "1",
-        *extra,
-    ]
+def _train_args(flags, out, *extra):
+    """``python -m fovit.mae train`` of the tiny MAE (``flags``) on 8 synthetic 96x96 images."""
+    return ["train", "--out", str(out), *flags, "--synthetic-images", "8", "--image-size", "96",
+            "--workers", "0", *extra]  # fmt: skip
 
 
 @pytest.fixture(scope="module")
-def trained_run(tmp_path_factory):
+def trained_run(tmp_path_factory, tiny_mae_flags):
     run = tmp_path_factory.mktemp("run")
     pattern = rings(16, [1, 2], [2, 3]).to_dict()  # a small custom pattern from a JSON file
     (run.parent / "pattern.json").write_text(json.dumps(pattern))
-    args = _train_args(run, "--pattern", str(run.parent / "pattern.json"), "--steps", "3")
+    args = _train_args(
+        tiny_mae_flags, run, "--pattern", str(run.parent / "pattern.json"), "--steps", "3"
+    )
     assert mae.main([*args, "--eval-images", "4"]) == 0
     return run
 
@@ -255,10 +234,12 @@ def test_show_writes_the_figure(trained_run, tmp_path):
     assert mae.main(["show", str(trained_run), "--out", str(tmp_path / "default.png")]) == 0
 
 
-def test_checkpoint_from_another_pattern_is_a_clear_error(trained_run, tmp_path, capsys):
+def test_checkpoint_from_another_pattern_is_a_clear_error(
+    trained_run, tmp_path, capsys, tiny_mae_flags
+):
     with pytest.raises(ValueError, match="was trained on pattern 'custom'.*'foveated'"):
         mae.load_mae(trained_run, pattern="foveated")
-    assert mae.main(_train_args(trained_run, "--steps", "3")) == 2
+    assert mae.main(_train_args(tiny_mae_flags, trained_run, "--steps", "3")) == 2
     assert "already holds a run" in capsys.readouterr().err
     with pytest.raises(training.RunError, match="was trained on pattern 'custom'.*'foveated'"):
         mae.train(mae.TrainConfig(out=str(trained_run), pattern="foveated", steps=4, resume=True))
@@ -269,12 +250,18 @@ def test_checkpoint_from_another_pattern_is_a_clear_error(trained_run, tmp_path,
         mae.load_mae(tmp_path / "foreign.pt")
 
 
-def test_bad_data_folders(tmp_path, capsys):
-    missing = _train_args(tmp_path / "a", "--data", str(tmp_path / "missing"), "--steps", "1")
+def test_bad_data_folders(tmp_path, capsys, tiny_mae_flags):
+    missing = _train_args(
+        tiny_mae_flags, tmp_path / "a", "--data", str(tmp_path / "missing"), "--steps", "1"
+    )
     assert mae.main(missing) == 2  # one line, no traceback
     assert "error: data folder" in capsys.readouterr().err and not (tmp_path / "a").exists()
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="holds no images"):
-        mae.main(_train_args(tmp_path / "b", "--data", str(tmp_path / "empty"), "--steps", "1"))
+        mae.main(
+            _train_args(
+                tiny_mae_flags, tmp_path / "b", "--data", str(tmp_path / "empty"), "--steps", "1"
+            )
+        )
     with pytest.raises(ValueError, match=r"mask_ratio must be in \(0, 1\)"):
-        mae.main(_train_args(tmp_path / "c", "--mask-ratio", "1.0", "--steps", "1"))
+        mae.main(_train_args(tiny_mae_flags, tmp_path / "c", "--mask-ratio", "1.0", "--steps", "1"))

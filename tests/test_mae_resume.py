@@ -19,37 +19,11 @@ from fovit import mae, training
 STEPS = 16
 
 
-def _command(out: Path, *extra: str) -> list[str]:
-    return [
-        "train",
-        "--out",
-        str(out),
-        "--size",
-        "vit_tiny",
-        "--depth",
-        "1",
-        "--decoder-width",
-        "32",
-        "--decoder-depth",
-        "1",
-        "--decoder-heads",
-        "2",
-        "--pattern",
-        "foveated",
-        "--image-size",
-        "64",
-        "--batch",
-        "4",
-        "--synthetic-images",
-        "40",  # 10 steps per epoch: the runs cross an epoch boundary
-        "--log-every",
-        "1",
-        "--threads",
-        "1",
-        "--device",
-        "cpu",
-        *extra,
-    ]
+def _command(flags: list[str], out: Path, *extra: str) -> list[str]:
+    """``python -m fovit.mae train`` of the tiny MAE (``flags``) on 40 synthetic images: 10 steps
+    per epoch, so the runs cross an epoch boundary."""
+    return ["train", "--out", str(out), *flags, "--pattern", "foveated", "--image-size", "64",
+            "--synthetic-images", "40", "--threads", "1", "--device", "cpu", *extra]  # fmt: skip
 
 
 def _env() -> dict[str, str]:
@@ -73,12 +47,12 @@ def _kill_at(process: subprocess.Popen, run: Path, step: int, outcome: dict) -> 
     outcome["returncode"] = process.wait()
 
 
-def test_killed_run_resumes_with_the_same_loss_curve(tmp_path):
+def test_killed_run_resumes_with_the_same_loss_curve(tmp_path, tiny_mae_flags):
     """A training process is SIGKILLed after step 7 (checkpoints at 3 and 6); ``--resume`` redoes
     step 7 on. Its loss curve must equal, float for float, an uninterrupted run's (this process)."""
     args = ["--steps", str(STEPS), "--save-every", "3", "--workers", "1"]
     victim = subprocess.Popen(
-        [sys.executable, "-m", "fovit.mae", *_command(tmp_path / "b", *args)],
+        [sys.executable, "-m", "fovit.mae", *_command(tiny_mae_flags, tmp_path / "b", *args)],
         env=_env(),
         stderr=subprocess.DEVNULL,
     )
@@ -87,12 +61,13 @@ def test_killed_run_resumes_with_the_same_loss_curve(tmp_path):
     watcher.start()
     threads = torch.get_num_threads()
     try:
-        assert mae.main(_command(tmp_path / "a", *args)) == 0  # the uninterrupted reference
+        # the uninterrupted reference
+        assert mae.main(_command(tiny_mae_flags, tmp_path / "a", *args)) == 0
         watcher.join()
         assert outcome["returncode"] == -signal.SIGKILL, "the run was not killed mid-way"
         killed_at = max(_steps(tmp_path / "b"))
         assert 7 <= killed_at < STEPS
-        assert mae.main(_command(tmp_path / "b", *args, "--resume")) == 0
+        assert mae.main(_command(tiny_mae_flags, tmp_path / "b", *args, "--resume")) == 0
     finally:
         torch.set_num_threads(threads)
         if victim.poll() is None:
@@ -112,7 +87,7 @@ def test_killed_run_resumes_with_the_same_loss_curve(tmp_path):
     assert final_a["state"]["loader"] == final_b["state"]["loader"]
 
 
-def test_torchrun_two_cpu_processes_agree(tmp_path):
+def test_torchrun_two_cpu_processes_agree(tmp_path, tiny_mae_flags):
     run = tmp_path / "ddp"
     command = [
         sys.executable,
@@ -123,7 +98,7 @@ def test_torchrun_two_cpu_processes_agree(tmp_path):
         "2",
         "-m",
         "fovit.mae",
-        *_command(run, "--steps", "3", "--workers", "0", "--save-every", "0"),
+        *_command(tiny_mae_flags, run, "--steps", "3", "--workers", "0", "--save-every", "0"),
     ]
     result = subprocess.run(command, env=_env(), capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]

@@ -224,27 +224,11 @@ def _profile_specs(
 
 
 def profile_vit(
-    patterns: Sequence[Any] = DEFAULT_PATTERNS,
-    model: str = "vit_base",
-    batch: int = 64,
-    device: str | torch.device | None = None,
-    dtype: str | torch.dtype = torch.float32,
-    iters: int = 100,
-    warmup: int = 10,
-    **options: Any,
+    patterns: Sequence[Any] = DEFAULT_PATTERNS, model: str = "vit_base", **options: Any
 ) -> list[ProfileRecord]:
-    """Paper Table II: the ViT encoder's forward per pattern (:func:`profile` has all options)."""
-    return profile(
-        "vit",
-        patterns,
-        model=model,
-        batch=batch,
-        device=device,
-        dtype=dtype,
-        iters=iters,
-        warmup=warmup,
-        **options,
-    )
+    """Paper Table II: the ViT encoder's forward per pattern; ``profile("vit", ...)`` with the same
+    keyword options (``batch``, ``device``, ``dtype``, ``iters``, ``warmup``, ...)."""
+    return profile("vit", patterns, model=model, **options)
 
 
 class _Progress:

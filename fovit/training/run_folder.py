@@ -32,7 +32,30 @@ from fovit.training.rules import (
 )
 from fovit.utils import atomic_write_text
 
-__all__ = ["RunFolder"]
+__all__ = ["RunFolder", "exported_file"]
+
+
+def exported_file(path: str | os.PathLike, names: tuple[str, ...], missing: str) -> str:
+    """The model file ``path`` names: ``path`` itself, or in a run folder the first of ``names``
+    it holds (a trainer's export, then its older names).
+
+    Args:
+        path: a model file or a run folder.
+        names: the export file names a run folder may hold, newest format first.
+        missing: the end of the error for a folder that holds none of them ("expected ...").
+
+    Raises:
+        FileNotFoundError: no such path, or a folder without any of ``names``.
+    """
+    path = os.fspath(path)
+    if not os.path.isdir(path):
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"no file or run folder {path!r} ({missing})")
+        return path
+    for name in names:
+        if os.path.isfile(os.path.join(path, name)):
+            return os.path.join(path, name)
+    raise FileNotFoundError(f"{path!r} holds no {names[0]} ({missing})")
 
 
 def _say(message: str) -> None:

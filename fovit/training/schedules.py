@@ -29,18 +29,28 @@ class WarmupCosine:
             raise ValueError(
                 f"warmup_steps must be in [0, total_steps={total_steps}], got {warmup_steps}"
             )
-        if not 0.0 <= min_ratio <= 1.0:
-            raise ValueError(f"min_ratio must be in [0, 1], got {min_ratio}")
         self.warmup_steps = warmup_steps
         self.total_steps = total_steps
-        self.min_ratio = float(min_ratio)
+        self.min_ratio = _check_min_ratio(min_ratio, "")
 
     def __call__(self, step: int) -> float:
         if step < self.warmup_steps:
             return (step + 1) / self.warmup_steps
         decay_steps = self.total_steps - self.warmup_steps
         progress = 1.0 if decay_steps == 0 else min(1.0, (step - self.warmup_steps) / decay_steps)
-        return self.min_ratio + (1.0 - self.min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
+        return _cosine(progress, self.min_ratio)
+
+
+def _cosine(progress: float, min_ratio: float) -> float:
+    """Half a cosine from 1 at ``progress`` 0 down to ``min_ratio`` at 1."""
+    return min_ratio + (1.0 - min_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def _check_min_ratio(min_ratio: float, owner: str) -> float:
+    """``min_ratio`` as a float in [0, 1]; ``owner`` prefixes the error ("BudgetCosine: ")."""
+    if not 0.0 <= min_ratio <= 1.0:
+        raise ValueError(f"{owner}min_ratio must be in [0, 1], got {min_ratio}")
+    return float(min_ratio)
 
 
 def cosine_schedule(
@@ -88,13 +98,11 @@ class BudgetCosine:
             raise ValueError(
                 f"BudgetCosine: budget_s must be a finite number > 0, got {budget_s!r}"
             )
-        if not 0.0 <= min_ratio <= 1.0:
-            raise ValueError(f"BudgetCosine: min_ratio must be in [0, 1], got {min_ratio}")
         self.optimizer = optimizer
         self.warmup_steps = warmup_steps
         self.budget_s = float(budget_s)
         self.elapsed = elapsed
-        self.min_ratio = float(min_ratio)
+        self.min_ratio = _check_min_ratio(min_ratio, "BudgetCosine: ")
         self.steps = 0
         for group in optimizer.param_groups:
             group.setdefault("initial_lr", group["lr"])
@@ -104,8 +112,7 @@ class BudgetCosine:
         """The current lr multiplier."""
         warm = 1.0 if self.warmup_steps == 0 else min(1.0, (self.steps + 1) / self.warmup_steps)
         progress = min(1.0, max(0.0, float(self.elapsed()) / self.budget_s))
-        cosine = 0.5 * (1.0 + math.cos(math.pi * progress))
-        return warm * (self.min_ratio + (1.0 - self.min_ratio) * cosine)
+        return warm * _cosine(progress, self.min_ratio)
 
     def _apply(self) -> None:
         factor = self.factor()

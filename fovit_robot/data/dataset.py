@@ -237,7 +237,7 @@ class EpisodeDataset(Dataset):
         self._load(verify, progress)
 
     def _load(self, verify: bool, progress: bool) -> None:
-        from fovit.training import ProgressBar
+        from fovit_robot.data.progress import episode_bar
 
         lengths = [int(self.meta.episodes[e]["num_frames"]) for e in self.episodes]
         total = sum(lengths)
@@ -247,13 +247,7 @@ class EpisodeDataset(Dataset):
             k: [] for k in (*STATS_KEYS, STAGE_KEY, TIMESTAMP_KEY)
         }
         start = 0
-        bar = ProgressBar(
-            len(self.episodes),
-            desc="decoding episodes",
-            unit="ep",
-            item_unit="frames",
-            enabled=None if progress else False,
-        )
+        bar = episode_bar(len(self.episodes), "decoding episodes", progress)
         with bar:
             for episode, length in zip(self.episodes, lengths, strict=True):
                 if self._reader is not None:

@@ -42,8 +42,8 @@ def export_frames(
     Raises:
         CorruptEpisodeError: a selected episode fails verification.
     """
-    from fovit.training import ProgressBar
     from fovit.utils import atomic_write_bytes
+    from fovit_robot.data.progress import episode_bar
 
     if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
         raise ValueError(f"stride must be a positive int, got {stride!r}")
@@ -53,13 +53,7 @@ def export_frames(
     out.mkdir(parents=True, exist_ok=True)
     suffix = ".jpg" if meta.image_codec == "jpeg" else ".png"
     written = []
-    bar = ProgressBar(
-        len(selected),
-        desc="exporting frames",
-        unit="ep",
-        item_unit="frames",
-        enabled=None if progress else False,
-    )
+    bar = episode_bar(len(selected), "exporting frames", progress)
     with bar:
         for episode in selected:
             frames = fmt.load_episode(root, episode, meta=meta, decode_images=False)

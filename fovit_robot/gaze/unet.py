@@ -341,15 +341,12 @@ def _from_legacy(content: object) -> tuple[str, dict, dict]:
 def gaze_model_file(path: str | os.PathLike) -> str:
     """The gaze file of ``path``: itself, or a run directory's export (its old ``gaze.pt`` when
     it has no ``gaze.safetensors``)."""
-    path = os.fspath(path)
-    if not os.path.isdir(path):
-        return path
-    for name in (GAZE_FILE, LEGACY_GAZE_FILE):
-        if os.path.isfile(os.path.join(path, name)):
-            return os.path.join(path, name)
-    raise FileNotFoundError(
-        f"load_gaze_model: {path!r} holds no {GAZE_FILE} (expected a gaze run directory: "
-        "'python -m fovit_robot.gaze train' exports it at the end)"
+    from fovit.training import exported_file
+
+    return exported_file(
+        path,
+        (GAZE_FILE, LEGACY_GAZE_FILE),
+        "expected a gaze file, or a run folder: `python -m fovit_robot.gaze train` exports it",
     )
 
 

@@ -488,17 +488,12 @@ def policy_file(path: str | os.PathLike) -> str:
     Raises:
         FileNotFoundError: a directory without a policy export, or no such path.
     """
-    path = os.fspath(path)
-    if not os.path.isdir(path):
-        if not os.path.exists(path):
-            raise FileNotFoundError(f"no policy at {path!r} (expected {_EXPECTED})")
-        return path
-    for name in (POLICY_FILE, LEGACY_POLICY_FILE):
-        if os.path.isfile(os.path.join(path, name)):
-            return os.path.join(path, name)
-    raise FileNotFoundError(
-        f"{path!r} holds no {POLICY_FILE} (expected a policy file, or a training run folder: "
-        "`python -m fovit_robot.train` exports it there when it ends)"
+    from fovit.training import exported_file
+
+    return exported_file(
+        path,
+        (POLICY_FILE, LEGACY_POLICY_FILE),
+        f"expected {_EXPECTED}; a training run folder gets {POLICY_FILE} when it ends",
     )
 
 

@@ -49,9 +49,9 @@ def import_lerobot(
         FileExistsError: ``out`` exists and is not empty.
         LeRobotFormatError: see :class:`LeRobotReader` and :meth:`LeRobotReader.read_episode`.
     """
-    from fovit.training import ProgressBar
     from fovit.utils import atomic_directory
     from fovit_robot.data.dataset import _resize
+    from fovit_robot.data.progress import episode_bar
     from fovit_robot.data.recorder import DatasetWriter
 
     reader = LeRobotReader(src, keys, tolerance_s=tolerance_s)
@@ -59,13 +59,7 @@ def import_lerobot(
         if len(image_size) != 2 or not all(int(s) > 0 for s in image_size):
             raise ValueError(f"image_size must be (H, W) positive ints, got {image_size!r}")
         image_size = (int(image_size[0]), int(image_size[1]))
-    bar = ProgressBar(
-        reader.num_episodes,
-        desc="importing from LeRobot",
-        unit="ep",
-        item_unit="frames",
-        enabled=None if progress else False,
-    )
+    bar = episode_bar(reader.num_episodes, "importing from LeRobot", progress)
     with atomic_directory(out) as staging, bar:
         writer = DatasetWriter(
             staging,

@@ -9,24 +9,9 @@ from typing import Any
 
 import numpy as np
 
+import fovit_robot.data.lerobot.layout as layout
 from fovit_robot import vocab
 from fovit_robot.data import format as fmt
-from fovit_robot.data.lerobot.layout import (
-    CODEBASE_VERSION,
-    DATA_PATH,
-    DEFAULT_CHUNK_SIZE,
-    DEFAULT_DATA_FILE_SIZE_IN_MB,
-    DEFAULT_TOLERANCE_S,
-    DEFAULT_VIDEO_FILE_SIZE_IN_MB,
-    EPISODES_PATH,
-    INDEX_FEATURES,
-    INFO_PATH,
-    STATS_PATH,
-    TASKS_PATH,
-    VIDEO_PATH,
-    json_number,
-    require,
-)
 from fovit_robot.data.lerobot.stats import image_histogram, image_stats, stats_to_json, vector_stats
 from fovit_robot.data.lerobot.tables import (
     RotatingParquet,
@@ -53,9 +38,9 @@ def export_lerobot(
     *,
     codec: str = "av1",
     robot_type: str | None = None,
-    chunks_size: int = DEFAULT_CHUNK_SIZE,
-    data_files_size_in_mb: float = DEFAULT_DATA_FILE_SIZE_IN_MB,
-    video_files_size_in_mb: float = DEFAULT_VIDEO_FILE_SIZE_IN_MB,
+    chunks_size: int = layout.DEFAULT_CHUNK_SIZE,
+    data_files_size_in_mb: float = layout.DEFAULT_DATA_FILE_SIZE_IN_MB,
+    video_files_size_in_mb: float = layout.DEFAULT_VIDEO_FILE_SIZE_IN_MB,
     progress: bool = True,
 ) -> Path:
     """Write the fovit dataset ``src`` as a LeRobotDataset v3.0 in ``out``.
@@ -85,12 +70,12 @@ def export_lerobot(
             that are not frame_index / fps (LeRobot finds video frames by timestamp).
         CorruptEpisodeError: an episode of ``src`` fails verification.
     """
-    from fovit.training import ProgressBar
     from fovit.utils import atomic_directory, atomic_write_bytes, atomic_write_text
+    from fovit_robot.data.progress import episode_bar
 
-    pa = require("pyarrow")
-    pq = require("pyarrow.parquet")
-    require("av")
+    pa = layout.require("pyarrow")
+    pq = layout.require("pyarrow.parquet")
+    layout.require("av")
     if codec not in VIDEO_CODECS:
         raise ValueError(f"codec must be one of {sorted(VIDEO_CODECS)}, got {codec!r}")
     if isinstance(chunks_size, bool) or not isinstance(chunks_size, int) or chunks_size < 1:
@@ -129,10 +114,10 @@ def export_lerobot(
         vocab.GAZE_KEY: vector_feature(2, ["x", "y"]),
         vocab.GAZE_RIGHT_KEY: vector_feature(2, ["x", "y"]),
         vocab.STAGE_KEY: {"dtype": "int32", "shape": [1], "names": None},
-        **{k: {"dtype": t, "shape": [1], "names": None} for k, t in INDEX_FEATURES.items()},
+        **{k: {"dtype": t, "shape": [1], "names": None} for k, t in layout.INDEX_FEATURES.items()},
     }
     vector_keys = (vocab.STATE_KEY, vocab.ACTION_KEY, vocab.GAZE_KEY, vocab.GAZE_RIGHT_KEY)
-    scalar_keys = (vocab.STAGE_KEY, *INDEX_FEATURES)
+    scalar_keys = (vocab.STAGE_KEY, *layout.INDEX_FEATURES)
     schema = pa.schema(
         [pa.field(k, pa.list_(pa.float32(), features[k]["shape"][0])) for k in vector_keys]
         + [pa.field(k, pa.from_numpy_dtype(np.dtype(features[k]["dtype"]))) for k in scalar_keys]
@@ -141,13 +126,7 @@ def export_lerobot(
     histogram = np.zeros((3, 256), dtype=np.int64)
     episode_rows: list[dict[str, Any]] = []
     total = 0
-    bar = ProgressBar(
-        meta.num_episodes,
-        desc="exporting to LeRobot",
-        unit="ep",
-        item_unit="frames",
-        enabled=None if progress else False,
-    )
+    bar = episode_bar(meta.num_episodes, "exporting to LeRobot", progress)
     with atomic_directory(out) as staging, bar:
         data = RotatingParquet(staging, schema, data_files_size_in_mb, chunks_size)
         video = RotatingVideo(
@@ -159,11 +138,11 @@ def export_lerobot(
                 count = len(frames[vocab.STATE_KEY])
                 expected = frames[vocab.FRAME_INDEX_KEY] / meta.fps
                 drift = float(np.max(np.abs(frames[vocab.TIMESTAMP_KEY] - expected)))
-                if drift > DEFAULT_TOLERANCE_S:
+                if drift > layout.DEFAULT_TOLERANCE_S:
                     raise ValueError(
                         f"{Path(src) / meta.episodes[index]['file']}: timestamps differ from "
                         f"frame_index / fps by up to {drift:.2e} s; LeRobot locates video frames "
-                        f"by timestamp and allows {DEFAULT_TOLERANCE_S} s"
+                        f"by timestamp and allows {layout.DEFAULT_TOLERANCE_S} s"
                     )
                 row = {
                     **{k: frames[k].astype(np.float32) for k in vector_keys},
@@ -220,36 +199,36 @@ def export_lerobot(
             video.close()
 
         features[vocab.IMAGE_KEY]["info"] = probe_video(video.first_path)
-        episodes_path = staging / EPISODES_PATH.format(chunk_index=0, file_index=0)
+        episodes_path = staging / layout.EPISODES_PATH.format(chunk_index=0, file_index=0)
         episodes_path.parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(pa.Table.from_pylist(episode_rows), episodes_path, compression="snappy")
-        pq.write_table(tasks_table([meta.task]), staging / TASKS_PATH)
+        pq.write_table(tasks_table([meta.task]), staging / layout.TASKS_PATH)
         dataset_stats = {
             k: vector_stats(np.concatenate(v).reshape(total, -1)) for k, v in columns.items()
         }
         dataset_stats[vocab.IMAGE_KEY] = image_stats(histogram, total)
         stats_json = json.dumps(stats_to_json(dataset_stats), indent=2, allow_nan=False)
-        atomic_write_text(stats_json, staging / STATS_PATH)
+        atomic_write_text(stats_json, staging / layout.STATS_PATH)
         info = {
-            "codebase_version": CODEBASE_VERSION,
+            "codebase_version": layout.CODEBASE_VERSION,
             "robot_type": robot_type,
             "total_episodes": meta.num_episodes,
             "total_frames": total,
             "total_tasks": 1,
             "chunks_size": chunks_size,
-            "data_files_size_in_mb": json_number(data_files_size_in_mb),
-            "video_files_size_in_mb": json_number(video_files_size_in_mb),
-            "fps": json_number(meta.fps),
+            "data_files_size_in_mb": layout.json_number(data_files_size_in_mb),
+            "video_files_size_in_mb": layout.json_number(video_files_size_in_mb),
+            "fps": layout.json_number(meta.fps),
             "splits": {"train": f"0:{meta.num_episodes}"},
-            "data_path": DATA_PATH,
-            "video_path": VIDEO_PATH,
+            "data_path": layout.DATA_PATH,
+            "video_path": layout.VIDEO_PATH,
             "features": features,
         }
-        atomic_write_text(json.dumps(info, indent=4), staging / INFO_PATH)
+        atomic_write_text(json.dumps(info, indent=4), staging / layout.INFO_PATH)
         readme = (
-            f"# {meta.task}\n\nLeRobotDataset {CODEBASE_VERSION} exported by fovit "
+            f"# {meta.task}\n\nLeRobotDataset {layout.CODEBASE_VERSION} exported by fovit "
             f"(`python -m fovit_robot.data.lerobot export`): {meta.num_episodes} episodes, "
-            f"{total} frames at {json_number(meta.fps)} fps, video codec {codec!r}.\n"
+            f"{total} frames at {layout.json_number(meta.fps)} fps, video codec {codec!r}.\n"
         )
         atomic_write_bytes(readme.encode(), staging / "README.md")
     return Path(out)

@@ -291,6 +291,23 @@ def add_free_body(worldbody: Any, name: str, pos: tuple[float, ...]) -> Any:
     return body
 
 
+def add_pin(parent: Any, name: str, size: tuple[float, ...], **placement: Any) -> Any:
+    """Append a sensor "pin": a geom of class ``"sensor"`` that never collides, whose overlap
+    with another pin (:meth:`ContactQuery.overlap`) marks a stage.
+
+    Args:
+        parent: the body the pin moves with.
+        name: geom name.
+        size: MJCF size of the box (or of ``type``'s shape).
+        **placement: ``pos``, ``quat`` and ``type`` (default ``"box"``) as MJCF takes them.
+
+    Returns:
+        The new ``<geom>`` element.
+    """
+    attributes = {"type": "box", **placement}
+    return sub(parent, "geom", name=name, class_="sensor", **attributes, size=size)
+
+
 def add_object_geom(
     parent: Any,
     name: str,

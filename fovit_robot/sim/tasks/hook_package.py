@@ -74,15 +74,13 @@ class HookPackage(base.Task):
             size=(HOOK_RADIUS, HOOK_LENGTH / 2),
             rgba=(0, 0, 1, 1),
         )
-        sub(
+        base.add_pin(
             hook,
-            "geom",
-            name="hook_pin",
-            class_="sensor",
+            "hook_pin",
+            (2 * HOOK_RADIUS, HOOK_PIN_HALF_LENGTH),
             type="cylinder",
             pos=tuple(axis * HOOK_PIN_HALF_LENGTH),
             quat=quat,
-            size=(2 * HOOK_RADIUS, HOOK_PIN_HALF_LENGTH),
         )
 
         package = base.add_free_body(worldbody, "package", (0, 0.07, PACKAGE_HALF[2]))
@@ -103,14 +101,11 @@ class HookPackage(base.Task):
             mass=0.005,
             pos=(0, 0, top + LOOP_OPENING + LOOP_BAR),
         )
-        sub(
+        base.add_pin(
             package,
-            "geom",
-            name="package_pin",
-            class_="sensor",
-            type="box",
+            "package_pin",
+            (LOOP_OPENING / 2 - 0.002, LOOP_HALF_DEPTH, LOOP_OPENING / 2 - 0.002),
             pos=(0, 0, top + LOOP_OPENING / 2),
-            size=(LOOP_OPENING / 2 - 0.002, LOOP_HALF_DEPTH, LOOP_OPENING / 2 - 0.002),
         )
 
     def sample_layout(self, rng: np.random.Generator) -> dict[str, base.Pose]:

@@ -7,7 +7,6 @@ from typing import Any
 import numpy as np
 
 import fovit_robot.sim.tasks.base as base
-from fovit_robot.sim.mjcf import sub
 
 PEG_HALF = (0.06, 0.01, 0.01)  # 12 x 2 x 2 cm, long axis x
 BORE_HALF = 0.018  # 3.6 cm square bore along x
@@ -55,7 +54,7 @@ class PegInsertion(base.Task):
         )
         for name, pos, size in plates:
             base.add_object_geom(socket, name, size, (0, 0, 1, 1), mass=0.025, pos=pos)
-        sub(socket, "geom", name="socket_pin", class_="sensor", type="box", size=PIN_HALF)
+        base.add_pin(socket, "socket_pin", PIN_HALF)
 
     def sample_layout(self, rng: np.random.Generator) -> dict[str, base.Pose]:
         peg = base.uniform_position(rng, (0.1, 0.2), (-0.1, 0.1), PEG_HALF[2])

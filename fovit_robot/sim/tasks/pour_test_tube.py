@@ -7,7 +7,6 @@ from typing import Any
 import numpy as np
 
 import fovit_robot.sim.tasks.base as base
-from fovit_robot.sim.mjcf import sub
 
 TUBE_HALF_HEIGHT = 0.05  # 10 cm tall
 TUBE_INNER_HALF = 0.0115  # 2.3 cm square bore
@@ -65,14 +64,11 @@ class PourTestTube(base.Task):
         _add_tube(worldbody, "tube1", (1, 1, 1, 0.5), 0.075)
         tube2 = _add_tube(worldbody, "tube2", (1, 1, 1, 0.5), -0.075)
         pin_half_height = (2 * TUBE_HALF_HEIGHT - 2 * TUBE_FLOOR_HALF) / 2 - 0.001
-        sub(
+        base.add_pin(
             tube2,
-            "geom",
-            name="tube2_pin",
-            class_="sensor",
-            type="box",
+            "tube2_pin",
+            (TUBE_INNER_HALF - 0.0005, TUBE_INNER_HALF - 0.0005, pin_half_height),
             pos=(0, 0, FLOOR_TOP + pin_half_height),
-            size=(TUBE_INNER_HALF - 0.0005, TUBE_INNER_HALF - 0.0005, pin_half_height),
         )
         ball = base.add_free_body(worldbody, "ball", (0.075, 0, 2 * TUBE_FLOOR_HALF + BALL_RADIUS))
         ball_rgba = (1, 0, 0, 1)

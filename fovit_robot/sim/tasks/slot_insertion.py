@@ -7,7 +7,6 @@ from typing import Any
 import numpy as np
 
 import fovit_robot.sim.tasks.base as base
-from fovit_robot.sim.mjcf import sub
 
 BLOCK_HALF = (0.1, 0.015, 0.02)  # two 20 x 3 x 4 cm blocks
 SLOT_HALF_WIDTH = 0.017  # 3.4 cm slot between them
@@ -45,14 +44,8 @@ class SlotInsertion(base.Task):
     def add_objects(self, worldbody: Any) -> None:
         stick = base.add_free_body(worldbody, "stick", (0, -0.05, STICK_HALF[2]))
         base.add_object_geom(stick, "stick", STICK_HALF, (0.4, 0.8, 0.4, 1), mass=0.1)
-        sub(
-            stick,
-            "geom",
-            name="stick_pin",
-            class_="sensor",
-            type="box",
-            size=STICK_PIN_HALF,
-            pos=(0, 0, -STICK_HALF[2] + STICK_PIN_HALF[2]),
+        base.add_pin(
+            stick, "stick_pin", STICK_PIN_HALF, pos=(0, 0, -STICK_HALF[2] + STICK_PIN_HALF[2])
         )
 
         slot = base.add_free_body(worldbody, "slot", (0, 0.12, BLOCK_HALF[2]))
@@ -60,15 +53,7 @@ class SlotInsertion(base.Task):
         for name, y in (("slot_block_near", -offset), ("slot_block_far", offset)):
             rgba = (0.8, 0.4, 0.4, 1)
             base.add_object_geom(slot, name, BLOCK_HALF, rgba, mass=0.3, pos=(0, y, 0))
-        sub(
-            slot,
-            "geom",
-            name="slot_pin",
-            class_="sensor",
-            type="box",
-            size=SLOT_PIN_HALF,
-            pos=(0, 0, SLOT_PIN_Z - BLOCK_HALF[2]),
-        )
+        base.add_pin(slot, "slot_pin", SLOT_PIN_HALF, pos=(0, 0, SLOT_PIN_Z - BLOCK_HALF[2]))
 
     def sample_layout(self, rng: np.random.Generator) -> dict[str, base.Pose]:
         slot = base.uniform_position(rng, (-0.05, 0.05), (0.1, 0.15), BLOCK_HALF[2])

@@ -7,7 +7,6 @@ from typing import Any
 import numpy as np
 
 import fovit_robot.sim.tasks.base as base
-from fovit_robot.sim.mjcf import sub
 
 NEEDLE_HALF = (0.05, 0.01, 0.01)  # 10 x 2 x 2 cm, long axis x
 NEEDLE_PIN_HALF = (0.005, 0.008, 0.008)  # the last centimetre of the needle's -x tip
@@ -41,14 +40,8 @@ class ThreadNeedle(base.Task):
     def add_objects(self, worldbody: Any) -> None:
         needle = base.add_free_body(worldbody, "needle", (0.175, 0, NEEDLE_HALF[2]))
         base.add_object_geom(needle, "needle", NEEDLE_HALF, (0.4, 0.8, 0.4, 1), mass=0.03)
-        sub(
-            needle,
-            "geom",
-            name="needle_pin",
-            class_="sensor",
-            type="box",
-            size=NEEDLE_PIN_HALF,
-            pos=(-NEEDLE_HALF[0] + NEEDLE_PIN_HALF[0], 0, 0),
+        base.add_pin(
+            needle, "needle_pin", NEEDLE_PIN_HALF, pos=(-NEEDLE_HALF[0] + NEEDLE_PIN_HALF[0], 0, 0)
         )
 
         wall = base.add_free_body(worldbody, "wall", (0, 0.03, WALL_HALF[2]))
@@ -77,14 +70,11 @@ class ThreadNeedle(base.Task):
         for name, pos, size in pieces:
             mass = WALL_MASS / len(pieces)
             base.add_object_geom(wall, name, size, (0.8, 0.4, 0.4, 1), mass=mass, pos=pos)
-        sub(
+        base.add_pin(
             wall,
-            "geom",
-            name="wall_pin",
-            class_="sensor",
-            type="box",
+            "wall_pin",
+            (WALL_HALF[0], HOLE_HALF_WIDTH, (high - low) / 2),
             pos=(0, 0, (low + high) / 2),
-            size=(WALL_HALF[0], HOLE_HALF_WIDTH, (high - low) / 2),
         )
 
     def sample_layout(self, rng: np.random.Generator) -> dict[str, base.Pose]:
