@@ -9,6 +9,7 @@ the data flow of one policy step, the panels below are the two packages and whic
 from __future__ import annotations
 
 import argparse
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -20,6 +21,43 @@ from matplotlib.patches import FancyArrowPatch, FancyBboxPatch  # noqa: E402
 CORE = "#dbe9f6"  # fovit
 ROBOT = "#fde9d0"  # fovit_robot
 DATA = "#f2f2f2"  # tensors
+
+
+# One line a module: its name in the package, then what it holds (wrapped into the box).
+CORE_MODULES = """
+patterns | Pattern, rings/grid, registry of named patterns
+foveate | Foveator -> Tokens
+vit | FoveatedViT, create_vit, sizes
+layers | attention, MLP, pre-norm Block
+mae | masked autoencoder pretraining + CLI
+timm | from_timm / to_timm
+training/ | RunConfig, RunFolder, checkpoints, loader, schedules, EMA, AMP
+profile/ | FLOPs, memory, timing, tables; workloads (plugins)
+checkpoint | safetensors + JSON, checksummed, no pickle
+registry | Registry: named things of one kind
+images, viz, show | image folders, pictures
+cli, utils | one-line errors, atomic writes
+"""
+ROBOT_MODULES = """
+vocab | keys, task names, camera model, fps, ImageNet constants
+sim/ | mjcf, layout, arms, workcell, tasks/, env (gymnasium)
+experts/ | scripted demos with human-like gaze
+record | experts -> datasets
+data/ | format, recorder, dataset, sync, lerobot/
+gaze/ | GazeUNet + spatial softmax, its trainer
+policy/ | config, modeling, qformer, flow, ensemble
+train | PolicyTrainConfig, train_policy
+eval | rollouts, success, videos
+experiment | the Table III grid
+kinematics | chains, IK, AV-arm look-at
+curves | success over training
+"""
+
+
+def _table(text: str) -> list[tuple[str, str]]:
+    """(name, wrapped description) of each line of a module table."""
+    rows = [line.split(" | ") for line in text.strip().splitlines()]
+    return [(name, textwrap.fill(body, 22, break_on_hyphens=False)) for name, body in rows]
 
 
 def box(ax, x, y, w, h, title, body="", color=CORE, size=9):
@@ -93,38 +131,10 @@ def packages(ax):
     ax.text(0.02, 0.595, core_title, fontsize=11, weight="bold", va="top")
     ax.text(0.46, 0.595, "fovit_robot (add-on: MuJoCo, gymnasium, ...)", fontsize=11,
             weight="bold", va="top")  # fmt: skip
-    core = [
-        ("patterns", "Pattern, rings/grid,\nregistry of named\npatterns"),
-        ("foveate", "Foveator -> Tokens"),
-        ("vit", "FoveatedViT,\ncreate_vit, sizes"),
-        ("layers", "attention, MLP,\npre-norm Block"),
-        ("mae", "masked autoencoder\npretraining + CLI"),
-        ("timm", "from_timm / to_timm"),
-        ("training/", "RunConfig, RunFolder,\ncheckpoints, loader,\nschedules, EMA, AMP"),
-        ("profile/", "FLOPs, memory, timing,\ntables; workloads\n(plugins)"),
-        ("checkpoint", "safetensors + JSON,\nchecksummed, no pickle"),
-        ("registry", "Registry: named\nthings of one kind"),
-        ("images, viz, show", "image folders, pictures"),
-        ("cli, utils", "one-line errors,\natomic writes"),
-    ]
-    for i, (name, body) in enumerate(core):
+    for i, (name, body) in enumerate(_table(CORE_MODULES)):
         col, row = i % 3, i // 3
         box(ax, 0.02 + col * 0.13, 0.44 - row * 0.128, 0.12, 0.105, name, body, CORE, size=8.5)
-    robot = [
-        ("vocab", "keys, task names,\ncamera model, fps,\nImageNet constants"),
-        ("sim/", "mjcf, layout, arms,\nworkcell, tasks/,\nenv (gymnasium)"),
-        ("experts/", "scripted demos with\nhuman-like gaze"),
-        ("record", "experts -> datasets"),
-        ("data/", "format, recorder,\ndataset, sync,\nlerobot/"),
-        ("gaze/", "GazeUNet + spatial\nsoftmax, its trainer"),
-        ("policy/", "config, modeling,\nqformer, flow,\nensemble"),
-        ("train", "PolicyTrainConfig,\ntrain_policy"),
-        ("eval", "rollouts, success,\nvideos"),
-        ("experiment", "the Table III grid"),
-        ("kinematics", "chains, IK,\nAV-arm look-at"),
-        ("curves", "success over training"),
-    ]
-    for i, (name, body) in enumerate(robot):
+    for i, (name, body) in enumerate(_table(ROBOT_MODULES)):
         col, row = i % 4, i // 4
         box(ax, 0.465 + col * 0.13, 0.44 - row * 0.128, 0.12, 0.105, name, body, ROBOT, size=8.5)
     pipeline = "sim + experts -> record -> data -> gaze/ + train (policy/) -> eval"

@@ -57,6 +57,16 @@ def attention_mask(key_mask: Tensor | None, batch: int, num_keys: int) -> Tensor
     return key_mask[:, None, None, :]
 
 
+def _attend(q: Tensor, k: Tensor, v: Tensor, key_mask: Tensor | None, dropout_p: float) -> Tensor:
+    """SDPA of queries (B, heads, L, hd) over keys and values (B, heads, M, hd) with an optional
+    (B, M) key mask; returns the heads side by side, (B, L, heads * hd)."""
+    batch, heads, length, head_dim = q.shape
+    out = F.scaled_dot_product_attention(
+        q, k, v, attn_mask=attention_mask(key_mask, batch, k.shape[2]), dropout_p=dropout_p
+    )
+    return out.transpose(1, 2).reshape(batch, length, heads * head_dim)
+
+
 def _check_heads(dim: int, num_heads: int) -> None:
     if num_heads <= 0 or dim % num_heads:
         raise ValueError(f"dim {dim} must be a positive multiple of num_heads {num_heads}")
@@ -97,17 +107,10 @@ class Attention(nn.Module):
         self.proj_drop = nn.Dropout(proj_drop)
 
     def forward(self, x: Tensor, key_mask: Tensor | None = None) -> Tensor:
-        batch, tokens, dim = x.shape
+        batch, tokens, _ = x.shape
         qkv = self.qkv(x).view(batch, tokens, 3, self.num_heads, self.head_dim)
         q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # each (B, heads, M, head_dim)
-        out = F.scaled_dot_product_attention(
-            q,
-            k,
-            v,
-            attn_mask=attention_mask(key_mask, batch, tokens),
-            dropout_p=self.attn_drop if self.training else 0.0,
-        )
-        out = out.transpose(1, 2).reshape(batch, tokens, dim)
+        out = _attend(q, k, v, key_mask, self.attn_drop if self.training else 0.0)
         return self.proj_drop(self.proj(out))
 
 
@@ -150,19 +153,12 @@ class CrossAttention(nn.Module):
         self.proj_drop = nn.Dropout(proj_drop)
 
     def forward(self, x: Tensor, context: Tensor, key_mask: Tensor | None = None) -> Tensor:
-        batch, queries, dim = x.shape
+        batch, queries, _ = x.shape
         keys = context.shape[1]
         q = self.q(x).view(batch, queries, self.num_heads, self.head_dim).transpose(1, 2)
         kv = self.kv(context).view(batch, keys, 2, self.num_heads, self.head_dim)
         k, v = kv.permute(2, 0, 3, 1, 4).unbind(0)
-        out = F.scaled_dot_product_attention(
-            q,
-            k,
-            v,
-            attn_mask=attention_mask(key_mask, batch, keys),
-            dropout_p=self.attn_drop if self.training else 0.0,
-        )
-        out = out.transpose(1, 2).reshape(batch, queries, dim)
+        out = _attend(q, k, v, key_mask, self.attn_drop if self.training else 0.0)
         return self.proj_drop(self.proj(out))
 
 
