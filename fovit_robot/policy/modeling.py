@@ -26,8 +26,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+import fovit_robot.vocab as vocab
 from fovit import checkpoint
-from fovit_robot import vocab
 from fovit_robot.policy.config import PolicyConfig
 from fovit_robot.policy.ensemble import TemporalEnsembler
 from fovit_robot.policy.flow import FlowTransformer, euler_sample, flow_matching_loss
