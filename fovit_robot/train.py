@@ -33,7 +33,9 @@ from typing import Any
 import torch
 
 from fovit import training
+from fovit_robot.policy.config import POLICY_VARIANTS, SIZE_PRESETS
 from fovit_robot.policy.modeling import LEGACY_POLICY_FILE, POLICY_FILE
+from fovit_robot.vocab import ACTION_KEY, UNET_GAZE_KEY, resolve_task_name
 
 logger = logging.getLogger(__name__)
 
@@ -95,8 +97,6 @@ class GazeCacheDataset(torch.utils.data.Dataset):
         return len(self.dataset)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        from fovit_robot.policy.modeling import UNET_GAZE_KEY
-
         sample = dict(self.dataset[index])
         sample[UNET_GAZE_KEY] = self.gaze[index]
         return sample
@@ -149,6 +149,33 @@ def _make_dataset(
     from fovit_robot.data import EpisodeDataset
 
     return EpisodeDataset(data, chunk_size, episodes=episodes, image_dtype="uint8", keys=keys)
+
+
+def check_policy_inputs(config: Any, dataset: Any) -> None:
+    """Fail early, naming the field, when ``dataset``'s samples do not hold what the policy
+    ``config`` declares (``PolicyConfig.input_features`` / ``output_features``).
+
+    Raises:
+        ValueError: a declared key is missing from the samples, or a vector's size differs.
+    """
+    sample = dataset[0]
+    fields = {config.image_key: "image_key", config.state_key: "state_key"}
+    for key, shape in {**config.input_features, ACTION_KEY: (config.action_dim,)}.items():
+        if key not in sample:
+            field = fields.get(key, "action")
+            raise ValueError(
+                f"the policy reads {key!r} (PolicyConfig.{field}) but the dataset's samples hold "
+                f"{sorted(sample)}; set it with --set {field}=KEY"
+            )
+        if key == config.image_key:
+            continue  # images of any size are resized to config.image_size
+        size = int(sample[key].shape[-1])
+        if size != shape[0]:
+            field = "state_dim" if key == config.state_key else "action_dim"
+            raise ValueError(
+                f"the dataset's {key!r} has {size} values per step, the policy config's {field} "
+                f"is {shape[0]}; set --set {field}={size}"
+            )
 
 
 def _to_device(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]:
@@ -286,8 +313,6 @@ class PolicyTrainConfig(training.RunConfig):
         if self.eval_task is not None:
             if not isinstance(self.eval_task, str):
                 self._fail("eval_task", "None or a task name", TypeError)
-            from fovit_robot import resolve_task_name  # a misspelt task fails now, not later
-
             self.eval_task = resolve_task_name(self.eval_task)
         self.check_int("checkpoint_every", minimum=0)
         self.check_int("log_every", minimum=1)
@@ -343,6 +368,7 @@ def train_policy(cfg: PolicyTrainConfig) -> Path:
 
         unet = load_gaze_model(cfg.gaze_model)
     dataset = _make_dataset(cfg.data, None, policy_config.chunk_size, cfg.data_keys)
+    check_policy_inputs(policy_config, dataset)
     data_task = dataset.task
     eval_task = cfg.eval_task or data_task
     policy = GazePolicy(policy_config, stats=dataset.stats, gaze_model=unet).to(info.device)
@@ -532,10 +558,8 @@ def main(argv: list[str] | None = None) -> int:
         required=True,
         help="dataset folder (python -m fovit_robot.record) or a LeRobot dataset root",
     )
-    parser.add_argument(
-        "--policy", default="fov-unet", choices=("fine", "coarse", "fov-unet", "fov-act")
-    )
-    parser.add_argument("--preset", default="cpu", choices=("paper", "cpu"), help="model size")
+    parser.add_argument("--policy", default="fov-unet", choices=list(POLICY_VARIANTS))
+    parser.add_argument("--preset", default="cpu", choices=list(SIZE_PRESETS), help="model size")
     parser.add_argument("--gaze-model", default=None, help="gaze run (fov-unet only)")
     parser.add_argument("--vit-weights", default=None, help="pretrained encoder (fovit.mae export)")
     parser.add_argument("--steps", type=int, required=True)

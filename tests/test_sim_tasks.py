@@ -14,8 +14,7 @@ import pytest
 
 import fovit_robot
 from fovit_robot.sim.env import AlohaEnv
-from fovit_robot.sim.tasks import ContactQuery, hook_package
-from fovit_robot.sim.workcell import (
+from fovit_robot.sim.layout import (
     ACTION_SLICES,
     FINGER_CLOSED,
     FINGER_OPEN,
@@ -23,6 +22,7 @@ from fovit_robot.sim.workcell import (
     LEFT_ARM_JOINTS,
     RIGHT_ARM_JOINTS,
 )
+from fovit_robot.sim.tasks import ContactQuery, hook_package
 
 pytestmark = pytest.mark.sim
 
@@ -371,6 +371,43 @@ def test_bimanual_stage_ladder_later_rungs_win():
     assert bimanual_stage(False, True, True, True, False) == 3
     assert bimanual_stage(False, False, False, False, True) == 4
     assert bimanual_stage(True, True, True, False, True, done_stage=3) == 3
+
+
+def test_two_handed_stages_read_the_declared_contacts():
+    """The declared ladder asks for exactly the contacts the two-handed tasks used to spell out."""
+    from fovit_robot.sim.tasks import TASKS
+    from fovit_robot.sim.tasks.base import Task, TwoHandedStages
+
+    class Contacts:  # a stand-in ContactQuery: which pairs touch, which bodies are lifted
+        def __init__(self, touching=(), lifted=(), overlap=()):
+            self.pairs, self.up, self.pins = set(touching), set(lifted), set(overlap)
+
+        def touching(self, a, b):
+            return (a, b) in self.pairs
+
+        def lifted(self, body):
+            return body in self.up
+
+        def overlap(self, a, b):
+            return (a, b) in self.pins
+
+    peg = TASKS.get("PegInsertion")()
+    assert peg.stages == TwoHandedStages("socket", "peg", ("peg", "socket_pin"), ("peg", "socket"))
+    held = [("socket", "left_gripper"), ("peg", "right_gripper")]
+    assert peg.stage(Contacts(held, lifted=["peg"])) == 1  # the socket is still down
+    assert peg.stage(Contacts(held, lifted=["peg", "socket"])) == 2
+    assert peg.stage(Contacts([*held, ("peg", "socket")], lifted=["peg", "socket"])) == 3
+    assert peg.stage(Contacts(overlap=[("peg", "socket_pin")])) == 4
+    pour = TASKS.get("PourTestTube")()
+    assert pour.stage(Contacts(overlap=[("ball", "tube2_pin")])) == 3 == pour.max_reward
+
+    class Unfinished(Task):
+        def add_objects(self, worldbody): ...
+
+        def sample_layout(self, rng): ...
+
+    with pytest.raises(NotImplementedError, match="Unfinished defines neither stage"):
+        Unfinished().stage(Contacts())
 
 
 @pytest.mark.parametrize("task, body", [("CubeTransfer", "cube"), ("HookPackage", "package")])

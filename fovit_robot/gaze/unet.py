@@ -20,11 +20,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from fovit import checkpoint
+from fovit_robot.vocab import IMAGENET_MEAN, IMAGENET_STD
 
 logger = logging.getLogger(__name__)
-
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 DEFAULT_INPUT_SIZE = (120, 160)
 DEFAULT_DECODER_CHANNELS = (256, 128, 64, 32, 16)
 
@@ -343,15 +341,12 @@ def _from_legacy(content: object) -> tuple[str, dict, dict]:
 def gaze_model_file(path: str | os.PathLike) -> str:
     """The gaze file of ``path``: itself, or a run directory's export (its old ``gaze.pt`` when
     it has no ``gaze.safetensors``)."""
-    path = os.fspath(path)
-    if not os.path.isdir(path):
-        return path
-    for name in (GAZE_FILE, LEGACY_GAZE_FILE):
-        if os.path.isfile(os.path.join(path, name)):
-            return os.path.join(path, name)
-    raise FileNotFoundError(
-        f"load_gaze_model: {path!r} holds no {GAZE_FILE} (expected a gaze run directory: "
-        "'python -m fovit_robot.gaze train' exports it at the end)"
+    from fovit.training import exported_file
+
+    return exported_file(
+        path,
+        (GAZE_FILE, LEGACY_GAZE_FILE),
+        "expected a gaze file, or a run folder: `python -m fovit_robot.gaze train` exports it",
     )
 
 

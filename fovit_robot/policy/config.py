@@ -19,14 +19,45 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-VARIANTS = ("fine", "coarse", "fov-unet", "fov-act")
-GAZE_SOURCES = {"fine": "none", "coarse": "none", "fov-unet": "unet", "fov-act": "policy"}
-DEFAULT_PATTERNS = {
-    "fine": "fine",
-    "coarse": "coarse",
-    "fov-unet": "foveated",
-    "fov-act": "foveated",
-}
+from fovit.registry import Registry
+from fovit_robot import vocab
+
+GAZE_SOURCE_NAMES = ("none", "unet", "policy")
+
+
+@dataclass(frozen=True)
+class PolicyVariant:
+    """What sets a policy variant apart: its default token pattern and where its gaze comes from.
+
+    Attributes:
+        pattern: the registered fovit pattern a config of this variant uses unless it names one.
+        gaze_source: ``none`` (uniform, image centred), ``unet`` (a frozen GazeUNet) or
+            ``policy`` (fov-act: the policy's own previous plan).
+    """
+
+    pattern: str
+    gaze_source: str
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.pattern, str) or not self.pattern:
+            raise TypeError(f"PolicyVariant: pattern must be a pattern name, got {self.pattern!r}")
+        if self.gaze_source not in GAZE_SOURCE_NAMES:
+            raise ValueError(
+                f"PolicyVariant: gaze_source must be one of {GAZE_SOURCE_NAMES}, "
+                f"got {self.gaze_source!r}"
+            )
+
+
+POLICY_VARIANTS: Registry[PolicyVariant] = Registry("policy variant", value_type=PolicyVariant)
+"""The policy variants by name; ``POLICY_VARIANTS.register("stt-act", PolicyVariant("stt",
+"policy"))`` adds one."""
+POLICY_VARIANTS.register("fine", PolicyVariant("fine", "none"))
+POLICY_VARIANTS.register("coarse", PolicyVariant("coarse", "none"))
+POLICY_VARIANTS.register("fov-unet", PolicyVariant("foveated", "unet"))
+POLICY_VARIANTS.register("fov-act", PolicyVariant("foveated", "policy"))
+VARIANTS = tuple(POLICY_VARIANTS)  # the four of the paper
+GAZE_SOURCES = {name: POLICY_VARIANTS.get(name).gaze_source for name in VARIANTS}
+DEFAULT_PATTERNS = {name: POLICY_VARIANTS.get(name).pattern for name in VARIANTS}
 VIT_SIZES = ("vit_tiny", "vit_small", "vit_base")
 # fovit ViTConfig fields without a PolicyConfig field of their own; see PolicyConfig.vit_options.
 VIT_OPTION_FIELDS = (
@@ -55,10 +86,13 @@ class PolicyConfig:
         vit_drop_path: stochastic depth rate of the ViT during policy training.
         vit_pos_embed: ``slot`` or ``geometry`` positional embedding of the ViT.
         num_registers: ViT register tokens (their output is discarded).
-        image_key: observation key of the camera image.
+        image_key: batch key of the camera image the ViT reads (``observation.images.<camera>``;
+            the camera is the part after the last dot).
+        state_key: batch key of the proprioception vector.
         image_size: (H, W) frames are resized to before the ViT (240x320 as in the paper).
-        state_dim: proprioception size (21 joint positions).
+        state_dim: proprioception size (the workcell's 21 joint positions).
         action_dim: robot action size (21 absolute joint targets); fov-act adds ``gaze_dim``.
+            :attr:`input_features` and :attr:`output_features` give keys and shapes together.
         gaze_dim: 2 (x, y) in [-1, 1].
         chunk_size: K, actions per plan.
         width: model width of the Q-Former, proprio token and flow transformer.
@@ -90,11 +124,12 @@ class PolicyConfig:
     vit_drop_path: float = 0.1
     vit_pos_embed: str = "slot"
     num_registers: int = 1
-    image_key: str = "observation.images.left_eye"
+    image_key: str = vocab.IMAGE_KEY
+    state_key: str = vocab.STATE_KEY
     image_size: tuple[int, int] = (240, 320)
-    state_dim: int = 21
-    action_dim: int = 21
-    gaze_dim: int = 2
+    state_dim: int = vocab.STATE_DIM
+    action_dim: int = vocab.ACTION_DIM
+    gaze_dim: int = vocab.GAZE_DIM
     chunk_size: int = 16
     width: int = 512
     depth: int = 8
@@ -115,16 +150,21 @@ class PolicyConfig:
     ensemble_decay: float = 0.01
 
     def __post_init__(self) -> None:
-        if self.variant not in VARIANTS:
-            raise ValueError(
-                f"PolicyConfig: variant must be one of {VARIANTS}, got {self.variant!r}"
-            )
+        try:
+            variant = POLICY_VARIANTS.get(self.variant)
+        except (TypeError, ValueError) as error:
+            raise type(error)(f"PolicyConfig: {error}") from None
         if self.pattern is None:
-            self.pattern = DEFAULT_PATTERNS[self.variant]
+            self.pattern = variant.pattern
         if not isinstance(self.pattern, str) or not self.pattern:
             raise TypeError(f"PolicyConfig: pattern must be a pattern name, got {self.pattern!r}")
-        if self.vit not in VIT_SIZES:
-            raise ValueError(f"PolicyConfig: vit must be one of {VIT_SIZES}, got {self.vit!r}")
+        from fovit.vit import list_vit_sizes  # the ViT sizes are fovit's
+
+        if self.vit not in list_vit_sizes():
+            raise ValueError(
+                f"PolicyConfig: unknown ViT size {self.vit!r}; expected one of: "
+                f"{', '.join(list_vit_sizes())}"
+            )
         if self.vit_pos_embed not in ("slot", "geometry"):
             raise ValueError(
                 "PolicyConfig: vit_pos_embed must be 'slot' or 'geometry', "
@@ -135,6 +175,10 @@ class PolicyConfig:
             raise ValueError(
                 f"PolicyConfig: image_size must be (H, W) >= 16, got {self.image_size}"
             )
+        for name in ("image_key", "state_key"):
+            key = getattr(self, name)
+            if not isinstance(key, str) or not key:
+                raise TypeError(f"PolicyConfig: {name} must be a non-empty batch key, got {key!r}")
         positive = (
             "state_dim", "action_dim", "gaze_dim", "chunk_size", "width", "depth", "num_heads",
             "num_queries", "qformer_layers", "timestep_dim", "timestep_hidden", "flow_steps",
@@ -186,7 +230,7 @@ class PolicyConfig:
     @property
     def gaze_source(self) -> str:
         """``none`` (uniform, centred), ``unet`` (frozen GazeUNet) or ``policy`` (fov-act)."""
-        return GAZE_SOURCES[self.variant]
+        return POLICY_VARIANTS.get(self.variant).gaze_source
 
     @property
     def uses_gaze(self) -> bool:
@@ -202,6 +246,22 @@ class PolicyConfig:
         """Per-step size of the flow target: actions, plus the gaze for fov-act."""
         return self.action_dim + (self.gaze_dim if self.gaze_source == "policy" else 0)
 
+    @property
+    def input_features(self) -> dict[str, tuple[int, ...]]:
+        """What the policy reads from a batch (LeRobot's ``input_features``): key -> per-sample
+        shape, ``{image_key: (3, H, W), state_key: (state_dim,)}`` (H, W: ``image_size``; images
+        of another size are resized)."""
+        return {self.image_key: (3, *self.image_size), self.state_key: (self.state_dim,)}
+
+    @property
+    def output_features(self) -> dict[str, tuple[int, ...]]:
+        """What the policy predicts per chunk step: ``{"action": (action_dim,)}``, and for fov-act
+        ``"action.gaze": (gaze_dim,)`` too."""
+        features = {vocab.ACTION_KEY: (self.action_dim,)}
+        if self.gaze_source == "policy":
+            features[vocab.ACTION_GAZE_KEY] = (self.gaze_dim,)
+        return features
+
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["image_size"] = list(self.image_size)
@@ -209,6 +269,12 @@ class PolicyConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> PolicyConfig:
+        """The config of :meth:`to_dict`; fields a dict from an older fovit lacks (``state_key``)
+        take their defaults.
+
+        Raises:
+            ValueError: a field this PolicyConfig does not have, or an invalid value.
+        """
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:
@@ -216,18 +282,18 @@ class PolicyConfig:
         return cls(**d)
 
 
-SIZE_PRESETS: dict[str, dict[str, Any]] = {
-    # Paper: ViT-B encoder, width 512, 8 AdaLN-Zero blocks, 8 heads, ~150 M parameters.
-    "paper": dict(
-        vit="vit_base", width=512, depth=8, num_heads=8, num_queries=16, qformer_layers=4,
-        timestep_dim=256, timestep_hidden=1024, dropout=0.1, vit_drop_path=0.1,
-    ),
-    # CPU: vit_tiny and a small flow transformer, trains in minutes on 2 cores.
-    "cpu": dict(
-        vit="vit_tiny", width=192, depth=4, num_heads=4, num_queries=16, qformer_layers=4,
-        timestep_dim=128, timestep_hidden=384, dropout=0.0, vit_drop_path=0.0,
-    ),
-}  # fmt: skip
+SIZE_PRESETS: Registry[dict[str, Any]] = Registry("size preset", value_type=dict)
+"""Model sizes by name: PolicyConfig fields that :func:`make_config` sets before overrides."""
+# Paper: ViT-B encoder, width 512, 8 AdaLN-Zero blocks, 8 heads, ~150 M parameters.
+SIZE_PRESETS.register("paper", dict(
+    vit="vit_base", width=512, depth=8, num_heads=8, num_queries=16, qformer_layers=4,
+    timestep_dim=256, timestep_hidden=1024, dropout=0.1, vit_drop_path=0.1,
+))  # fmt: skip
+# CPU: vit_tiny and a small flow transformer, trains in minutes on 2 cores.
+SIZE_PRESETS.register("cpu", dict(
+    vit="vit_tiny", width=192, depth=4, num_heads=4, num_queries=16, qformer_layers=4,
+    timestep_dim=128, timestep_hidden=384, dropout=0.0, vit_drop_path=0.0,
+))  # fmt: skip
 
 
 def make_config(variant: str = "fov-unet", preset: str = "paper", **overrides: Any) -> PolicyConfig:
@@ -236,12 +302,12 @@ def make_config(variant: str = "fov-unet", preset: str = "paper", **overrides: A
     Raises:
         ValueError: unknown preset or variant, or an invalid override.
     """
-    if preset not in SIZE_PRESETS:
-        raise ValueError(
-            f"make_config: preset must be one of {sorted(SIZE_PRESETS)}, got {preset!r}"
-        )
+    try:
+        sizes = SIZE_PRESETS.get(preset)
+    except (TypeError, ValueError) as error:
+        raise type(error)(f"make_config: {error}") from None
     fields = {f.name for f in dataclasses.fields(PolicyConfig)}
     unknown = sorted(set(overrides) - fields)
     if unknown:
         raise ValueError(f"make_config: unknown PolicyConfig fields {unknown}")
-    return PolicyConfig(variant=variant, **{**SIZE_PRESETS[preset], **overrides})
+    return PolicyConfig(variant=variant, **{**sizes, **overrides})

@@ -16,7 +16,8 @@ from typing import Any
 
 import torch
 
-from fovit_robot.policy.config import VARIANTS, make_config
+from fovit_robot.policy.config import POLICY_VARIANTS, make_config
+from fovit_robot.vocab import ACTION_GAZE_KEY, ACTION_IS_PAD_KEY, ACTION_KEY, GAZE_KEY
 
 MODES = ("train", "infer")
 DEFAULT_ITEMS = tuple(f"{v}:{m}" for m in MODES for v in ("fine", "coarse", "fov-act", "fov-unet"))
@@ -28,23 +29,16 @@ def parse_item(item: Any) -> tuple[str, str]:
         raise TypeError(f"policy workload: expected 'VARIANT:MODE', got {type(item).__name__}")
     variant, _, mode = item.partition(":")
     mode = mode or "train"
-    if variant not in VARIANTS or mode not in MODES:
+    if variant not in POLICY_VARIANTS or mode not in MODES:
         raise ValueError(
-            f"policy workload: expected VARIANT:MODE with VARIANT in {VARIANTS} and MODE in "
-            f"{MODES}, got {item!r}"
+            f"policy workload: expected VARIANT:MODE with VARIANT one of "
+            f"{', '.join(POLICY_VARIANTS)} and MODE one of {', '.join(MODES)}, got {item!r}"
         )
     return variant, mode
 
 
 def fake_batch(config, batch: int, device: torch.device, seed: int = 0) -> dict[str, torch.Tensor]:
     """A training batch of random data shaped like the recorded dataset's samples."""
-    from fovit_robot.policy.modeling import (
-        ACTION_GAZE_KEY,
-        ACTION_KEY,
-        GAZE_KEY,
-        PAD_KEY,
-        STATE_KEY,
-    )
 
     height, width = config.image_size
     k = config.chunk_size
@@ -55,11 +49,11 @@ def fake_batch(config, batch: int, device: torch.device, seed: int = 0) -> dict[
         make = lambda *shape: torch.rand(shape, generator=generator).to(device)  # noqa: E731
     return {
         config.image_key: make(batch, 3, height, width),
-        STATE_KEY: make(batch, config.state_dim),
+        config.state_key: make(batch, config.state_dim),
         GAZE_KEY: make(batch, 2) * 2 - 1,
         ACTION_KEY: make(batch, k, config.action_dim),
         ACTION_GAZE_KEY: make(batch, k, 2) * 2 - 1,
-        PAD_KEY: torch.zeros(batch, k, dtype=torch.bool, device=device),
+        ACTION_IS_PAD_KEY: torch.zeros(batch, k, dtype=torch.bool, device=device),
     }
 
 
