@@ -41,6 +41,7 @@ from fovit import checkpoint as checkpoint_format
 from fovit.foveate import Foveator, Tokens
 from fovit.layers import Block, LayerScale, trunc_normal_
 from fovit.patterns import Pattern, get_pattern, grid_shape
+from fovit.registry import Registry
 
 __all__ = [
     "VIT_SIZES",
@@ -68,16 +69,17 @@ _RECREATE = (
 NON_STRUCTURAL_FIELDS = ("drop_path", "scale", "subpixel")
 POS_RESAMPLE_METHODS = ("area", "bilinear")
 
-VIT_SIZES: dict[str, dict[str, int]] = {
-    "vit_tiny": {"embed_dim": 192, "depth": 12, "num_heads": 3},
-    "vit_small": {"embed_dim": 384, "depth": 12, "num_heads": 6},
-    "vit_base": {"embed_dim": 768, "depth": 12, "num_heads": 12},
-}
+#: Named ViT sizes (:class:`ViTConfig` fields); ``VIT_SIZES.register("vit_large", {...})`` adds
+#: one for :func:`create_vit`.
+VIT_SIZES: Registry[dict[str, int]] = Registry("ViT size", value_type=dict)
+VIT_SIZES.register("vit_tiny", {"embed_dim": 192, "depth": 12, "num_heads": 3})
+VIT_SIZES.register("vit_small", {"embed_dim": 384, "depth": 12, "num_heads": 6})
+VIT_SIZES.register("vit_base", {"embed_dim": 768, "depth": 12, "num_heads": 12})
 
 
 def list_vit_sizes() -> list[str]:
     """Names accepted by :func:`create_vit`."""
-    return list(VIT_SIZES)
+    return VIT_SIZES.names()
 
 
 MAX_CONFIG_INT = 1 << 16
@@ -588,8 +590,7 @@ def create_vit(
     Returns:
         The model (in train mode, on CPU).
     """
-    if not isinstance(size, str) or size not in VIT_SIZES:
-        raise ValueError(f"unknown ViT size {size!r}; known sizes: {', '.join(VIT_SIZES)}")
+    size_fields = VIT_SIZES.get(size)  # ValueError naming the known sizes
     if weights is not None:
         _check_path(weights, "weights")
     known = {f.name for f in fields(ViTConfig)}
@@ -599,8 +600,8 @@ def create_vit(
     if weights is not None and _is_timm_file(weights):
         from fovit.timm import from_timm
 
-        return from_timm(weights, pattern, **{**VIT_SIZES[size], **overrides})
-    config = ViTConfig(**{**VIT_SIZES[size], **overrides})
+        return from_timm(weights, pattern, **{**size_fields, **overrides})
+    config = ViTConfig(**{**size_fields, **overrides})
     model = FoveatedViT(pattern, config)
     if weights is not None:
         model.load_checkpoint(_read_checkpoint(weights), os.fspath(weights))

@@ -126,7 +126,7 @@ def test_layer_scale_pre_norm_and_class_token_options(tmp_path):
 
 
 def test_bad_config():
-    with pytest.raises(ValueError, match="unknown ViT size 'vit_huge'; known sizes: vit_tiny"):
+    with pytest.raises(ValueError, match="unknown ViT size 'vit_huge'; expected one of: vit_tiny"):
         fovit.create_vit("vit_huge")
     with pytest.raises(ValueError, match="pos_embed must be 'slot' or 'geometry'"):
         fovit.create_vit("vit_tiny", pos_embed="learned")

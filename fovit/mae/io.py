@@ -193,7 +193,7 @@ def initial_mae(cfg: TrainConfig, pattern: Pattern) -> MAE:
     if saved_mae is None:  # an encoder: fovit or timm
         encoder = create_vit(cfg.size, pattern, weights=init, drop_path=cfg.drop_path, **depth)
         return MAE(encoder, **settings)
-    wanted = {**VIT_SIZES[cfg.size], **depth}
+    wanted = {**VIT_SIZES.get(cfg.size), **depth}
     differing = [
         f"{name} {getattr(saved_mae.encoder.config, name)} in --init vs {value} asked"
         for name, value in wanted.items()
