@@ -75,7 +75,9 @@ def main() -> None:
         data = held_out(folder, mae.pattern.canvas, args.images)
         centred = evaluate(mae, data, seed=0)
         jittered = evaluate(mae, data, seed=0, jitter=True)
-        outer = outermost_level_loss(mae.eval(), data)
+        levels = mae.pattern.levels
+        # a uniform grid has one level: its outermost ring is every token (no third pass)
+        outer = outermost_level_loss(mae.eval(), data) if levels.max() > levels.min() else None
         rows.append(
             {
                 "model": name,
@@ -83,7 +85,7 @@ def main() -> None:
                 "cpu_min": None if seconds is None else seconds / 60,
                 "centred": centred["loss"],
                 "jittered": jittered["loss"],
-                "outermost_level": outer,
+                "outermost_level": centred["loss"] if outer is None else outer,
                 "slot_baseline": centred["slot_baseline"],
                 "tokens": centred["tokens"],
             }
@@ -92,7 +94,8 @@ def main() -> None:
         minutes = "" if seconds is None else f"{seconds / 60:.1f}"
         print(
             f"| {name} | {pattern_name} | {minutes} | {row['centred']:.4f} | "
-            f"{row['jittered']:.4f} | {outer:.4f} | {row['slot_baseline']:.4f} |",
+            f"{row['jittered']:.4f} | {row['centred'] if outer is None else outer:.4f} | "
+            f"{row['slot_baseline']:.4f} |",
             flush=True,
         )
 

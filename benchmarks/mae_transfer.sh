@@ -14,9 +14,9 @@
 #   fineM                 uniform `fine` MAE (324 tokens); also moved onto `foveated` untrained
 #   fovM                  `foveated` MAE (20 tokens) from scratch
 #   fine(M/2)+fov(M/2)    `fine` for M/2, moved onto `foveated` (train --init), trained M/2 more
-# Steps come from `calibrate` (20 steps of each pattern; its per-step CPU includes the start-up,
-# so the arms land a little under budget); each run's real user+system CPU seconds are in
-# RUN/cpu_seconds (/usr/bin/time, summed over resumed attempts).
+# Steps come from `calibrate` (CPU of 20 steps minus that of 5, per step, for each pattern; the
+# start-up of a run then comes on top of its budget); each run's real user+system CPU seconds,
+# start-up included, are in RUN/cpu_seconds (/usr/bin/time, summed over resumed attempts).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUNS=${RUNS:-$HOME/fovit_runs/mae_transfer}
@@ -59,10 +59,12 @@ export_frames(data, f"{runs}/frames_heldout", episodes=range(count - 20, count),
 EOF
     ;;
   calibrate)
-    for pattern in fine foveated; do
+    for pattern in fine foveated; do  # 20 steps minus 5 steps: the start-up cancels out
       run=$RUNS/calibration/$pattern
       timed "$run" --pattern "$pattern" --steps 20 "${COMMON[@]}"
-      awk '{print $1 / 20}' "$run/cpu_seconds" > "$run/seconds_per_step"
+      timed "${run}_5" --pattern "$pattern" --steps 5 "${COMMON[@]}"
+      echo "$(cat "$run/cpu_seconds") $(cat "${run}_5/cpu_seconds")" |
+        awk '{print ($1 - $2) / 15}' > "$run/seconds_per_step"
       echo "$pattern: $(cat "$run/seconds_per_step") CPU s/step"
     done
     ;;

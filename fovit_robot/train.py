@@ -174,8 +174,9 @@ class PolicyTrainConfig(training.RunConfig):
             naming its image, state, action, gaze and stage features (default: fovit's names).
         policy: ``fine``, ``coarse``, ``fov-unet`` or ``fov-act``.
         preset: ``paper`` or ``cpu`` size.
-        vit_weights: pretrained encoder (``python -m fovit.mae export``); the ViT then trains at
-            ``vit_lr``.
+        vit_weights: pretrained encoder (``python -m fovit.mae export``) or a timm ViT checkpoint
+            (:func:`fovit.from_timm`; one on a uniform grid is resampled onto the policy's
+            pattern); the ViT then trains at ``vit_lr``.
         overrides: PolicyConfig fields to override (``--set KEY=VALUE``).
         gaze_model: GazeUNet run (or its gaze.safetensors) for fov-unet; required there,
             refused elsewhere.
@@ -537,7 +538,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--preset", default="cpu", choices=("paper", "cpu"), help="model size")
     parser.add_argument("--gaze-model", default=None, help="gaze run (fov-unet only)")
-    parser.add_argument("--vit-weights", default=None, help="pretrained encoder (fovit.mae export)")
+    parser.add_argument(
+        "--vit-weights",
+        default=None,
+        help="pretrained encoder: fovit.mae export, or a timm ViT checkpoint (.safetensors/.pth)",
+    )
     parser.add_argument("--steps", type=int, required=True)
     parser.add_argument("--out", required=True, help="run directory")
     parser.add_argument("--batch", type=int, default=64, help="batch size per process (default 64)")
