@@ -266,9 +266,10 @@ def resample_pos_embed(grid_embed: Tensor, pattern: Pattern, method: str = "area
       between cell centres at the box centre (border cells clamp), whatever the box's size.
 
     The two agree for boxes up to one cell and both return the grid itself for the grid's own
-    boxes (weights exactly 0 or 1). "area" is the default because it transferred better: see the
-    README section "Pretrained ViTs (timm)" for the measurement (held-out masked-token loss of an
-    MAE moved from the ``fine`` grid to ``foveated``).
+    boxes (weights exactly 0 or 1). "area" is the default because it transferred better: the
+    held-out masked-token loss of vit_tiny MAEs moved from the ``fine`` grid onto ``foveated`` and
+    onto 16/32/64-px rings, untrained, was lower with "area" in every case measured (by 0.001 to
+    0.022; ``benchmarks/mae_transfer.py``, README section "Pretrained ViTs (timm)").
 
     Args:
         grid_embed: (rows, cols, D) pretrained embedding of each grid cell, row-major.
