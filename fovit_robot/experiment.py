@@ -175,11 +175,24 @@ def plan_stages(tasks: Sequence[str], variants: Sequence[str]) -> list[Stage]:
 
 
 class Experiment:
-    """A grid rooted at ``out``; see the module docstring for its layout."""
+    """A grid rooted at ``out``; see the module docstring for its layout.
 
-    def __init__(self, out: str | os.PathLike, config: ExperimentConfig) -> None:
+    Args:
+        out: the grid folder.
+        config: the settings every cell shares.
+        publish: a folder (e.g. ``docs/results``) that receives a copy of ``results/table3.*``
+            each time a stage finishes, so every finished cell can be committed at once.
+    """
+
+    def __init__(
+        self,
+        out: str | os.PathLike,
+        config: ExperimentConfig,
+        publish: str | os.PathLike | None = None,
+    ) -> None:
         self.out = Path(out)
         self.config = config
+        self.publish = None if publish is None else Path(publish)
 
     # ------------------------------------------------------------------------------ layout
     def data_dir(self, task: str) -> Path:
@@ -375,6 +388,8 @@ class Experiment:
                                        folder / "table3.md"))  # fmt: skip
         if rows:
             paths.append(plot_table(rows, tasks, variants, folder / "table3.png"))
+        if self.publish is not None:
+            _copy_results(self, self.publish)
         return paths
 
 
@@ -626,7 +641,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--results",
         default=None,
-        help="also copy table3.{json,md,png} into this folder (e.g. docs/results)",
+        help="also copy table3.{json,md,png} into this folder (e.g. docs/results) each time a "
+        "stage finishes",
     )
     parser.add_argument("--plan", action="store_true", help="list the stages and their state")
     return parser  # fmt: skip
@@ -654,7 +670,7 @@ def main(argv: list[str] | None = None) -> int:
             eval_seed_base=args.eval_seed_base, eval_max_steps=args.eval_max_steps,
             checkpoint_every=args.checkpoint_every,
         )  # fmt: skip
-        experiment = Experiment(args.out, config)
+        experiment = Experiment(args.out, config, publish=args.results)
         experiment.open()
     except ValueError as error:
         parser.exit(2, f"{parser.prog}: error: {error}\n")
@@ -668,9 +684,6 @@ def main(argv: list[str] | None = None) -> int:
     except RuntimeError as error:
         print(f"{parser.prog}: {error}", file=sys.stderr)
         return 1
-    finally:
-        if args.results:
-            _copy_results(experiment, Path(args.results))
     return 0
 
 

@@ -242,7 +242,7 @@ def test_policy_mode_without_provider_says_what_is_missing(monkeypatch: pytest.M
 
 # -- plugins (entry points) ------------------------------------------------------------------------
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 PROBE_PLUGIN = """
 import torch

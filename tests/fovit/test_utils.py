@@ -79,7 +79,7 @@ def test_code_writes_files_only_through_the_atomic_helpers():
     import re
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     plain_write = re.compile(
         r"open\([^)]*['\"][wx]b?\+?['\"]|\.write_text\(|\.write_bytes\(|np\.save\(|imwrite\("
         r"|torch\.save\((?![^)]*stream)"

@@ -87,7 +87,7 @@ def test_matplotlib_is_imported_by_line_chart_only():
         "assert chart.shape == (50, 80, 3) and 'matplotlib' in sys.modules\n"
         "assert 'matplotlib.pyplot' not in sys.modules  # no global figure state\n"
     )
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
     result = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120
     )

@@ -27,7 +27,7 @@ def _command(flags: list[str], out: Path, *extra: str) -> list[str]:
 
 
 def _env() -> dict[str, str]:
-    root = str(Path(__file__).resolve().parents[1])
+    root = str(Path(__file__).resolve().parents[2])
     return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": root}
 
 

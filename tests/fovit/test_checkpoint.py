@@ -28,7 +28,7 @@ from fovit.checkpoint import CheckpointError, CorruptCheckpointError, UnsafeChec
 from fovit_robot.gaze import GazeUNet, load_gaze_model, save_gaze_model
 from fovit_robot.policy import GazePolicy, make_config
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _tiny_policy() -> GazePolicy:
