@@ -29,7 +29,7 @@ patterns | Pattern, rings/grid, registry of named patterns
 foveate | Foveator -> Tokens
 vit | FoveatedViT, create_vit, sizes
 layers | attention, MLP, pre-norm Block
-mae | masked autoencoder pretraining + CLI
+mae/ | MAE pretraining: model, config, io, engine, figure, cli
 timm | from_timm / to_timm
 training/ | RunConfig, RunFolder, checkpoints, loader, schedules, EMA, AMP
 profile/ | FLOPs, memory, timing, tables; workloads (plugins)
