@@ -569,11 +569,7 @@ def read_state_dict(path: str | os.PathLike, expected: str = "a state dict") -> 
         FileNotFoundError, CheckpointError: as :func:`load`.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{str(path)!r} does not exist (expected {expected})")
-    with open(path, "rb") as handle:
-        start = handle.read(10)
-    if _is_legacy(start):
+    if _is_legacy(_first_bytes(path, f" (expected {expected})")):
         content = _read_legacy(path, expected, _DEFAULT_RECREATE)
         for key in ("state_dict", "model"):
             if isinstance(content, dict) and isinstance(content.get(key), dict):
@@ -602,6 +598,18 @@ def read_state_dict(path: str | os.PathLike, expected: str = "a state dict") -> 
         ) from None
 
 
+def _first_bytes(path: Path, expected: str = "") -> bytes:
+    """The first 10 bytes of a file (enough to tell a pickle/zip ``.pt`` from safetensors).
+
+    Raises:
+        FileNotFoundError: ``path`` is not a file (``expected`` is appended to the message).
+    """
+    if not path.is_file():
+        raise FileNotFoundError(f"{str(path)!r} does not exist{expected}")
+    with open(path, "rb") as handle:
+        return handle.read(10)
+
+
 def file_kind(path: str | os.PathLike) -> str | None:
     """The kind a fovit checkpoint's header records (``"vit"``, ``"training"``, ...), or None.
 
@@ -613,11 +621,7 @@ def file_kind(path: str | os.PathLike) -> str | None:
         FileNotFoundError: no such file.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{str(path)!r} does not exist")
-    with open(path, "rb") as handle:
-        start = handle.read(10)
-    if _is_legacy(start):
+    if _is_legacy(_first_bytes(path)):
         return None
     try:
         header, _ = _read_header(path, "a fovit checkpoint")

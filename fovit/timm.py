@@ -80,6 +80,11 @@ _BLOCK_LEAVES = (
 _OPTIONAL_BIASES = ("attn.proj.bias", "mlp.fc1.bias", "mlp.fc2.bias")
 
 
+#: Fields that a :class:`TimmLayout` and a :class:`~fovit.vit.ViTConfig` share, by the same name.
+SHARED_FIELDS = ("embed_dim", "depth", "num_heads", "mlp_ratio", "in_chans", "class_token",
+                 "layer_scale", "qkv_bias", "final_norm", "pre_norm", "norm_eps")  # fmt: skip
+
+
 @dataclass(frozen=True)
 class TimmLayout:
     """The architecture of a timm VisionTransformer, as far as fovit needs it.
@@ -118,21 +123,8 @@ class TimmLayout:
 
     def vit_config(self) -> ViTConfig:
         """The matching :class:`~fovit.vit.ViTConfig` (prefix tokens as registers)."""
-        return ViTConfig(
-            embed_dim=self.embed_dim,
-            depth=self.depth,
-            num_heads=self.num_heads,
-            mlp_ratio=self.mlp_ratio,
-            in_chans=self.in_chans,
-            num_registers=self.num_prefix_tokens,
-            pos_embed="slot",
-            final_norm=self.final_norm,
-            qkv_bias=self.qkv_bias,
-            layer_scale=self.layer_scale,
-            norm_eps=self.norm_eps,
-            pre_norm=self.pre_norm,
-            class_token=self.class_token,
-        )
+        shared = {name: getattr(self, name) for name in SHARED_FIELDS}
+        return ViTConfig(num_registers=self.num_prefix_tokens, pos_embed="slot", **shared)
 
 
 # -- reading ------------------------------------------------------------------------------------
@@ -766,19 +758,9 @@ def to_timm(
 def _vit_layout(vit: FoveatedViT, rows: int, cols: int) -> TimmLayout:
     config = vit.config
     return TimmLayout(
-        embed_dim=config.embed_dim,
-        depth=config.depth,
-        num_heads=config.num_heads,
-        mlp_ratio=config.mlp_ratio,
-        in_chans=config.in_chans,
         patch_size=vit.pattern.token_size,
         grid=(rows, cols),
-        class_token=config.class_token,
         reg_tokens=config.num_registers - int(config.class_token),
         no_embed_class=True,
-        layer_scale=config.layer_scale,
-        qkv_bias=config.qkv_bias,
-        final_norm=config.final_norm,
-        pre_norm=config.pre_norm,
-        norm_eps=config.norm_eps,
+        **{name: getattr(config, name) for name in SHARED_FIELDS},
     )

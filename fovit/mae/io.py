@@ -173,14 +173,9 @@ def initial_mae(cfg: TrainConfig, pattern: Pattern) -> MAE:
     timm's key names): then only the encoder starts pretrained, resampled onto ``pattern`` where
     needed. The architecture must agree with ``cfg`` (``--size``, ``--depth``, decoder options).
     """
-    settings = dict(
-        mask_ratio=cfg.mask_ratio,
-        decoder_width=cfg.decoder_width,
-        decoder_depth=cfg.decoder_depth,
-        decoder_heads=cfg.decoder_heads,
-        norm_pix_loss=cfg.norm_pix_loss,
-        gaze_std=cfg.gaze_std,
-    )
+    # TrainConfig fields that are MAE constructor arguments of the same name.
+    names = ("mask_ratio", "decoder_width", "decoder_depth", "decoder_heads", "norm_pix_loss")
+    settings = {name: getattr(cfg, name) for name in (*names, "gaze_std")}
     depth = {} if cfg.depth is None else {"depth": cfg.depth}
     if cfg.init is None:
         return MAE(cfg.size, pattern, drop_path=cfg.drop_path, **depth, **settings)

@@ -141,21 +141,10 @@ def profile(
         raise ValueError("patterns must name at least one pattern")
     if what in ("vit", "foveate", "train"):
         check_patterns(items)
-    specs = [
-        WorkloadSpec(
-            item=item,
-            label=label,
-            model=model,
-            batch=batch,
-            device=device_,
-            dtype=dtype_,
-            num_registers=num_registers,
-            final_norm=final_norm,
-            image_size=image_size,
-            seed=seed,
-        )
-        for label, item in items
-    ]
+    shared = dict(model=model, batch=batch, device=device_, dtype=dtype_, seed=seed,
+                  num_registers=num_registers, final_norm=final_norm,
+                  image_size=image_size)  # fmt: skip
+    specs = [WorkloadSpec(item=item, label=label, **shared) for label, item in items]
     calls = len(specs) * (1 if flops_only else 1 + max(warmup, 1) + iters)
     say = _Progress(progress, total=calls)
     try:
