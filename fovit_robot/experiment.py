@@ -377,10 +377,20 @@ class Experiment:
 
     def write_results(self, tasks: Sequence[str], variants: Sequence[str]) -> list[Path]:
         """``results/table3.json``, ``table3.md`` and ``table3.png`` from the finished cells."""
-        from fovit.utils import atomic_write_text
 
         rows = self.rows(tasks, variants)
-        folder = self.results_dir()
+        paths = self._write_tables(self.results_dir(), rows, tasks, variants)
+        if self.publish is not None:
+            kept, tasks, variants = self._published_elsewhere(tasks, variants)
+            self._write_tables(self.publish, kept + rows, tasks, variants)
+        return paths
+
+    def _write_tables(
+        self, folder: Path, rows: list[dict[str, Any]], tasks: Sequence[str],
+        variants: Sequence[str],
+    ) -> list[Path]:  # fmt: skip
+        from fovit.utils import atomic_write_text
+
         blob = {"settings": self.config.to_dict(), "tasks": list(tasks),
                 "variants": list(variants), "rows": rows}  # fmt: skip
         paths = [atomic_write_text(json.dumps(blob, indent=2), folder / "table3.json")]
@@ -388,9 +398,28 @@ class Experiment:
                                        folder / "table3.md"))  # fmt: skip
         if rows:
             paths.append(plot_table(rows, tasks, variants, folder / "table3.png"))
-        if self.publish is not None:
-            _copy_results(self, self.publish)
         return paths
+
+    def published_settings(self) -> dict[str, Any] | None:
+        """The settings of the results already in :attr:`publish`, or None if there are none."""
+        path = None if self.publish is None else self.publish / "table3.json"
+        if path is None or not path.exists():
+            return None
+        return json.loads(path.read_text()).get("settings")
+
+    def _published_elsewhere(
+        self, tasks: Sequence[str], variants: Sequence[str]
+    ) -> tuple[list[dict[str, Any]], list[str], list[str]]:
+        """Rows of tasks this grid does not run that :attr:`publish` already holds (a later grid may
+        run only new tasks into a new folder), and the union of tasks and variants."""
+        path = self.publish / "table3.json"
+        if not path.exists():
+            return [], list(tasks), list(variants)
+        old = json.loads(path.read_text())
+        kept = [row for row in old.get("rows", []) if row["task"] not in tasks]
+        old_tasks = [task for task in old.get("tasks", []) if task not in tasks]
+        extra = [v for v in old.get("variants", []) if v not in variants]
+        return kept, [*old_tasks, *tasks], [*variants, *extra]
 
 
 def _paper(task: str, variant: str, condition: str) -> float | None:
@@ -641,8 +670,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--results",
         default=None,
-        help="also copy table3.{json,md,png} into this folder (e.g. docs/results) each time a "
-        "stage finishes",
+        help="also write table3.{json,md,png} into this folder (e.g. docs/results) each time a "
+        "stage finishes, keeping the rows of other tasks it already holds (same settings only)",
     )
     parser.add_argument("--plan", action="store_true", help="list the stages and their state")
     return parser  # fmt: skip
@@ -671,6 +700,12 @@ def main(argv: list[str] | None = None) -> int:
             checkpoint_every=args.checkpoint_every,
         )  # fmt: skip
         experiment = Experiment(args.out, config, publish=args.results)
+        published = experiment.published_settings()
+        if published is not None and published != config.to_dict():
+            raise ValueError(
+                f"{args.results}/table3.json holds results of a grid with other settings; "
+                "publish into another folder (or run with the same settings)"
+            )
         experiment.open()
     except ValueError as error:
         parser.exit(2, f"{parser.prog}: error: {error}\n")
@@ -685,15 +720,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{parser.prog}: {error}", file=sys.stderr)
         return 1
     return 0
-
-
-def _copy_results(experiment: Experiment, folder: Path) -> None:
-    from fovit.utils import atomic_write_bytes
-
-    for name in ("table3.json", "table3.md", "table3.png"):
-        source = experiment.results_dir() / name
-        if source.exists():
-            atomic_write_bytes(source.read_bytes(), folder / name)
 
 
 if __name__ == "__main__":

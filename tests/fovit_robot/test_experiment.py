@@ -94,3 +94,40 @@ def test_tiny_grid_end_to_end_and_resume(tmp_path: Path) -> None:
     changed = _run(out, "--lr", "0.001")
     assert changed.returncode == 2
     assert "lr: 0.0003 -> 0.001" in changed.stderr
+
+
+def test_published_results_keep_the_rows_of_other_tasks(tmp_path: Path) -> None:
+    """A later grid that runs only new tasks into a new folder must not drop the published rows
+    of the tasks an earlier grid finished; results of other settings are refused."""
+    from fovit_robot.experiment import Experiment
+
+    publish = tmp_path / "docs"
+    publish.mkdir()
+    config = ExperimentConfig(budget_cpu_min=1.0)
+    earlier = {"task": "CubeTransfer", "variant": "coarse", "condition": "standard",
+               "episodes": 50, "successes": 14, "success_rate": 0.28, "ci_low": 0.17,
+               "ci_high": 0.42, "steps": 1640, "cpu_minutes": 1.0, "ms_per_step": 1.0}  # fmt: skip
+    blob = {"settings": config.to_dict(), "tasks": ["CubeTransfer"], "variants": ["coarse"],
+            "rows": [earlier]}  # fmt: skip
+    (publish / "table3.json").write_text(json.dumps(blob))
+    later = Experiment(tmp_path / "grid", config, publish=publish)
+    later.open()
+    assert later.published_settings() == config.to_dict()
+    later.write_results(["ThreadNeedle"], ["coarse", "fine"])  # nothing finished yet
+    merged = json.loads((publish / "table3.json").read_text())
+    assert merged["rows"] == [earlier]
+    assert merged["tasks"] == ["CubeTransfer", "ThreadNeedle"]
+    assert merged["variants"] == ["coarse", "fine"]
+    text = (publish / "table3.md").read_text()
+    assert "| CubeTransfer | standard | **28%**" in text and "| ThreadNeedle | standard |" in text
+    # The grid's own results folder holds only its own tasks.
+    own = json.loads((tmp_path / "grid" / "results" / "table3.json").read_text())
+    assert own["rows"] == [] and own["tasks"] == ["ThreadNeedle"]
+
+    result = subprocess.run(
+        [sys.executable, "-m", "fovit_robot.experiment", "--out", str(tmp_path / "g2"),
+         "--tasks", "ThreadNeedle", "--budget-cpu-min", "2", "--results", str(publish), "--plan"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert result.returncode == 2 and "other settings" in result.stderr
+    assert not (tmp_path / "g2").exists()  # refused before anything is written
