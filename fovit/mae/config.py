@@ -57,9 +57,9 @@ class TrainConfig(RunConfig):
         self.check_path("data")
         self.check_instance("size", str)
         self.check_int("depth", minimum=1, optional=True)
-        for name in ("epochs", "batch", "log_every", "synthetic_images", "decoder_width"):
-            self.check_int(name, minimum=1)
-        for name in ("decoder_depth", "decoder_heads", "keep"):
+        positive = ("epochs", "batch", "log_every", "synthetic_images", "decoder_width",
+                    "decoder_depth", "decoder_heads", "keep")  # fmt: skip
+        for name in positive:
             self.check_int(name, minimum=1)
         self.check_int("steps", minimum=1, optional=True)
         for name in ("save_every", "workers", "eval_images", "seed"):

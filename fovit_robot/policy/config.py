@@ -58,7 +58,6 @@ POLICY_VARIANTS.register("fov-act", PolicyVariant("foveated", "policy"))
 VARIANTS = tuple(POLICY_VARIANTS)  # the four of the paper
 GAZE_SOURCES = {name: POLICY_VARIANTS.get(name).gaze_source for name in VARIANTS}
 DEFAULT_PATTERNS = {name: POLICY_VARIANTS.get(name).pattern for name in VARIANTS}
-VIT_SIZES = ("vit_tiny", "vit_small", "vit_base")
 # fovit ViTConfig fields without a PolicyConfig field of their own; see PolicyConfig.vit_options.
 VIT_OPTION_FIELDS = (
     "mlp_ratio", "in_chans", "qkv_bias", "final_norm", "layer_scale", "norm_eps", "pre_norm",
