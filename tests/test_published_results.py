@@ -1,4 +1,4 @@
-"""The published Table III (docs/results) is what the grid wrote, and the README shows it unchanged."""
+"""Published Table III (docs/results): what the grid wrote, shown unchanged in the README."""
 
 from __future__ import annotations
 
