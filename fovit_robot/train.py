@@ -426,7 +426,9 @@ def train_policy(cfg: PolicyTrainConfig) -> Path:
     log = training.JsonlLogger(run.directory / "log.jsonl")
     evals_log = training.JsonlLogger(run.directory / "evals.jsonl")
 
-    bar = training.ProgressBar(cfg.steps, initial=start, desc=f"train {cfg.policy}", unit="step",
+    # On the time schedule the step count is only a bound: no step total, the budget spent instead.
+    total = None if cfg.schedule == "time" else cfg.steps
+    bar = training.ProgressBar(total, initial=start, desc=f"train {cfg.policy}", unit="step",
                                item_unit="sample")  # fmt: skip
     trainable = [p for group in optimizer.param_groups for p in group["params"]]
     model.train()
@@ -454,7 +456,9 @@ def train_policy(cfg: PolicyTrainConfig) -> Path:
         if time_limit_s and info.is_distributed:
             stop = training.broadcast_object(stop)
         final = step == cfg.steps or stop
-        bar.update(1, items=cfg.batch_size * info.world_size, loss=metrics["loss"])
+        spent = {"budget": f"{train_seconds / 60:.3g}/{cfg.time_limit_min:g} min"}
+        bar.update(1, items=cfg.batch_size * info.world_size, loss=metrics["loss"],
+                   **(spent if time_limit_s else {}))  # fmt: skip
         if step % cfg.log_every == 0 or final:
             log.log(
                 step=step,

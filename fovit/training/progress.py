@@ -57,7 +57,8 @@ class ProgressBar:
     one at the end. Only rank 0 draws unless ``enabled`` says otherwise.
 
     Args:
-        total: steps in the whole run.
+        total: steps in the whole run; None when unknown (a run that a time budget ends): the bar
+            then shows the count and rates without a percentage or ETA.
         initial: steps already done (a resumed run).
         desc: a short label in front.
         unit: name of one step ("it", "step").
@@ -71,7 +72,7 @@ class ProgressBar:
 
     def __init__(
         self,
-        total: int,
+        total: int | None,
         *,
         initial: int = 0,
         desc: str = "",
@@ -83,7 +84,7 @@ class ProgressBar:
         line_interval_s: float = 30.0,
         width: int = 24,
     ) -> None:
-        if total < 0 or initial < 0:
+        if (total is not None and total < 0) or initial < 0:
             raise ValueError(f"total and initial must be >= 0, got {total} and {initial}")
         self.total = total
         self.initial = initial
@@ -111,7 +112,8 @@ class ProgressBar:
                 mininterval=min_interval_s if self.is_tty else math.inf,
                 ascii=None if self.is_tty else True,
                 dynamic_ncols=self.is_tty,
-                bar_format=f"{{l_bar}}{{bar:{width}}}{{r_bar}}",
+                # tqdm's own format for an unknown total: count, elapsed time and rates, no bar.
+                bar_format=None if total is None else f"{{l_bar}}{{bar:{width}}}{{r_bar}}",
                 leave=True,
             )
 

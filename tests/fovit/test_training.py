@@ -492,3 +492,17 @@ def test_atomic_writes_get_the_umask_mode_and_leave_no_temporary(tmp_path):
     assert path.read_text() == "hello"
     assert stat.S_IMODE(path.stat().st_mode) == 0o644  # not mkstemp's 0600
     assert sorted(p.name for p in path.parent.iterdir()) == ["a.txt"]
+
+
+def test_progress_bar_with_unknown_total_shows_count_and_rate_but_no_eta():
+    stream = io.StringIO()
+    bar = ProgressBar(None, initial=2, desc="train", unit="step", stream=stream, enabled=True)
+    for _ in range(3):
+        bar.update(1, items=8, loss=0.5, budget="0.1/30 min")
+    bar.close()
+    line = stream.getvalue().strip().splitlines()[-1]
+    assert line.startswith("train") and "5step" in line.replace(" ", "")
+    assert "budget=0.1/30 min" in line and "step/s" in line and "%" not in line
+    assert not re.search(r"<\d\d:\d\d", line)  # no remaining time for an unknown total
+    with pytest.raises(ValueError, match="total and initial"):
+        ProgressBar(-1)
