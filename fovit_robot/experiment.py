@@ -492,17 +492,20 @@ def plot_table(
     rows: list[dict[str, Any]], tasks: Sequence[str], variants: Sequence[str], path: Path
 ) -> Path:
     """Grouped bars: one panel per task, standard and distractors, a bar per variant with its
-    Wilson interval, the paper's value as a black tick."""
+    Wilson interval and its success % written above it (a 0% bar is otherwise invisible), the
+    paper's value as a black tick; cells not run yet have a tick and no bar."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     from fovit.utils import atomic_write_bytes
 
     by_key = {(r["task"], r["variant"], r["condition"]): r for r in rows}
     colours = {"fine": "#4c72b0", "coarse": "#8172b2", "fov-act": "#dd8452", "fov-unet": "#c44e52"}
-    figure, axes = plt.subplots(1, len(tasks), figsize=(3.6 * len(tasks), 3.4), squeeze=False)
+    figure, axes = plt.subplots(1, len(tasks), figsize=(3.6 * len(tasks), 3.7), squeeze=False)
     width = 0.8 / len(variants)
     for ax, task in zip(axes[0], tasks, strict=True):
         for i, variant in enumerate(variants):
@@ -512,18 +515,22 @@ def plot_table(
                 if row is not None:
                     rate = row["success_rate"]
                     err = [[rate - row["ci_low"]], [row["ci_high"] - rate]]
-                    ax.bar(x, rate, width, color=colours.get(variant), yerr=err, capsize=2,
-                           label=variant if j == 0 else None)  # fmt: skip
+                    ax.bar(x, rate, width, color=colours.get(variant), yerr=err, capsize=2)
+                    ax.text(x, row["ci_high"] + 0.02, f"{rate:.0%}".rstrip("%"), ha="center",
+                            va="bottom", fontsize=6.5)  # fmt: skip
                 paper = _paper(task, variant, condition)
                 if paper is not None:
                     ax.plot([x - width / 2, x + width / 2], [paper, paper], color="black", lw=1.5)
         ax.set_xticks(range(len(CONDITIONS)), CONDITIONS)
-        ax.set_ylim(0, 1.05)
+        ax.set_ylim(0, 1.1)
         ax.set_title(task)
         ax.grid(axis="y", alpha=0.3)
-    axes[0][0].set_ylabel("success rate (black tick: paper)")
-    axes[0][-1].legend(fontsize=8, loc="upper right")
-    figure.tight_layout()
+    axes[0][0].set_ylabel("success rate")
+    handles = [Patch(color=colours.get(v), label=v) for v in variants]
+    handles.append(Line2D([], [], color="black", lw=1.5, label="paper"))
+    figure.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8,
+                  frameon=False)  # fmt: skip
+    figure.tight_layout(rect=(0, 0.07, 1, 1))
     import io
 
     buffer = io.BytesIO()
