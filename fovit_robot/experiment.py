@@ -402,10 +402,9 @@ class Experiment:
 
     def published_settings(self) -> dict[str, Any] | None:
         """The settings of the results already in :attr:`publish`, or None if there are none."""
-        path = None if self.publish is None else self.publish / "table3.json"
-        if path is None or not path.exists():
+        if self.publish is None or not (self.publish / "table3.json").exists():
             return None
-        return json.loads(path.read_text()).get("settings")
+        return json.loads((self.publish / "table3.json").read_text()).get("settings")
 
     def _published_elsewhere(
         self, tasks: Sequence[str], variants: Sequence[str]

@@ -456,9 +456,12 @@ def train_policy(cfg: PolicyTrainConfig) -> Path:
         if time_limit_s and info.is_distributed:
             stop = training.broadcast_object(stop)
         final = step == cfg.steps or stop
-        budget = f"{train_seconds / 60:.3g}/{cfg.time_limit_min:g} min" if time_limit_s else None
-        bar.update(1, items=cfg.batch_size * info.world_size, loss=metrics["loss"],
-                   **({"budget": budget} if budget else {}))  # fmt: skip
+        spent = (
+            {"budget": f"{train_seconds / 60:.3g}/{cfg.time_limit_min:g} min"}
+            if time_limit_s
+            else {}
+        )
+        bar.update(1, items=cfg.batch_size * info.world_size, loss=metrics["loss"], **spent)
         if step % cfg.log_every == 0 or final:
             log.log(
                 step=step,
