@@ -402,9 +402,10 @@ class Experiment:
 
     def published_settings(self) -> dict[str, Any] | None:
         """The settings of the results already in :attr:`publish`, or None if there are none."""
-        if self.publish is None or not (self.publish / "table3.json").exists():
+        if self.publish is None:
             return None
-        return json.loads((self.publish / "table3.json").read_text()).get("settings")
+        path = self.publish / "table3.json"
+        return json.loads(path.read_text()).get("settings") if path.exists() else None
 
     def _published_elsewhere(
         self, tasks: Sequence[str], variants: Sequence[str]
