@@ -58,13 +58,30 @@ def attention_mask(key_mask: Tensor | None, batch: int, num_keys: int) -> Tensor
     return key_mask[:, None, None, :]
 
 
+def _cpu_autocast_enabled() -> bool:
+    try:
+        return torch.is_autocast_enabled("cpu")
+    except TypeError:  # torch < 2.4
+        return torch.is_autocast_cpu_enabled()
+
+
 def _attend(q: Tensor, k: Tensor, v: Tensor, key_mask: Tensor | None, dropout_p: float) -> Tensor:
     """SDPA of queries (B, heads, L, hd) over keys and values (B, heads, M, hd) with an optional
-    (B, M) key mask; returns the heads side by side, (B, L, heads * hd)."""
+    (B, M) key mask; returns the heads side by side, (B, L, heads * hd).
+
+    Under CPU autocast (bf16) attention itself runs in fp32: bf16 SDPA backward is slower than
+    fp32 on CPUs, and at tens of tokens attention is a small share of the FLOPs (the projections
+    around it stay in bf16).
+    """
     batch, heads, length, head_dim = q.shape
-    out = F.scaled_dot_product_attention(
-        q, k, v, attn_mask=attention_mask(key_mask, batch, k.shape[2]), dropout_p=dropout_p
-    )
+    mask = attention_mask(key_mask, batch, k.shape[2])
+    if q.device.type == "cpu" and _cpu_autocast_enabled():
+        with torch.autocast("cpu", enabled=False):
+            out = F.scaled_dot_product_attention(
+                q.float(), k.float(), v.float(), attn_mask=mask, dropout_p=dropout_p
+            )
+    else:
+        out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=dropout_p)
     return out.transpose(1, 2).reshape(batch, length, heads * head_dim)
 
 

@@ -564,7 +564,11 @@ def run_grid(
         f"{jobs} at a time")  # fmt: skip
     running: dict[str, tuple[subprocess.Popen, float, Stage]] = {}
     failed: list[str] = []
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    from fovit.training.environment import recommended_environment
+
+    env = dict(  # one thread a stage; glibc keeps freed tensors on the heap
+        recommended_environment(), OMP_NUM_THREADS="1", MKL_NUM_THREADS="1"
+    )
     while pending or running:
         ready = [
             s

@@ -101,6 +101,21 @@ class GazeCacheDataset(torch.utils.data.Dataset):
         sample[UNET_GAZE_KEY] = self.gaze[index]
         return sample
 
+    def __getitems__(self, indices: list[int]) -> Any:
+        """The wrapped dataset's batched gather (one per key) plus the cached gaze rows."""
+        from fovit_robot.data.dataset import SampleBatch
+
+        if not hasattr(self.dataset, "__getitems__"):
+            return [self[i] for i in indices]
+        batch = self.dataset.__getitems__(indices)
+        if not isinstance(batch, SampleBatch):
+            return [
+                {**sample, UNET_GAZE_KEY: self.gaze[i]}
+                for sample, i in zip(batch, indices, strict=True)
+            ]
+        gaze = self.gaze.index_select(0, torch.as_tensor(indices, dtype=torch.long))
+        return SampleBatch({**batch.batch, UNET_GAZE_KEY: gaze})
+
     def set_epoch(self, epoch: int) -> None:
         if hasattr(self.dataset, "set_epoch"):
             self.dataset.set_epoch(epoch)
@@ -130,14 +145,19 @@ def compute_unet_gaze(
     return torch.cat(out)
 
 
-def build_optimizer(policy, lr: float, vit_lr: float, weight_decay: float) -> torch.optim.Optimizer:
-    """AdamW (0.95, 0.999) with the ViT in its own parameter group."""
+def build_optimizer(
+    policy, lr: float, vit_lr: float, weight_decay: float, device: str | torch.device = "cpu"
+) -> torch.optim.Optimizer:
+    """AdamW (0.95, 0.999) with the ViT in its own parameter group, fused where the device has
+    the kernel (:func:`fovit.training.make_optimizer`)."""
     groups = policy.trainable_parameter_groups()
-    return torch.optim.AdamW(
+    return training.make_optimizer(
+        torch.optim.AdamW,
         [
             {"params": groups["vit"], "lr": vit_lr, "name": "vit"},
             {"params": groups["head"], "lr": lr, "name": "head"},
         ],
+        device,
         betas=(0.95, 0.999),
         weight_decay=weight_decay,
     )
@@ -178,6 +198,66 @@ def check_policy_inputs(config: Any, dataset: Any) -> None:
             )
 
 
+class PolicyStep:
+    """One optimisation step of a policy: forward and loss under the run's precision, backward,
+    gradient clipping, the (fused) optimizer and schedule step, then the EMA update.
+
+    What the trainer runs for every batch, and what ``benchmarks/train_step.py`` times.
+
+    Args:
+        model: the policy (or its DDP wrapper); ``model(batch)`` returns (loss, metrics).
+        optimizer: from :func:`build_optimizer`.
+        scheduler: stepped after the optimizer.
+        scaler: from :func:`fovit.training.precision_scaler` (a pass-through but for fp16).
+        ema: the weights' moving average, or None.
+        precision: the run's resolved precision (``fp32``, ``bf16``, ``fp16``).
+        grad_clip: max total gradient norm.
+    """
+
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        optimizer: torch.optim.Optimizer,
+        scheduler: Any,
+        scaler: torch.amp.GradScaler,
+        ema: training.EMA | None,
+        precision: str,
+        grad_clip: float,
+    ) -> None:
+        self.model = model
+        self.optimizer = optimizer
+        self.scheduler = scheduler
+        self.scaler = scaler
+        self.ema = ema
+        self.precision = precision
+        self.grad_clip = grad_clip
+        self.device = next(training.unwrap_model(model).parameters()).device
+        self.trainable = [p for group in optimizer.param_groups for p in group["params"]]
+
+    def __call__(
+        self, batch: Mapping[str, Any], step: int | None = None
+    ) -> tuple[dict[str, float], torch.Tensor | None]:
+        """Train on one batch (already on the device).
+
+        Returns:
+            The loss metrics (floats) and the gradient norm before clipping.
+
+        Raises:
+            FloatingPointError: the loss is not finite (``step`` names the step).
+        """
+        with training.precision_autocast(self.device, self.precision):
+            loss, metrics = self.model(batch)
+        if not math.isfinite(metrics["loss"]):
+            raise FloatingPointError(f"train: loss is {metrics['loss']} at step {step}")
+        grad_norm = training.optimizer_step(
+            loss, self.optimizer, self.scaler, parameters=self.trainable,
+            clip_grad_norm=self.grad_clip, scheduler=self.scheduler,
+        )  # fmt: skip
+        if self.ema is not None:
+            self.ema.update(training.unwrap_model(self.model))
+        return metrics, grad_norm
+
+
 def _to_device(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]:
     return {
         k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()
@@ -214,7 +294,12 @@ class PolicyTrainConfig(training.RunConfig):
         warmup: warm-up steps; default min(500, steps // 10) (a resumed run keeps its own).
         grad_clip: max total gradient norm.
         ema_decay: decay of the EMA of the weights (what is evaluated and exported).
-        amp: fp16 autocast on CUDA.
+        amp: with ``precision="auto"`` on CUDA, fp16 autocast (False: fp32).
+        precision: ``auto``, ``fp32``, ``bf16`` or ``fp16`` (CUDA only). ``auto`` is fp16
+            autocast on CUDA (see ``amp``) and, on a CPU, bf16 autocast (attention kept in fp32)
+            only where the CPU multiplies bf16 natively and a probe at the model's shapes
+            measures it faster; else fp32 (:func:`fovit.training.resolve_precision`). ``run.json``
+            records what it resolved to, and a resumed run keeps that.
         seed: initial weights, data order and per-sample randomness.
         gaze_cache: fov-unet: compute the frozen UNet's gaze once per frame before training.
         eval_every: evaluate in the simulator every this many steps (0: never).
@@ -256,6 +341,7 @@ class PolicyTrainConfig(training.RunConfig):
     grad_clip: float = 1.0
     ema_decay: float = 0.99
     amp: bool = True
+    precision: str = "auto"
     seed: int = 0
     gaze_cache: bool = True
     eval_every: int = 0
@@ -306,6 +392,7 @@ class PolicyTrainConfig(training.RunConfig):
         self.check_number("grad_clip", above=0.0)
         self.check_number("ema_decay", minimum=0.0, below=1.0)
         self.check_bool("amp")
+        self.check_choice("precision", training.PRECISIONS)
         self.check_int("seed", minimum=0)
         self.check_bool("gaze_cache")
         self.check_int("eval_every", minimum=0)
@@ -373,6 +460,7 @@ def train_policy(cfg: PolicyTrainConfig) -> Path:
     data_task = dataset.task
     eval_task = cfg.eval_task or data_task
     policy = GazePolicy(policy_config, stats=dataset.stats, gaze_model=unet).to(info.device)
+    precision = _resolve_precision(cfg, run, policy, info.device)
     settings = cfg.settings(
         data=str(Path(cfg.data).resolve()),
         task=data_task,
@@ -383,17 +471,21 @@ def train_policy(cfg: PolicyTrainConfig) -> Path:
         vit_lr=vit_lr,
         warmup=warmup,
         eval_task=eval_task,
+        precision=precision,
     )
     run.check_settings(settings, RESUME_RULES)
     training.seed_everything(cfg.seed + info.rank)
     if policy_config.gaze_source == "unet" and cfg.gaze_cache:
         gaze = compute_unet_gaze(policy.gaze_model, dataset, policy_config.image_key, info.device)
         dataset = GazeCacheDataset(dataset, gaze)
-    loader = training.ResumableLoader(
-        dataset, cfg.batch_size, seed=cfg.seed, num_workers=cfg.num_workers
-    )
+    from fovit_robot.data import EpisodeDataset
 
-    optimizer = build_optimizer(policy, cfg.lr, vit_lr, cfg.weight_decay)
+    loader = training.ResumableLoader(  # collate: the dataset's batched gather, not re-stacked
+        dataset, cfg.batch_size, seed=cfg.seed, num_workers=cfg.num_workers,
+        collate_fn=EpisodeDataset.collate,
+    )  # fmt: skip
+
+    optimizer = build_optimizer(policy, cfg.lr, vit_lr, cfg.weight_decay, info.device)
     time_limit_s = 60.0 * cfg.time_limit_min if cfg.time_limit_min else 0.0
     elapsed = {"train_s": 0.0}  # read by the time schedule; restored on resume
     if cfg.schedule == "time":
@@ -402,7 +494,7 @@ def train_policy(cfg: PolicyTrainConfig) -> Path:
         )
     else:
         scheduler = training.cosine_schedule(optimizer, warmup, cfg.steps)
-    scaler = training.grad_scaler(info.device, enabled=cfg.amp)
+    scaler = training.precision_scaler(info.device, precision)
     ema = training.EMA(policy, cfg.ema_decay)
     model = training.wrap_ddp(policy, info)
     manager = training.CheckpointManager(
@@ -430,7 +522,8 @@ def train_policy(cfg: PolicyTrainConfig) -> Path:
     total = None if cfg.schedule == "time" else cfg.steps
     bar = training.ProgressBar(total, initial=start, desc=f"train {cfg.policy}", unit="step",
                                item_unit="sample")  # fmt: skip
-    trainable = [p for group in optimizer.param_groups for p in group["params"]]
+    bar.write(f"train: precision {precision}; {training.describe_process()}")
+    train_step = PolicyStep(model, optimizer, scheduler, scaler, ema, precision, cfg.grad_clip)
     model.train()
     batches = iter(loader)
     last = start
@@ -438,16 +531,7 @@ def train_policy(cfg: PolicyTrainConfig) -> Path:
     for step in range(start + 1, cfg.steps + 1):
         if time_limit_s and train_seconds >= time_limit_s:
             break  # resumed after the budget was spent: export, no further step
-        batch = _to_device(next(batches), info.device)
-        with training.autocast(info.device, enabled=cfg.amp):
-            loss, metrics = model(batch)
-        if not math.isfinite(loss.item()):
-            raise FloatingPointError(f"train: loss is {loss.item()} at step {step}")
-        grad_norm = training.optimizer_step(
-            loss, optimizer, scaler, parameters=trainable, clip_grad_norm=cfg.grad_clip,
-            scheduler=scheduler,
-        )  # fmt: skip
-        ema.update(policy)
+        metrics, grad_norm = train_step(_to_device(next(batches), info.device), step)
         train_seconds += clock() - tic
         elapsed["train_s"] = train_seconds
         wall_seconds += time.monotonic() - wall_tic
@@ -526,6 +610,20 @@ def train_policy(cfg: PolicyTrainConfig) -> Path:
     return export
 
 
+def _resolve_precision(cfg: PolicyTrainConfig, run, policy, device: torch.device) -> str:
+    """The run's precision: a resumed run's own, else ``cfg.precision`` resolved on this machine
+    (``auto`` probes the policy's ViT matmul shape, batch x tokens by width by 4 x width)."""
+    if cfg.precision == "auto":
+        saved = run.saved("precision", None)
+        if saved is not None:
+            return saved
+    tokens = cfg.batch_size * (policy.vit.pattern.num_tokens + policy.config.num_registers)
+    width = policy.vit.embed_dim
+    return training.resolve_precision(
+        cfg.precision, device, amp=cfg.amp, probe_shape=(tokens, width, 4 * width)
+    )
+
+
 def _evaluate_during_training(
     policy, ema, out: Path, step: int, task: str, episodes: int, workers: int, info
 ) -> dict[str, Any] | None:
@@ -584,6 +682,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--grad-clip", type=float, default=1.0)
     parser.add_argument("--ema", type=float, default=0.99, help="EMA decay")
     parser.add_argument("--no-amp", action="store_true", help="no fp16 autocast on CUDA")
+    parser.add_argument(
+        "--precision",
+        default="auto",
+        choices=list(training.PRECISIONS),
+        help="auto (default): fp16 autocast on CUDA; bf16 on a CPU only where it has native bf16 "
+        "and measures faster, else fp32",
+    )
     parser.add_argument(
         "--no-gaze-cache",
         action="store_true",
@@ -645,7 +750,8 @@ def _run(args: argparse.Namespace) -> int:
         policy=args.policy, preset=args.preset, vit_weights=args.vit_weights,
         overrides=_parse_overrides(args.set), gaze_model=args.gaze_model, batch_size=args.batch,
         lr=args.lr, vit_lr=args.vit_lr, weight_decay=args.weight_decay, warmup=args.warmup,
-        grad_clip=args.grad_clip, ema_decay=args.ema, amp=not args.no_amp, seed=args.seed,
+        grad_clip=args.grad_clip, ema_decay=args.ema, amp=not args.no_amp,
+        precision=args.precision, seed=args.seed,
         gaze_cache=not args.no_gaze_cache, eval_every=args.eval_every,
         eval_episodes=args.eval_episodes, eval_workers=args.eval_workers,
         eval_task=args.eval_task, checkpoint_every=args.checkpoint_every,

@@ -216,7 +216,7 @@ def test_policy_resume_with_more_steps_and_a_new_lr_applies_both(data, tmp_path,
     )  # fmt: skip
     recorded = config.settings()
     assert set(settings) == {*recorded, "task", "samples", "config", "kind", "params_m", "resumed"}
-    derived = {"data", "vit_lr", "warmup", "eval_task"}
+    derived = {"data", "vit_lr", "warmup", "eval_task", "precision"}
     assert {k: v for k, v in recorded.items() if k not in derived} == {
         k: settings[k] for k in recorded if k not in derived
     }

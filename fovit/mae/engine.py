@@ -266,7 +266,10 @@ def _train(
     }
     run.check_settings(settings, RESUME_RULES)
 
-    optimizer = torch.optim.AdamW(_param_groups(mae, cfg.weight_decay), lr=lr, betas=(0.9, 0.95))
+    optimizer = training.make_optimizer(
+        torch.optim.AdamW, _param_groups(mae, cfg.weight_decay), info.device, lr=lr,
+        betas=(0.9, 0.95),
+    )  # fmt: skip
     scheduler = training.cosine_schedule(optimizer, warmup_steps, total_steps, cfg.min_lr_ratio)
     scaler = training.grad_scaler(info.device, enabled=cfg.amp)
     model = training.wrap_ddp(mae, info)
@@ -293,6 +296,7 @@ def _train(
         unit="step",
         item_unit="img",
     )
+    bar.write(f"mae: {training.describe_process()}")
     batches = iter(loader)
     model.train()
     last_path = None

@@ -23,8 +23,13 @@ module each:
   ``RunError``) and keeps logs free of repeated steps.
 - :mod:`~fovit.training.progress`: ``ProgressBar`` (tqdm, full lines when not on a terminal).
 - :mod:`~fovit.training.amp`: ``autocast`` / ``grad_scaler`` (AMP on CUDA only) and
-  ``optimizer_step``; :mod:`~fovit.training.ema`: ``EMA`` (with a swap-in context manager for
-  evaluation).
+  ``optimizer_step``; :mod:`~fovit.training.precision`: ``resolve_precision`` (fp32, bf16 or fp16,
+  decided by measurement on the machine), ``precision_autocast``, ``precision_scaler``;
+  :mod:`~fovit.training.optim`: ``make_optimizer`` (fused kernels where the device has them);
+  :mod:`~fovit.training.environment`: the process settings a run benefits from
+  (``recommended_environment``, ``describe_process``);
+  :mod:`~fovit.training.ema`: ``EMA`` (one fused lerp per update, with a swap-in context manager
+  for evaluation).
 
 Everything is importable from ``fovit.training`` itself. Exact resume needs two things from the
 caller: every random draw of a step comes from the generators that the checkpoint captures (the
@@ -57,8 +62,17 @@ from fovit.training.distributed import (
     wrap_ddp,
 )
 from fovit.training.ema import EMA
+from fovit.training.environment import ALLOCATOR_TUNABLES, recommended_environment
+from fovit.training.environment import describe as describe_process
 from fovit.training.jsonl import JsonlLogger, read_jsonl
 from fovit.training.loader import ResumableLoader, ResumableSampler
+from fovit.training.optim import fused_supported, make_optimizer
+from fovit.training.precision import (
+    PRECISIONS,
+    precision_autocast,
+    precision_scaler,
+    resolve_precision,
+)
 from fovit.training.progress import ProgressBar
 from fovit.training.rng import get_rng_state, sample_rng, seed_everything, set_rng_state
 from fovit.training.rules import ResumeRules, RunError
@@ -66,9 +80,11 @@ from fovit.training.run_folder import RunFolder, exported_file
 from fovit.training.schedules import BudgetCosine, WarmupCosine, cosine_schedule
 
 __all__ = [
+    "ALLOCATOR_TUNABLES",
     "CHECKPOINT_FORMAT",
     "CHECKPOINT_KIND",
     "EMA",
+    "PRECISIONS",
     "BudgetCosine",
     "CheckpointManager",
     "DistInfo",
@@ -88,7 +104,9 @@ __all__ = [
     "broadcast_object",
     "cleanup_distributed",
     "cosine_schedule",
+    "describe_process",
     "exported_file",
+    "fused_supported",
     "get_rank",
     "get_rng_state",
     "get_world_size",
@@ -96,8 +114,13 @@ __all__ = [
     "init_distributed",
     "is_main_process",
     "load_checkpoint",
+    "make_optimizer",
     "optimizer_step",
+    "precision_autocast",
+    "precision_scaler",
     "read_jsonl",
+    "recommended_environment",
+    "resolve_precision",
     "sample_rng",
     "seed_everything",
     "set_rng_state",

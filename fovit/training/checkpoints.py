@@ -91,6 +91,26 @@ def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict[
     return {"format": CHECKPOINT_FORMAT, **{key: content[key] for key in _CHECKPOINT_PARTS}}
 
 
+# How an optimizer computes, not what it computes: these stay as the optimizer was built when a
+# checkpoint of one built otherwise (e.g. by an older fovit, before fused kernels) is loaded.
+_OPTIMIZER_IMPLEMENTATION_FLAGS = ("fused", "foreach", "capturable", "differentiable")
+
+
+def _load_optimizer_state(optimizer: torch.optim.Optimizer, state: Mapping[str, Any]) -> None:
+    built = [
+        {flag: group[flag] for flag in _OPTIMIZER_IMPLEMENTATION_FLAGS if flag in group}
+        for group in optimizer.param_groups
+    ]
+    optimizer.load_state_dict(state)
+    for group, flags in zip(optimizer.param_groups, built, strict=True):
+        group.update(flags)
+        if group.get("fused") or group.get("capturable"):  # their step counts live by the params
+            for param in group["params"]:
+                step = optimizer.state.get(param, {}).get("step")
+                if torch.is_tensor(step):
+                    optimizer.state[param]["step"] = step.to(param.device, torch.float32)
+
+
 def _check_module_state(
     name: str, module: nn.Module, saved: Mapping[str, Any], source: str
 ) -> None:
@@ -301,7 +321,10 @@ class CheckpointManager:
                 _check_module_state(name, unwrap_model(obj), checkpoint["state"][name], source)
         for name, obj in self.tracked.items():
             target = unwrap_model(obj) if isinstance(obj, nn.Module) else obj
-            target.load_state_dict(checkpoint["state"][name])
+            if isinstance(target, torch.optim.Optimizer):
+                _load_optimizer_state(target, checkpoint["state"][name])
+            else:
+                target.load_state_dict(checkpoint["state"][name])
         rank, world_size = get_rank(), get_world_size()
         if checkpoint["world_size"] != world_size:
             warnings.warn(

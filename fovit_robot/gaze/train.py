@@ -233,13 +233,16 @@ def train_gaze(cfg: GazeTrainConfig) -> Path:
         info.device
     )
     ddp_model = training.wrap_ddp(model, info)
-    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    optimizer = training.make_optimizer(
+        torch.optim.Adam, model.parameters(), info.device, lr=cfg.lr
+    )
     scaler = training.grad_scaler(info.device)
     train_set = _frame_dataset(cfg.data, list(train_episodes), model.input_size, cfg.data_keys)
     frame_hw = _frame_hw(train_set)
-    loader = training.ResumableLoader(
-        train_set, cfg.batch_size, seed=cfg.seed, num_workers=cfg.num_workers
-    )
+    loader = training.ResumableLoader(  # collate: the dataset's batched gather, not re-stacked
+        train_set, cfg.batch_size, seed=cfg.seed, num_workers=cfg.num_workers,
+        collate_fn=type(train_set).collate,
+    )  # fmt: skip
     manager = training.CheckpointManager(
         run.checkpoint_dir,
         every=cfg.checkpoint_every,
@@ -253,6 +256,7 @@ def train_gaze(cfg: GazeTrainConfig) -> Path:
     log = training.JsonlLogger(run.directory / "log.jsonl")
 
     bar = training.ProgressBar(cfg.steps, initial=start, desc="gaze", unit="step", item_unit="img")
+    bar.write(f"gaze: {training.describe_process()}")
     ddp_model.train()
     batches = iter(loader)
     for step in range(start + 1, cfg.steps + 1):

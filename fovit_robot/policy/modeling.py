@@ -177,12 +177,11 @@ class GazePolicy(nn.Module):
         weights = torch.ones(config.output_dim)
         weights[config.action_dim :] = config.gaze_loss_weight
         self.register_buffer("loss_dim_weights", weights, persistent=False)
-        self.register_buffer(
-            "image_mean", torch.tensor(vocab.IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False
-        )
-        self.register_buffer(
-            "image_std", torch.tensor(vocab.IMAGENET_STD).view(1, 3, 1, 1), persistent=False
-        )
+        # ImageNet normalisation as one multiply-add: (x - mean) / std = x * scale + shift.
+        mean = torch.tensor(vocab.IMAGENET_MEAN).view(1, 3, 1, 1)
+        std = torch.tensor(vocab.IMAGENET_STD).view(1, 3, 1, 1)
+        self.register_buffer("image_scale", 1.0 / std, persistent=False)
+        self.register_buffer("image_shift", -mean / std, persistent=False)
         self.ensembler = TemporalEnsembler(
             config.chunk_size, config.ensemble_decay, config.temporal_ensemble
         )
@@ -203,13 +202,18 @@ class GazePolicy(nn.Module):
         return {"vit": vit, "head": head}
 
     # ------------------------------------------------------------------------------------ inputs
-    def _raw_images(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+    def _image(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
         key = self.config.image_key
         if key not in batch:
             raise KeyError(f"GazePolicy: batch lacks the image {key!r} (has {sorted(batch)})")
         images = batch[key]
         if images.dim() != 4 or images.shape[1] != 3:
             raise ValueError(f"GazePolicy: {key} must be (B, 3, H, W), got {tuple(images.shape)}")
+        return images
+
+    def _raw_images(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """The batch's images as (B, 3, H, W) floats in [0, 1] at ``config.image_size``."""
+        images = self._image(batch)
         images = images.float() / 255.0 if images.dtype == torch.uint8 else images.float()
         if tuple(images.shape[-2:]) != self.config.image_size:
             images = F.interpolate(
@@ -221,17 +225,26 @@ class GazePolicy(nn.Module):
             )
         return images
 
-    def _unet_gaze(
-        self, batch: Mapping[str, torch.Tensor], raw_images: torch.Tensor
-    ) -> torch.Tensor:
+    def _normalized_images(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """ImageNet-normalised (B, 3, H, W) floats at ``config.image_size`` from the batch's
+        uint8 (0..255) or float ([0, 1]) images: one new tensor, scaled and shifted in place (no
+        [0, 1] copy of the frame in between unless it has to be resized first)."""
+        images = self._image(batch)
+        if tuple(images.shape[-2:]) != self.config.image_size:
+            return self._raw_images(batch).mul_(self.image_scale).add_(self.image_shift)
+        if images.dtype == torch.uint8:
+            return images.float().mul_(self.image_scale / 255.0).add_(self.image_shift)
+        return images.float().mul(self.image_scale).add_(self.image_shift)
+
+    def _unet_gaze(self, batch: Mapping[str, torch.Tensor]) -> torch.Tensor:
         if vocab.UNET_GAZE_KEY in batch:
             return batch[vocab.UNET_GAZE_KEY].float()
         assert self.gaze_model is not None
         with torch.no_grad():
-            return self.gaze_model(raw_images).float()
+            return self.gaze_model(self._raw_images(batch)).float()
 
     def _current_gaze(
-        self, batch: Mapping[str, torch.Tensor], raw_images: torch.Tensor, gaze: torch.Tensor | None
+        self, batch: Mapping[str, torch.Tensor], gaze: torch.Tensor | None
     ) -> torch.Tensor | None:
         """(B, 2) foveation centre for this step, or None for uniform variants."""
         source = self.config.gaze_source
@@ -240,7 +253,7 @@ class GazePolicy(nn.Module):
         if gaze is not None:
             return gaze.float()
         if source == "unet":
-            gaze = self._unet_gaze(batch, raw_images)
+            gaze = self._unet_gaze(batch)
         elif self.training:
             if vocab.GAZE_KEY not in batch:
                 raise KeyError(
@@ -248,7 +261,8 @@ class GazePolicy(nn.Module):
                 )
             gaze = batch[vocab.GAZE_KEY].float()  # teacher forcing
         else:
-            gaze = torch.zeros(raw_images.shape[0], 2, device=raw_images.device)  # image centre
+            images = self._image(batch)
+            gaze = torch.zeros(images.shape[0], 2, device=images.device)  # image centre
         if self.training and self.config.gaze_noise_std > 0:
             gaze = gaze + self.config.gaze_noise_std * torch.randn_like(gaze)
         return gaze.clamp(-1.0, 1.0)
@@ -266,9 +280,8 @@ class GazePolicy(nn.Module):
         Returns:
             proprio_token (B, 1, D), image_tokens (B, Q, D), gaze (B, 2) or None (uniform variants).
         """
-        raw = self._raw_images(batch)
-        gaze = self._current_gaze(batch, raw, gaze)
-        out = self.vit((raw - self.image_mean) / self.image_std, gaze)
+        gaze = self._current_gaze(batch, gaze)
+        out = self.vit(self._normalized_images(batch), gaze)
         image_tokens = self.qformer(out.features, out.valid)
         key = self.config.state_key
         if key not in batch:
@@ -390,7 +403,7 @@ class GazePolicy(nn.Module):
         """
         self.generator: torch.Generator | None = None
         if seed is not None:
-            self.generator = torch.Generator(device=self.image_mean.device).manual_seed(int(seed))
+            self.generator = torch.Generator(device=self.image_scale.device).manual_seed(int(seed))
         self.ensembler.reset()
         self.step = 0
         self.last_gaze: torch.Tensor | None = None
@@ -411,7 +424,7 @@ class GazePolicy(nn.Module):
         if self.training:
             raise RuntimeError("GazePolicy.select_action: call policy.eval() first")
         cfg = self.config
-        device = self.image_mean.device
+        device = self.image_scale.device
         if self.step % cfg.replan_every == 0 or not self.ensembler.covers(self.step):
             batch = observation_to_batch(observation, cfg.image_key, device, cfg.state_key)
             gaze = None
@@ -428,7 +441,7 @@ class GazePolicy(nn.Module):
 
     def _planned_gaze(self, step: int) -> torch.Tensor:
         """fov-act: the newest plan's gaze for ``step``; the image centre before any plan."""
-        device = self.image_mean.device
+        device = self.image_scale.device
         latest = self.ensembler.latest()
         if latest is None:
             return torch.zeros(1, 2, device=device)

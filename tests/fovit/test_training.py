@@ -454,6 +454,144 @@ def test_ema_average_swap_and_state():
         EMA(nn.Linear(1, 1)).load_state_dict(ema.state_dict())
 
 
+class _EmaModel(nn.Module):
+    """Trainable and frozen parameters, a float buffer, an int buffer, a non-persistent one."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.trained = nn.Linear(3, 2)
+        self.frozen = nn.Linear(2, 2).requires_grad_(False)
+        self.register_buffer("running", torch.zeros(2))
+        self.register_buffer("count", torch.zeros((), dtype=torch.long))
+        self.register_buffer("scratch", torch.zeros(2), persistent=False)
+
+
+def test_ema_fused_update_equals_the_formula_tensor_by_tensor():
+    torch.manual_seed(0)
+    model = _EmaModel()
+    ema = EMA(model, decay=0.9)
+    assert set(ema.shadow) == set(model.state_dict())  # non-persistent buffers are not averaged
+    expected = {k: v.clone() for k, v in model.state_dict().items()}
+    for step in range(5):
+        with torch.no_grad():
+            model.trained.weight.add_(torch.randn(2, 3))
+            model.trained.bias.add_(1.0)
+            model.running.add_(float(step))
+            model.count.add_(1)
+        ema.update(model)
+        for name, value in model.state_dict().items():
+            if value.is_floating_point() and not name.startswith("frozen."):
+                expected[name] = 0.9 * expected[name] + 0.1 * value
+            else:
+                expected[name] = value.clone()
+    for name, value in expected.items():
+        torch.testing.assert_close(ema.shadow[name], value, rtol=1e-6, atol=1e-6, msg=name)
+    # A frozen part is not averaged: its shadow is the live tensor, and swapping leaves it alone.
+    assert ema.shadow["frozen.weight"].data_ptr() == model.frozen.weight.data_ptr()
+    trained = model.trained.weight.detach().clone()
+    with ema.swapped_in(model):
+        torch.testing.assert_close(model.trained.weight, expected["trained.weight"])
+    torch.testing.assert_close(model.trained.weight, trained)
+    # Buffers replaced by .to() are followed (looked up by name on every update).
+    model.to(torch.float64)
+    with torch.no_grad():
+        model.running.fill_(100.0)
+    ema.update(model)
+    torch.testing.assert_close(
+        ema.shadow["running"], 0.9 * expected["running"] + 0.1 * torch.full((2,), 100.0)
+    )
+    # State round trip.
+    other = EMA(_EmaModel(), decay=0.5)
+    other.load_state_dict(ema.state_dict())
+    assert other.num_updates == 6
+    torch.testing.assert_close(other.shadow["trained.weight"], ema.shadow["trained.weight"])
+
+
+def test_make_optimizer_is_fused_on_cpu_and_steps_like_the_unfused_one():
+    torch.manual_seed(0)
+    params = [nn.Parameter(torch.randn(64, 32)), nn.Parameter(torch.randn(32))]
+    twins = [nn.Parameter(p.detach().clone()) for p in params]
+    fused = training.make_optimizer(torch.optim.AdamW, params, "cpu", lr=1e-2, betas=(0.95, 0.999))
+    plain = torch.optim.AdamW(twins, lr=1e-2, betas=(0.95, 0.999), fused=False, foreach=False)
+    assert fused.param_groups[0]["fused"] is training.fused_supported(torch.optim.AdamW, "cpu")
+    for _ in range(5):
+        for a, b in zip(params, twins, strict=True):
+            a.grad = torch.randn_like(a)
+            b.grad = a.grad.clone()
+        fused.step()
+        plain.step()
+    for a, b in zip(params, twins, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_an_unfused_optimizer_checkpoint_resumes_into_a_fused_optimizer(tmp_path):
+    torch.manual_seed(0)
+    model = nn.Linear(4, 2)
+    plain = torch.optim.AdamW(model.parameters(), lr=1e-2, fused=False)
+    model(torch.randn(3, 4)).sum().backward()
+    plain.step()
+    CheckpointManager(tmp_path, model=model, optimizer=plain).save(1)
+    fused = training.make_optimizer(torch.optim.AdamW, model.parameters(), "cpu", lr=1e-2)
+    CheckpointManager(tmp_path, model=model, optimizer=fused).restore()
+    # How it computes stays as built; what it holds (moments, step count) comes from the file.
+    assert fused.param_groups[0]["fused"] is training.fused_supported(torch.optim.AdamW, "cpu")
+    torch.testing.assert_close(
+        fused.state[model.weight]["exp_avg"], plain.state[model.weight]["exp_avg"]
+    )
+    model(torch.randn(3, 4)).sum().backward()
+    fused.step()  # the restored state works with the fused kernel
+    assert float(fused.state[model.weight]["step"]) == 2.0
+
+
+def test_resolve_precision_picks_by_device_and_measurement(monkeypatch):
+    from fovit.training import precision
+
+    assert training.resolve_precision("auto", "cuda") == "fp16"
+    assert training.resolve_precision("auto", "cuda", amp=False) == "fp32"
+    assert training.resolve_precision("bf16", "cpu") == "bf16"  # asked for: as asked
+    monkeypatch.setattr(precision, "cpu_has_native_bf16", lambda: False)
+    monkeypatch.setattr(precision, "_bf16_pays", lambda shape: pytest.fail("probed without bf16"))
+    assert training.resolve_precision("auto", "cpu") == "fp32"
+    monkeypatch.setattr(precision, "cpu_has_native_bf16", lambda: True)
+    for pays, expected in ((True, "bf16"), (False, "fp32")):
+        monkeypatch.setattr(precision, "_bf16_pays", lambda shape, pays=pays: pays)
+        assert training.resolve_precision("auto", "cpu") == expected
+    with pytest.raises(ValueError, match="'fp8'"):
+        training.resolve_precision("fp8", "cpu")
+    with pytest.raises(ValueError, match="'fp16' needs CUDA"):
+        training.resolve_precision("fp16", "cpu")
+    assert precision.measure_matmul(32, 16, 8, torch.float32, seconds=0.01) > 0
+
+
+def test_cpu_bf16_autocast_keeps_attention_in_fp32(monkeypatch):
+    import fovit.layers as layers
+
+    seen = []
+    sdpa = layers.F.scaled_dot_product_attention
+
+    def spy(q, k, v, **kwargs):
+        seen.append((q.dtype, k.dtype, v.dtype))
+        return sdpa(q, k, v, **kwargs)
+
+    monkeypatch.setattr(layers.F, "scaled_dot_product_attention", spy)
+    torch.manual_seed(0)
+    block = layers.Block(16, 2)
+    x = torch.randn(2, 5, 16)
+    reference = block(x)
+    with training.precision_autocast("cpu", "bf16"):
+        out = block(x)
+    assert seen == [(torch.float32,) * 3] * 2
+    assert out.dtype == torch.float32  # the residual stream; the projections ran in bf16
+    torch.testing.assert_close(out, reference, rtol=0.05, atol=0.05)
+    out.sum().backward()
+    assert block.attn.qkv.weight.grad.dtype == torch.float32
+    with training.precision_autocast("cpu", "fp32"):
+        assert block(x).dtype == torch.float32
+    with pytest.raises(ValueError, match="precision"):
+        training.precision_autocast("cpu", "half")
+    assert not training.precision_scaler("cpu", "bf16").is_enabled()
+
+
 def test_amp_helpers_are_inactive_on_cpu():
     assert not grad_scaler("cpu").is_enabled()
     with training.autocast("cpu"):
