@@ -35,6 +35,7 @@ __all__ = [
     "write_image",
     "to_tensor",
     "to_uint8",
+    "resize",
     "random_resized_crop",
     "resize_center_crop",
     "TrainTransform",
@@ -131,8 +132,16 @@ def to_uint8(
     return pixels.to(torch.uint8).permute(1, 2, 0).cpu().numpy()
 
 
-def _resize(image: np.ndarray, size: Size) -> np.ndarray:
-    """Resize to ``size = (height, width)``: area averaging when shrinking, bilinear otherwise."""
+def resize(image: np.ndarray, size: Size) -> np.ndarray:
+    """Resize an image: area averaging when it shrinks on both axes, bilinear otherwise.
+
+    Args:
+        image: (H, W) or (H, W, C) array, any dtype OpenCV resizes (uint8, float32).
+        size: (height, width) of the result.
+
+    Returns:
+        (height, width[, C]) array of ``image``'s dtype; ``image`` itself when it has that size.
+    """
     height, width = size
     if image.shape[0] == height and image.shape[1] == width:
         return image
@@ -187,7 +196,7 @@ def random_resized_crop(
         if 0 < crop_w <= width and 0 < crop_h <= height:
             top = int(rng.integers(0, height - crop_h + 1))
             left = int(rng.integers(0, width - crop_w + 1))
-            return _resize(image[top : top + crop_h, left : left + crop_w], (out_h, out_w))
+            return resize(image[top : top + crop_h, left : left + crop_w], (out_h, out_w))
     # fallback: the largest centred crop with the output's aspect
     return resize_center_crop(image, (out_h, out_w))
 
@@ -208,7 +217,7 @@ def resize_center_crop(image: np.ndarray, size: int | Sequence[int]) -> np.ndarr
     crop_h = min(height, int(round(width * out_h / out_w)))
     top = (height - crop_h) // 2
     left = (width - crop_w) // 2
-    return _resize(image[top : top + crop_h, left : left + crop_w], (out_h, out_w))
+    return resize(image[top : top + crop_h, left : left + crop_w], (out_h, out_w))
 
 
 class TrainTransform:

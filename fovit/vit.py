@@ -48,8 +48,7 @@ __all__ = [
     "ViTConfig",
     "ViTOutput",
     "FoveatedViT",
-    "create_vit",
-    "load_vit",
+    "read_checkpoint",
     "list_vit_sizes",
     "geometry_features",
     "resample_pos_embed",
@@ -70,7 +69,7 @@ NON_STRUCTURAL_FIELDS = ("drop_path", "scale", "subpixel")
 POS_RESAMPLE_METHODS = ("area", "bilinear")
 
 #: Named ViT sizes (:class:`ViTConfig` fields); ``VIT_SIZES.register("vit_large", {...})`` adds
-#: one for :func:`create_vit`.
+#: one for :func:`fovit.create_vit`.
 VIT_SIZES: Registry[dict[str, int]] = Registry("ViT size", value_type=dict)
 VIT_SIZES.register("vit_tiny", {"embed_dim": 192, "depth": 12, "num_heads": 3})
 VIT_SIZES.register("vit_small", {"embed_dim": 384, "depth": 12, "num_heads": 6})
@@ -78,7 +77,7 @@ VIT_SIZES.register("vit_base", {"embed_dim": 768, "depth": 12, "num_heads": 12})
 
 
 def list_vit_sizes() -> list[str]:
-    """Names accepted by :func:`create_vit`."""
+    """Names accepted by :func:`fovit.create_vit`."""
     return VIT_SIZES.names()
 
 
@@ -531,13 +530,6 @@ def _check_checkpoint(checkpoint: Any, source: str) -> None:
         )
 
 
-def _is_timm_file(path: str | os.PathLike) -> bool:
-    """Whether ``path`` is a timm checkpoint (not a fovit file); reads only its header/keys."""
-    from fovit.timm import is_timm_checkpoint
-
-    return os.path.isfile(path) and is_timm_checkpoint(path)
-
-
 def _from_legacy(content: Any) -> tuple[str, dict[str, Any], dict[str, Tensor]]:
     """An old ``.pt`` ViT file (read with weights_only=True) as (kind, meta, tensors)."""
     _check_checkpoint(content, "the file")
@@ -545,14 +537,11 @@ def _from_legacy(content: Any) -> tuple[str, dict[str, Any], dict[str, Tensor]]:
     return FILE_KIND, meta, content["state_dict"]
 
 
-def _check_path(path: Any, name: str) -> None:
-    """A file name (str or os.PathLike), not an int: ``os.path.isfile(3)`` asks about fd 3."""
-    if not isinstance(path, (str, os.PathLike)):
-        raise TypeError(f"{name} must be a path (str or os.PathLike), got {path!r}")
+def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    """The :meth:`FoveatedViT.checkpoint` dict stored in a ViT file (never runs code from it).
 
-
-def _read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
-    """The :meth:`FoveatedViT.checkpoint` dict stored in a ViT file (never runs code from it)."""
+    :func:`fovit.load_vit` builds the model from it; this reads the file only.
+    """
     stored = checkpoint_format.load(
         path, FILE_KIND, expected=_EXPECTED, legacy=_from_legacy, recreate=_RECREATE
     )
@@ -567,73 +556,3 @@ def _read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
         "pattern": stored.meta["pattern"],
         "state_dict": stored.tensors,
     }
-
-
-def create_vit(
-    size: str = "vit_base",
-    pattern: Pattern | str = "foveated",
-    weights: str | os.PathLike | None = None,
-    **overrides: Any,
-) -> FoveatedViT:
-    """Build a :class:`FoveatedViT`.
-
-    Args:
-        size: ``"vit_tiny"`` (192/12/3), ``"vit_small"`` (384/12/6) or ``"vit_base"`` (768/12/12).
-        pattern: pattern or registered name.
-        weights: optional ViT file written by :meth:`FoveatedViT.save` (or ``python -m fovit.mae
-            export``), whose architecture must match (a clear error otherwise); or a timm
-            VisionTransformer checkpoint (``.safetensors``, ``.pth``; see :func:`fovit.from_timm`,
-            which then builds the model: the size and overrides must agree with the checkpoint,
-            what they leave unsaid comes from it).
-        **overrides: :class:`ViTConfig` fields, e.g. ``num_registers=1, pos_embed="geometry",
-            drop_path=0.1, final_norm=False``.
-
-    Returns:
-        The model (in train mode, on CPU).
-    """
-    size_fields = VIT_SIZES.get(size)  # ValueError naming the known sizes
-    if weights is not None:
-        _check_path(weights, "weights")
-    known = {f.name for f in fields(ViTConfig)}
-    unknown = set(overrides) - known
-    if unknown:
-        raise TypeError(f"create_vit got unknown options {sorted(unknown)}; known: {sorted(known)}")
-    if weights is not None and _is_timm_file(weights):
-        from fovit.timm import from_timm
-
-        return from_timm(weights, pattern, **{**size_fields, **overrides})
-    config = ViTConfig(**{**size_fields, **overrides})
-    model = FoveatedViT(pattern, config)
-    if weights is not None:
-        model.load_checkpoint(_read_checkpoint(weights), os.fspath(weights))
-    return model
-
-
-def load_vit(
-    path: str | os.PathLike, pattern: Pattern | str | None = None, **overrides: Any
-) -> FoveatedViT:
-    """Rebuild a saved ViT from its checkpoint.
-
-    Args:
-        path: file written by :meth:`FoveatedViT.save`, or a timm checkpoint (then the same as
-            ``fovit.from_timm(path, pattern, **overrides)``).
-        pattern: use another pattern than the saved one (with ``pos_embed="geometry"``, or from a
-            uniform grid, whose per-slot embedding is resampled).
-        **overrides: non-structural config changes, e.g. ``drop_path``, ``scale``, ``subpixel``.
-
-    Raises:
-        ValueError: if ``pattern`` differs from the saved one and the embedding is per slot and
-            not on a uniform grid.
-    """
-    _check_path(path, "path")
-    if _is_timm_file(path):
-        from fovit.timm import from_timm
-
-        return from_timm(path, pattern, **overrides)
-    checkpoint = _read_checkpoint(path)
-    config = ViTConfig.from_dict({**checkpoint["config"], **overrides})
-    model = FoveatedViT(
-        Pattern.from_dict(checkpoint["pattern"]) if pattern is None else pattern, config
-    )
-    model.load_checkpoint(checkpoint, os.fspath(path))
-    return model

@@ -179,7 +179,8 @@ def initial_mae(cfg: TrainConfig, pattern: Pattern) -> MAE:
     depth = {} if cfg.depth is None else {"depth": cfg.depth}
     if cfg.init is None:
         return MAE(cfg.size, pattern, drop_path=cfg.drop_path, **depth, **settings)
-    from fovit.vit import VIT_SIZES, create_vit
+    from fovit.factory import create_vit
+    from fovit.vit import VIT_SIZES
 
     init = Path(cfg.init)
     if not init.exists():

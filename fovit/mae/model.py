@@ -163,7 +163,8 @@ class MAE(nn.Module):
         pattern: str | Pattern | Mapping[str, Any] | None,
         encoder_kwargs: dict[str, Any],
     ) -> nn.Module:
-        from fovit.vit import FoveatedViT, ViTConfig, create_vit
+        from fovit.factory import create_vit
+        from fovit.vit import FoveatedViT, ViTConfig
 
         if isinstance(encoder_or_config, nn.Module):
             if encoder_kwargs:

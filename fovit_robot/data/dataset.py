@@ -152,18 +152,6 @@ def split_episodes(
     return sorted(order[num_held:].tolist()), sorted(order[:num_held].tolist())
 
 
-def _resize(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    import cv2
-
-    height, width = size
-    if image.shape[:2] == (height, width):
-        return image
-    shrink = height <= image.shape[0] and width <= image.shape[1]
-    return cv2.resize(
-        image, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
-    )
-
-
 class EpisodeDataset(Dataset):
     """Training samples (image, state, gaze, action chunk) from a dataset written by DatasetWriter,
     or from a LeRobot dataset (v3.0 or v2.1, read by :class:`fovit_robot.data.lerobot.LeRobotReader`
@@ -237,6 +225,7 @@ class EpisodeDataset(Dataset):
         self._load(verify, progress)
 
     def _load(self, verify: bool, progress: bool) -> None:
+        from fovit.images import resize
         from fovit_robot.data.progress import episode_bar
 
         lengths = [int(self.meta.episodes[e]["num_frames"]) for e in self.episodes]
@@ -256,7 +245,7 @@ class EpisodeDataset(Dataset):
                     frames = fmt.load_episode(self.root, episode, meta=self.meta, verify=verify)
                 images = frames[IMAGE_KEY]
                 if images.shape[1:3] != self.image_size:
-                    images = np.stack([_resize(image, self.image_size) for image in images])
+                    images = np.stack([resize(image, self.image_size) for image in images])
                 self._images[start : start + length] = torch.from_numpy(images).permute(0, 3, 1, 2)
                 for key in columns:
                     columns[key].append(frames[key])

@@ -49,8 +49,8 @@ def import_lerobot(
         FileExistsError: ``out`` exists and is not empty.
         LeRobotFormatError: see :class:`LeRobotReader` and :meth:`LeRobotReader.read_episode`.
     """
+    from fovit.images import resize
     from fovit.utils import atomic_directory
-    from fovit_robot.data.dataset import _resize
     from fovit_robot.data.progress import episode_bar
     from fovit_robot.data.recorder import DatasetWriter
 
@@ -85,7 +85,7 @@ def import_lerobot(
                 for t in range(len(arrays[vocab.STATE_KEY])):
                     image = arrays[vocab.IMAGE_KEY][t]
                     writer.add_frame(
-                        image=image if image_size is None else _resize(image, image_size),
+                        image=image if image_size is None else resize(image, image_size),
                         state=arrays[vocab.STATE_KEY][t],
                         action=arrays[vocab.ACTION_KEY][t],
                         gaze=arrays[vocab.GAZE_KEY][t],
