@@ -428,30 +428,79 @@ class Foveator(nn.Module):
         if _has_data(gaze) and not bool(torch.isfinite(gaze).all()):
             raise ValueError(f"gaze must be finite (no NaN/inf), got {gaze.tolist()}")
 
-    # -- the pieces ------------------------------------------------------------------------------
-    def _prepare(self, images: Tensor, gaze: Tensor | None) -> tuple[Tensor, Tensor]:
-        """Check, rescale, and turn gaze into a (B, 2) canvas-pixel shift ``(shift_y, shift_x)``."""
-        self.check_inputs(images, gaze)
-        if self.scale != 1.0:
-            height, width = images.shape[2:]
-            size = (max(1, round(height * self.scale)), max(1, round(width * self.scale)))
-            if self.scale < 1.0:
-                images = F.interpolate(images, size=size, mode="area")
-            else:
-                images = F.interpolate(images, size=size, mode="bilinear", align_corners=False)
-        batch, _, height, width = images.shape
+    # -- geometry: where the tokens come from ----------------------------------------------------
+    def scaled_size(self, image_hw: tuple[int, int]) -> tuple[int, int]:
+        """The size an ``(H, W)`` image is resized to before foveation: ``round(H * scale)`` by
+        ``round(W * scale)``, at least 1 (``(H, W)`` itself at ``scale=1``)."""
+        height, width = image_hw
+        if self.scale == 1.0:
+            return height, width
+        return max(1, round(height * self.scale)), max(1, round(width * self.scale))
+
+    def shift(self, image_hw: tuple[int, int], gaze: Tensor | None = None) -> Tensor:
+        """The shift that :meth:`forward` uses: canvas position minus scaled-image position.
+
+        Canvas pixel ``X`` shows scaled-image position ``X - shift``. The shift puts the gaze point
+        on the canvas centre (:func:`gaze_to_shift`), clamped to where the canvas is all padding
+        either way, and rounded to whole pixels (``floor(shift + 0.5)``) unless ``subpixel``.
+
+        Args:
+            image_hw: ``(H, W)`` of the images as given to :meth:`forward` (before ``scale``).
+            gaze: (B, 2) float ``(x, y)`` in ``[-1, 1]``, or None for one centred gaze (B = 1).
+
+        Returns:
+            (B, 2) ``(shift_y, shift_x)`` in canvas pixels, in ``gaze``'s dtype (at least
+            float32), on its device.
+        """
+        height, width = self.scaled_size(image_hw)
         canvas_h, canvas_w = self.pattern.canvas
         if gaze is None:
-            gaze = torch.zeros(batch, 2, device=images.device, dtype=torch.float32)
-        gaze = gaze.to(device=images.device, dtype=torch.promote_types(gaze.dtype, torch.float32))
+            gaze = torch.zeros(1, 2, dtype=torch.float32, device=self.boxes.device)
+        gaze = gaze.to(dtype=torch.promote_types(gaze.dtype, torch.float32))
         shift = gaze_to_shift(gaze, (height, width), (canvas_h, canvas_w))
         # Beyond these limits the canvas is all padding either way; clamping keeps the ints small.
         low = shift.new_tensor([-height - 2.0, -width - 2.0])
         high = shift.new_tensor([canvas_h + 2.0, canvas_w + 2.0])
         shift = torch.maximum(torch.minimum(shift, high), low)
-        if not self.subpixel:
-            shift = torch.floor(shift + 0.5)
-        return images, shift
+        return shift if self.subpixel else torch.floor(shift + 0.5)
+
+    def image_boxes(self, image_hw: tuple[int, int], gaze: Tensor | None = None) -> Tensor:
+        """Where every token's source box lies in the image, for each gaze.
+
+        Token ``n`` of :meth:`forward` is the area average of box ``n`` of the scaled image (the
+        pattern's box moved by :meth:`shift`); this is that box in the pixels of the image as
+        given, ``scale`` undone. Pixel ``j`` spans ``[j, j + 1)``; boxes may extend past the image
+        (that part is padding, see ``Tokens.valid``).
+
+        Args:
+            image_hw: ``(H, W)`` of the images as given to :meth:`forward`.
+            gaze: (B, 2) float ``(x, y)`` in ``[-1, 1]``, or None for one centred gaze (B = 1).
+
+        Returns:
+            (B, N, 4) ``(y0, x0, y1, x1)`` in image pixels, in the dtype of :meth:`shift`.
+        """
+        shift = self.shift(image_hw, gaze)
+        scaled_h, scaled_w = self.scaled_size(image_hw)
+        per_pixel = shift.new_tensor([scaled_h / image_hw[0], scaled_w / image_hw[1]])
+        boxes = self.boxes.to(device=shift.device, dtype=shift.dtype)
+        top_left = (boxes[None, :, :2] - shift[:, None]) / per_pixel  # (B, N, 2)
+        size = boxes[None, :, 2:] / per_pixel  # (1, N, 2)
+        return torch.cat([top_left, top_left + size], 2)
+
+    # -- the pieces ------------------------------------------------------------------------------
+    def _prepare(self, images: Tensor, gaze: Tensor | None) -> tuple[Tensor, Tensor]:
+        """Check, rescale, and turn gaze into a (B, 2) canvas-pixel shift ``(shift_y, shift_x)``."""
+        self.check_inputs(images, gaze)
+        image_hw = (images.shape[2], images.shape[3])
+        if self.scale != 1.0:
+            size = self.scaled_size(image_hw)
+            if self.scale < 1.0:
+                images = F.interpolate(images, size=size, mode="area")
+            else:
+                images = F.interpolate(images, size=size, mode="bilinear", align_corners=False)
+        if gaze is None:
+            gaze = torch.zeros(images.shape[0], 2, device=images.device, dtype=torch.float32)
+        return images, self.shift(image_hw, gaze.to(images.device))
 
     def _axis_weights(
         self,

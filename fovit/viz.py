@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from fovit.foveate import Foveator, gaze_to_shift
+from fovit.foveate import Foveator
 from fovit.patterns import Pattern, get_pattern
 from fovit.utils import atomic_write_bytes
 
@@ -25,6 +25,7 @@ __all__ = [
     "to_rgb_uint8",
     "image_boxes",
     "draw_pattern",
+    "draw_boxes",
     "paint_tokens",
     "vit_view",
     "side_by_side",
@@ -90,51 +91,62 @@ def _rgb_float(image: np.ndarray) -> Tensor:
     return torch.from_numpy(image).permute(2, 0, 1)[None].float() / 255
 
 
-def _shift(
-    foveator: Foveator, image_hw: tuple[int, int], gaze: Sequence[float] | None
-) -> tuple[np.ndarray, tuple[float, float]]:
-    """The foveator's shift (canvas minus resized-image position) and the resize factors."""
-    height, width = image_hw
-    scaled = (height, width)
-    if foveator.scale != 1.0:
-        scaled = (max(1, round(height * foveator.scale)), max(1, round(width * foveator.scale)))
-    gaze_t = torch.tensor([list(gaze) if gaze is not None else [0.0, 0.0]], dtype=torch.float64)
-    shift = gaze_to_shift(gaze_t, scaled, foveator.pattern.canvas)[0]
-    if not foveator.subpixel:
-        shift = torch.floor(shift + 0.5)
-    return shift.numpy(), (scaled[0] / height, scaled[1] / width)
+def _foveator(
+    pattern: Foveator | Pattern | str, scale: float = 1.0, subpixel: bool = False
+) -> Foveator:
+    """The Foveator whose tokens a picture shows: ``pattern`` itself when it is one (then
+    ``scale`` and ``subpixel`` are its own), else one built from the three."""
+    if not isinstance(pattern, Foveator):
+        return Foveator(pattern, scale=scale, subpixel=subpixel)
+    if (scale, subpixel) != (1.0, False) and (scale, subpixel) != (
+        pattern.scale,
+        pattern.subpixel,
+    ):
+        raise ValueError(
+            f"got a Foveator (scale={pattern.scale}, subpixel={pattern.subpixel}) and also "
+            f"scale={scale}, subpixel={subpixel}; a Foveator brings its own, pass those only "
+            "with a pattern"
+        )
+    return pattern
+
+
+def _gaze_tensor(gaze: Sequence[float] | Tensor | None) -> Tensor:
+    """(1, 2) float32 gaze, as a forward call would get it (None: the centre)."""
+    if gaze is None:
+        return torch.zeros(1, 2)
+    if isinstance(gaze, Tensor):
+        return gaze.detach().reshape(1, 2).float().cpu()
+    return torch.tensor([[float(gaze[0]), float(gaze[1])]], dtype=torch.float32)
 
 
 def image_boxes(
-    pattern: Pattern | str,
+    pattern: Foveator | Pattern | str,
     image_hw: tuple[int, int],
-    gaze: Sequence[float] | None = None,
+    gaze: Sequence[float] | Tensor | None = None,
     scale: float = 1.0,
     subpixel: bool = False,
 ) -> np.ndarray:
-    """Where each token's box lies in the image.
+    """Where each token's box lies in the image (:meth:`fovit.foveate.Foveator.image_boxes`).
 
     Args:
-        pattern: pattern or name.
+        pattern: a :class:`~fovit.foveate.Foveator` (a ViT's ``vit.foveator``: its scale and
+            sub-pixel setting included), or a pattern or name.
         image_hw: ``(H, W)`` of the image.
         gaze: ``(x, y)`` in ``[-1, 1]``; None is the centre.
-        scale, subpixel: as :class:`~fovit.foveate.Foveator`.
+        scale, subpixel: as :class:`~fovit.foveate.Foveator`, with a pattern.
 
     Returns:
         (N, 4) float64 ``(y0, x0, y1, x1)`` in image pixels (may extend past the image).
     """
-    foveator = Foveator(pattern, scale=scale, subpixel=subpixel)
-    shift, (factor_y, factor_x) = _shift(foveator, image_hw, gaze)
-    boxes = foveator.pattern.numpy_boxes().astype(np.float64)
-    y0 = (boxes[:, 0] - shift[0]) / factor_y
-    x0 = (boxes[:, 1] - shift[1]) / factor_x
-    return np.stack([y0, x0, y0 + boxes[:, 2] / factor_y, x0 + boxes[:, 2] / factor_x], 1)
+    foveator = _foveator(pattern, scale, subpixel)
+    boxes = foveator.image_boxes(image_hw, _gaze_tensor(gaze))[0]
+    return boxes.detach().cpu().double().numpy()
 
 
 def draw_pattern(
     image: Any,
-    pattern: Pattern | str,
-    gaze: Sequence[float] | None = None,
+    pattern: Foveator | Pattern | str,
+    gaze: Sequence[float] | Tensor | None = None,
     scale: float = 1.0,
     subpixel: bool = False,
     thickness: int = 1,
@@ -143,25 +155,55 @@ def draw_pattern(
 
     Args:
         image: anything :func:`to_rgb_uint8` accepts.
-        pattern: pattern or name.
+        pattern: a :class:`~fovit.foveate.Foveator` (its scale and sub-pixel setting included),
+            or a pattern or name.
         gaze: ``(x, y)`` in ``[-1, 1]``; None is the centre.
-        scale, subpixel: as :class:`~fovit.foveate.Foveator`.
+        scale, subpixel: as :class:`~fovit.foveate.Foveator`, with a pattern.
+        thickness: line width in pixels.
+
+    Returns:
+        (H, W, 3) uint8 RGB.
+    """
+    foveator = _foveator(pattern, scale, subpixel)
+    picture = to_rgb_uint8(image)
+    boxes = image_boxes(foveator, picture.shape[:2], gaze)
+    return draw_boxes(picture, boxes, foveator.pattern.levels, gaze, thickness)
+
+
+def draw_boxes(
+    image: Any,
+    boxes: np.ndarray,
+    levels: Sequence[int] | np.ndarray,
+    gaze: Sequence[float] | Tensor | None = None,
+    thickness: int = 1,
+) -> np.ndarray:
+    """Boxes in image pixels drawn over the image, coloured by ring level, and the gaze as a cross.
+
+    Args:
+        image: anything :func:`to_rgb_uint8` accepts.
+        boxes: (N, 4) ``(y0, x0, y1, x1)`` in image pixels, e.g. from :func:`image_boxes`.
+        levels: (N,) ring level of each box (``pattern.levels``).
+        gaze: ``(x, y)`` in ``[-1, 1]``; None is the centre.
         thickness: line width in pixels.
 
     Returns:
         (H, W, 3) uint8 RGB.
     """
     cv2 = _cv2()
-    pattern = get_pattern(pattern)
     picture = to_rgb_uint8(image).copy()
-    boxes = image_boxes(pattern, picture.shape[:2], gaze, scale, subpixel)
-    for (y0, x0, y1, x1), level in zip(boxes, pattern.levels.tolist(), strict=True):
+    levels = np.asarray(levels).tolist()
+    if np.shape(boxes) != (len(levels), 4):
+        raise ValueError(
+            f"boxes must have shape (N, 4) with one level each, got {np.shape(boxes)} boxes and "
+            f"{len(levels)} levels"
+        )
+    for (y0, x0, y1, x1), level in zip(np.asarray(boxes, np.float64), levels, strict=True):
         colour = LEVEL_COLOURS[level % len(LEVEL_COLOURS)]
         top_left = (int(round(x0)), int(round(y0)))
         bottom_right = (int(round(x1)) - 1, int(round(y1)) - 1)
         cv2.rectangle(picture, top_left, bottom_right, colour, thickness)
     height, width = picture.shape[:2]
-    gaze_xy = (0.0, 0.0) if gaze is None else tuple(gaze)
+    gaze_xy = _gaze_tensor(gaze)[0].tolist()
     centre = (int(round((gaze_xy[0] + 1) / 2 * width)), int(round((gaze_xy[1] + 1) / 2 * height)))
     cv2.drawMarker(picture, centre, (255, 255, 255), cv2.MARKER_CROSS, 9, 1)
     return picture
@@ -201,8 +243,8 @@ def paint_tokens(
 
 def vit_view(
     image: Any,
-    pattern: Pattern | str,
-    gaze: Sequence[float] | None = None,
+    pattern: Foveator | Pattern | str,
+    gaze: Sequence[float] | Tensor | None = None,
     scale: float = 1.0,
     subpixel: bool = False,
 ) -> np.ndarray:
@@ -212,23 +254,27 @@ def vit_view(
 
     Args:
         image: anything :func:`to_rgb_uint8` accepts.
-        pattern: pattern or name.
+        pattern: a :class:`~fovit.foveate.Foveator` (its scale and sub-pixel setting included),
+            or a pattern or name.
         gaze: ``(x, y)`` in ``[-1, 1]``; None is the centre.
-        scale, subpixel: as :class:`~fovit.foveate.Foveator`.
+        scale, subpixel: as :class:`~fovit.foveate.Foveator`, with a pattern.
 
     Returns:
         (H, W, 3) uint8 RGB, the size of the input.
     """
     picture = to_rgb_uint8(image)
     height, width = picture.shape[:2]
-    foveator = Foveator(pattern, scale=scale, subpixel=subpixel)
-    gaze_t = torch.tensor([list(gaze) if gaze is not None else [0.0, 0.0]])
-    tokens = foveator(_rgb_float(picture), gaze_t)
+    foveator = _foveator(pattern, scale, subpixel)
+    gaze_t = _gaze_tensor(gaze)
+    tokens = foveator(
+        _rgb_float(picture).to(foveator.boxes.device), gaze_t.to(foveator.boxes.device)
+    )
     canvas = paint_tokens(foveator.pattern, tokens.patches[0])  # (3, H_c, W_c), NaN unpainted
-    shift, (factor_y, factor_x) = _shift(foveator, (height, width), gaze)
+    shift = foveator.shift((height, width), gaze_t)[0].double().cpu().numpy()
+    scaled_h, scaled_w = foveator.scaled_size((height, width))
     # sample the canvas at each (resized) image pixel's centre: canvas = image + shift
-    rows = np.floor((np.arange(height) + 0.5) * factor_y + shift[0]).astype(np.int64)
-    cols = np.floor((np.arange(width) + 0.5) * factor_x + shift[1]).astype(np.int64)
+    rows = np.floor((np.arange(height) + 0.5) * (scaled_h / height) + shift[0]).astype(np.int64)
+    cols = np.floor((np.arange(width) + 0.5) * (scaled_w / width) + shift[1]).astype(np.int64)
     canvas_h, canvas_w = foveator.pattern.canvas
     inside = (rows[:, None] >= 0) & (rows[:, None] < canvas_h)
     inside = inside & (cols[None] >= 0) & (cols[None] < canvas_w)
@@ -281,26 +327,29 @@ def side_by_side(
 
 def foveation_figure(
     image: Any,
-    pattern: Pattern | str,
-    gaze: Sequence[float] | None = None,
+    pattern: Foveator | Pattern | str,
+    gaze: Sequence[float] | Tensor | None = None,
     scale: float = 1.0,
     subpixel: bool = False,
 ) -> np.ndarray:
     """Input with the pattern drawn at the gaze | what the ViT sees, side by side.
 
+    Args:
+        image: anything :func:`to_rgb_uint8` accepts.
+        pattern: a :class:`~fovit.foveate.Foveator`, or a pattern or name.
+        gaze: ``(x, y)`` in ``[-1, 1]``; None is the centre.
+        scale, subpixel: as :class:`~fovit.foveate.Foveator`, with a pattern.
+
     Returns:
         (H + label strip, 2 W + gap, 3) uint8 RGB.
     """
-    pattern = get_pattern(pattern)
-    gaze_xy = (0.0, 0.0) if gaze is None else tuple(float(g) for g in gaze)
-    name = pattern.name or "pattern"
+    foveator = _foveator(pattern, scale, subpixel)
+    gaze_xy = _gaze_tensor(gaze)[0].tolist()
+    name = foveator.pattern.name or "pattern"
     return side_by_side(
+        [draw_pattern(image, foveator, gaze_xy), vit_view(image, foveator, gaze_xy)],
         [
-            draw_pattern(image, pattern, gaze_xy, scale, subpixel),
-            vit_view(image, pattern, gaze_xy, scale, subpixel),
-        ],
-        [
-            f"{name}: {pattern.num_tokens} tokens, gaze ({gaze_xy[0]:+.2f}, {gaze_xy[1]:+.2f})",
+            f"{name}: {foveator.num_tokens} tokens, gaze ({gaze_xy[0]:+.2f}, {gaze_xy[1]:+.2f})",
             "what the ViT sees",
         ],
     )

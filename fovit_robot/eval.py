@@ -19,11 +19,14 @@ import sys
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from fovit_robot.vocab import PIXELS_KEY, resolve_task_name
+
+if TYPE_CHECKING:
+    import torch
 
 DEFAULT_SEED_BASE = 100_000
 
@@ -107,11 +110,46 @@ class EvalResult:
 # ------------------------------------------------------------------------------ one episode
 
 
-def draw_overlay(image: np.ndarray, pattern: Any, gaze: np.ndarray | None) -> np.ndarray:
-    """The frame (H, W, 3) uint8 with the foveation pattern's boxes and the gaze drawn on it."""
+def policy_view_boxes(
+    frame_hw: tuple[int, int],
+    foveator: Any,
+    gaze: torch.Tensor | None,
+    input_hw: tuple[int, int] | None = None,
+) -> np.ndarray:
+    """Where the tokens the policy's ViT cut lie in an env frame.
+
+    Args:
+        frame_hw: ``(H, W)`` of the frame.
+        foveator: the ViT's :class:`fovit.Foveator` (``policy.vit.foveator``: its pattern, scale
+            and sub-pixel setting).
+        gaze: (1, 2) or (2,) foveation centre the policy used (``policy.last_gaze``); None is the
+            centre.
+        input_hw: the size the policy resizes frames to before its ViT (``config.image_size``);
+            None when it takes them as they are.
+
+    Returns:
+        (N, 4) float64 ``(y0, x0, y1, x1)`` in frame pixels.
+    """
     from fovit import viz
 
-    return viz.draw_pattern(image, pattern, None if gaze is None else np.asarray(gaze))
+    input_hw = tuple(frame_hw) if input_hw is None else tuple(input_hw)
+    boxes = viz.image_boxes(foveator, input_hw, gaze)
+    to_frame = np.array([frame_hw[0] / input_hw[0], frame_hw[1] / input_hw[1]] * 2)
+    return boxes * to_frame
+
+
+def draw_overlay(
+    image: np.ndarray,
+    foveator: Any,
+    gaze: torch.Tensor | None,
+    input_hw: tuple[int, int] | None = None,
+) -> np.ndarray:
+    """The frame (H, W, 3) uint8 with the boxes of the policy's tokens and its gaze drawn on it
+    (arguments as :func:`policy_view_boxes`)."""
+    from fovit import viz
+
+    boxes = policy_view_boxes(image.shape[:2], foveator, gaze, input_hw)
+    return viz.draw_boxes(image, boxes, foveator.pattern.levels, gaze)
 
 
 def run_episode(
@@ -123,6 +161,7 @@ def run_episode(
 ) -> tuple[EpisodeResult, list[np.ndarray]]:
     """Roll one seeded episode out; returns its result and (if ``record``) the annotated frames."""
     camera = policy.config.image_key.rsplit(".", 1)[-1]
+    foveator, input_hw = policy.vit.foveator, policy.config.image_size  # what the ViT cut
     observation, info = env.reset(seed=int(seed), options={"distractors": distractors})
     policy.reset(seed=int(seed))
     frames: list[np.ndarray] = []
@@ -131,8 +170,8 @@ def run_episode(
     while not success:
         action = policy.select_action(observation)
         if record:
-            gaze = None if policy.last_gaze is None else policy.last_gaze[0].cpu().numpy()
-            frames.append(draw_overlay(observation[PIXELS_KEY][camera], policy.vit.pattern, gaze))
+            gaze = None if policy.last_gaze is None else policy.last_gaze[:1].cpu()
+            frames.append(draw_overlay(observation[PIXELS_KEY][camera], foveator, gaze, input_hw))
         observation, reward, terminated, truncated, info = env.step(action)
         steps += 1
         max_stage = max(max_stage, int(info["stage"]))
@@ -140,7 +179,7 @@ def run_episode(
         if terminated or truncated:
             break
     if record:
-        frames.append(draw_overlay(observation[PIXELS_KEY][camera], policy.vit.pattern, gaze))
+        frames.append(draw_overlay(observation[PIXELS_KEY][camera], foveator, gaze, input_hw))
     return EpisodeResult(int(seed), success, max_stage, steps), frames
 
 

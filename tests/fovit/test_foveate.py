@@ -183,6 +183,62 @@ def test_subpixel_equals_default_for_whole_pixel_gaze():
     torch.testing.assert_close(smooth.valid, exact.valid, atol=1e-4, rtol=0)
 
 
+def coordinate_images(batch: int, height: int, width: int) -> torch.Tensor:
+    """(B, 2, H, W) float64: channel 0 holds each pixel's row index, channel 1 its column."""
+    rows = torch.arange(height, dtype=torch.float64)[:, None].expand(height, width)
+    cols = torch.arange(width, dtype=torch.float64)[None].expand(height, width)
+    return torch.stack([rows, cols])[None].expand(batch, 2, height, width).contiguous()
+
+
+@pytest.mark.parametrize(
+    ("scale", "subpixel"), [(1.0, False), (1.0, True), (0.5, False), (2.0, False), (0.5, True)]
+)
+def test_image_boxes_are_the_boxes_the_tokens_come_from(scale, subpixel):
+    """Foveator.image_boxes says where each token's pixels were cut: on an image whose pixels hold
+    their own coordinates, a token inside the image averages to its drawn box's centre (minus the
+    half pixel of the pixel-centre convention), with the scale's resize, the rounding of the shift
+    and the sub-pixel shift all in; and the valid fraction is the drawn box's share of the image."""
+    height, width = 96, 128
+    pattern = rings(token_size=4, strides=[1, 2, 4], grids=[4, 4, 4])  # 40 tokens, 64 x 64
+    foveator = Foveator(pattern, scale=scale, subpixel=subpixel)
+    gaze = torch.tensor([[0.0, 0.0], [0.137, -0.211], [-0.43, 0.389], [0.9, 0.95]])
+    tokens = foveator(coordinate_images(4, height, width), gaze)
+    boxes = foveator.image_boxes((height, width), gaze)  # (B, N, 4) y0, x0, y1, x1
+    assert boxes.shape == (4, pattern.num_tokens, 4)
+    centre = (boxes[..., :2] + boxes[..., 2:]) / 2 - 0.5  # (B, N, 2) as (row, column)
+    mean = tokens.patches.mean((3, 4))  # (B, N, 2): mean row, mean column of each token
+    margin = 2.0  # pixels where the resize or the bilinear shift blends in the border or padding
+    inside = (boxes[..., 0] >= margin) & (boxes[..., 1] >= margin)
+    inside &= (boxes[..., 2] <= height - margin) & (boxes[..., 3] <= width - margin)
+    assert inside.sum() > 40, "too few tokens inside the image to check"
+    torch.testing.assert_close(mean[inside], centre[inside].to(mean.dtype), atol=1e-4, rtol=0)
+    overlap_y = (boxes[..., 2].clamp(max=height) - boxes[..., 0].clamp(min=0)).clamp(min=0)
+    overlap_x = (boxes[..., 3].clamp(max=width) - boxes[..., 1].clamp(min=0)).clamp(min=0)
+    area = (boxes[..., 2] - boxes[..., 0]) * (boxes[..., 3] - boxes[..., 1])
+    fraction = (overlap_y * overlap_x / area).to(tokens.valid.dtype)
+    torch.testing.assert_close(tokens.valid, fraction, atol=1e-5, rtol=0)  # float32 shift
+    # a half-pixel error (the rounding dropped, the scale ignored) would have shown
+    if scale != 1.0:
+        unscaled = Foveator(pattern, subpixel=subpixel).image_boxes((height, width), gaze)
+        assert (unscaled[inside] - boxes[inside]).abs().max() > 1
+    if not subpixel:
+        unrounded = Foveator(pattern, scale=scale, subpixel=True).image_boxes((height, width), gaze)
+        assert (unrounded[inside] - boxes[inside]).abs().max() > 0.1
+        assert torch.equal(foveator.shift((height, width), gaze).frac(), torch.zeros(4, 2))
+
+
+def test_shift_and_scaled_size():
+    foveator = Foveator("foveated", scale=0.5)
+    assert foveator.scaled_size((240, 320)) == (120, 160)
+    assert Foveator("foveated").scaled_size((241, 7)) == (241, 7)
+    assert Foveator("foveated", scale=0.01).scaled_size((10, 10)) == (1, 1)
+    # centre gaze: the 288 canvas centre (144, 144) on the 120 x 160 scaled image's centre
+    torch.testing.assert_close(foveator.shift((240, 320)), torch.tensor([[84.0, 64.0]]))
+    # far outside the image the shift is clamped (the canvas is all padding either way)
+    far = foveator.shift((240, 320), torch.tensor([[1e6, -1e6]], dtype=torch.float64))
+    assert far.dtype == torch.float64 and far.tolist() == [[290.0, -162.0]]
+
+
 def test_gradcheck_subpixel_gaze_and_pixels():
     pattern = from_boxes((8, 8), 2, [(0, 0, 4), (4, 4, 4), (0, 4, 2), (6, 0, 2)])
     fov = Foveator(pattern, subpixel=True)

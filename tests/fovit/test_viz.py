@@ -29,6 +29,29 @@ def test_image_boxes_follow_the_gaze():
     np.testing.assert_allclose(half[:, 2] - half[:, 0], 2 * expected[:, 2])
 
 
+def test_pictures_take_a_vits_foveator_with_its_scale_and_subpixel_setting():
+    """A ViT's own Foveator brings its scale and sub-pixel setting, so a picture shows the boxes
+    its tokens came from; a pattern alone (scale 1, rounded shift) would draw other boxes."""
+    vit = fovit.create_vit("vit_tiny", "foveated", depth=1, scale=0.5, subpixel=True)
+    gaze = (0.137, -0.211)
+    boxes = viz.image_boxes(vit.foveator, (240, 320), gaze)
+    expected = vit.foveator.image_boxes((240, 320), torch.tensor([gaze]))[0].double().numpy()
+    np.testing.assert_array_equal(boxes, expected)
+    assert np.abs(viz.image_boxes("foveated", (240, 320), gaze) - boxes).max() > 1
+    np.testing.assert_array_equal(
+        viz.image_boxes("foveated", (240, 320), gaze, scale=0.5, subpixel=True), boxes
+    )
+    image = viz.demo_image(240, 320)
+    np.testing.assert_array_equal(
+        viz.draw_pattern(image, vit.foveator, gaze),
+        viz.draw_boxes(image, boxes, vit.pattern.levels, gaze),
+    )
+    with pytest.raises(ValueError, match="a Foveator brings its own"):
+        viz.draw_pattern(image, vit.foveator, gaze, scale=2.0)
+    with pytest.raises(ValueError, match=r"boxes must have shape \(N, 4\)"):
+        viz.draw_boxes(image, boxes[:3], vit.pattern.levels)
+
+
 def test_vit_view_on_fine_pattern_is_the_image():
     # the fine pattern keeps full resolution: where the canvas covers the image, it is the image
     image = viz.demo_image(64, 80)
