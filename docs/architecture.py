@@ -27,10 +27,10 @@ DATA = "#f2f2f2"  # tensors
 CORE_MODULES = """
 patterns | Pattern, rings/grid, registry of named patterns
 foveate | Foveator -> Tokens
-vit | FoveatedViT, create_vit, sizes
+vit | FoveatedViT, ViTConfig, sizes
 layers | attention, MLP, pre-norm Block
 mae/ | MAE pretraining: model, config, io, engine, figure, cli
-timm | from_timm / to_timm
+factory, timm | create_vit, load_vit; from_timm / to_timm
 training/ | RunConfig, RunFolder, checkpoints, loader, schedules, EMA, AMP
 profile/ | FLOPs, memory, timing, tables; workloads (plugins)
 checkpoint | safetensors + JSON, checksummed, no pickle

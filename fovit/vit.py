@@ -19,11 +19,10 @@ Positional embedding:
   patterns.
 
 Masking: ``forward``/``forward_tokens`` pass ``valid > 0`` as the key mask (register tokens are
-    always
-attendable, so no query sees an empty key set). When the caller knows every token is inside the
-image (e.g. profiling, or a pattern smaller than the frame with central gaze) ``mask_invalid=False``
-skips the mask, which is faster in SDPA. That is a static argument, never a branch on tensor values,
-so the forward pass runs on meta tensors and under ``torch.compile``.
+always attendable, so no query sees an empty key set). When the caller knows every token is inside
+the image (e.g. profiling, or a pattern smaller than the frame with central gaze)
+``mask_invalid=False`` skips the mask, which is faster in SDPA. That is a static argument, never a
+branch on tensor values, so the forward pass runs on meta tensors and under ``torch.compile``.
 """
 
 from __future__ import annotations
@@ -313,7 +312,13 @@ class FoveatedViT(nn.Module):
         config: the architecture.
 
     Attributes:
-        pattern, foveator, config, embed_dim, num_registers, num_tokens.
+        pattern: the :class:`~fovit.patterns.Pattern` its tokens come from.
+        foveator: the :class:`~fovit.foveate.Foveator` that cuts them (with ``config.scale`` and
+            ``config.subpixel``).
+        config: the :class:`ViTConfig`.
+        embed_dim: token width D.
+        num_registers: register tokens R prepended to the sequence.
+        num_tokens: pattern tokens N.
     """
 
     def __init__(self, pattern: Pattern | str, config: ViTConfig | None = None) -> None:

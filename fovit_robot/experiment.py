@@ -401,7 +401,7 @@ class Experiment:
         return paths
 
     def published_settings(self) -> dict[str, Any] | None:
-        """The settings of the results already in :attr:`publish`, or None if there are none."""
+        """The settings of the results already in ``publish``, or None if there are none."""
         if self.publish is None:
             return None
         path = self.publish / "table3.json"
@@ -410,7 +410,7 @@ class Experiment:
     def _published_elsewhere(
         self, tasks: Sequence[str], variants: Sequence[str]
     ) -> tuple[list[dict[str, Any]], list[str], list[str]]:
-        """Rows of tasks this grid does not run that :attr:`publish` already holds (a later grid may
+        """Rows of tasks this grid does not run that ``publish`` already holds (a later grid may
         run only new tasks into a new folder), and the union of tasks and variants."""
         path = self.publish / "table3.json"
         if not path.exists():

@@ -1,4 +1,4 @@
-"""Published Table III (docs/results): what the grid wrote, shown unchanged in the README."""
+"""Published Table III (docs/results): what the grid wrote, linked from the README and its page."""
 
 from __future__ import annotations
 
@@ -25,14 +25,24 @@ def test_table3_markdown_is_regenerated_from_its_json() -> None:
     assert settings == blob["settings"]
 
 
-def test_readme_shows_the_published_table3_verbatim() -> None:
+def test_the_readme_and_the_table3_page_link_the_published_table_and_copy_none_of_it() -> None:
+    """The generated table lives in one place: the README and docs/table3.md link it (and the
+    site builds it as a page of its own), so no copy can go stale."""
     _, markdown = _published()
     heading, body = markdown.split("\n", 1)
     assert heading == "# Table III at CPU scale"
-    assert body.strip() in (ROOT / "README.md").read_text(), (
-        "README's Table III differs from docs/results/table3.md: paste the file's body (without "
-        "its heading) into the README's 'Table III at CPU scale' section"
-    )
+    # data rows (a header such as "| task | fov-unet | ..." may well stand in other tables)
+    rows = [row for row in body.splitlines() if row.startswith("| ") and any(map(str.isdigit, row))]
+    assert len(rows) >= 4, "the published table has no rows"
+    readme = (ROOT / "README.md").read_text()
+    page = (ROOT / "docs" / "table3.md").read_text()
+    assert "](docs/results/table3.md)" in readme and "](docs/table3.md)" in readme
+    assert "](results/table3.md)" in page
+    for name, text in (("README.md", readme), ("docs/table3.md", page)):
+        copied = [row for row in rows if row in text]
+        assert not copied, f"{name} copies rows of docs/results/table3.md: {copied[:2]}; link it"
+    index = (ROOT / "docs" / "index.md").read_text()
+    assert "results/table3" in index.split("```{toctree}", 1)[1], "the site leaves the table out"
 
 
 def test_every_row_is_a_consistent_cell() -> None:

@@ -250,10 +250,12 @@ class MAE(nn.Module):
             generator: optional generator on token_valid's device.
 
         Returns:
-            keep_index: (B, K) int64 token indices of the visible slots (K = ``self.num_keep``).
-            keep_valid: (B, K) bool, which of those slots are really visible (a sample with few
-                valid tokens fills fewer slots).
-            visible: (B, N) bool, visible tokens in pattern order.
+            ``(keep_index, keep_valid, visible)``:
+
+            - keep_index: (B, K) int64 token indices of the visible slots (K = ``self.num_keep``).
+            - keep_valid: (B, K) bool, which of those slots are really visible (a sample with few
+              valid tokens fills fewer slots).
+            - visible: (B, N) bool, visible tokens in pattern order.
         """
         batch, num_tokens = token_valid.shape
         noise = torch.rand(

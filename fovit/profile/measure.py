@@ -103,7 +103,8 @@ def profile(
     """Profile one workload for several patterns.
 
     Args:
-        what: a registered workload (:func:`list_workloads`): "vit", "foveate", "train", "policy".
+        what: a registered workload (:func:`~fovit.profile.workloads.list_workloads`): "vit",
+            "foveate", "train", "policy".
         patterns: pattern names, Patterns, or JSON paths (``Pattern.to_dict()``), or the workload's
             own variant names; default: the workload's default rows (foveated, fine, coarse).
         model: "vit_tiny" | "vit_small" | "vit_base".

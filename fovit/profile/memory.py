@@ -69,7 +69,7 @@ class TensorMemoryTracker(TorchDispatchMode):
 
     Every operator output whose storage is new is counted until the last tensor viewing that storage
     is freed. Storages that existed before the context (parameters, inputs) are never counted. Also
-    records the kernels that ran (:attr:`ops`, :attr:`attention_ops`). Allocations that kernels make
+    records the kernels that ran (``ops``, :attr:`attention_ops`). Allocations that kernels make
     internally and never hand out as tensors are not seen.
 
     Args:

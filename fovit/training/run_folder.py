@@ -90,8 +90,8 @@ class RunFolder:
       came from a run whose checkpoints are gone;
     - checkpoints but none intact: :class:`RunError` naming each.
 
-    Construct it on every rank after :func:`init_distributed` (it ends with a barrier); only rank
-    0 writes.
+    Construct it on every rank after :func:`~fovit.training.distributed.init_distributed` (it ends
+    with a barrier); only rank 0 writes.
 
     Args:
         directory: the run folder.

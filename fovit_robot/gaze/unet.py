@@ -277,7 +277,7 @@ class GazeUNet(nn.Module):
         return super().train(False if self._frozen else mode)
 
     def preprocess(self, images: torch.Tensor) -> torch.Tensor:
-        """(B, 3, H, W) uint8 or float in [0, 1] -> (B, 3, *input_size), ImageNet-normalised."""
+        """(B, 3, H, W) uint8 or float in [0, 1] -> ``(B, 3, *input_size)``, ImageNet-normalised."""
         if images.dim() != 4 or images.shape[1] != 3:
             raise ValueError(f"GazeUNet: expected images (B, 3, H, W), got {tuple(images.shape)}")
         x = images.float() / 255.0 if images.dtype == torch.uint8 else images.float()
@@ -288,7 +288,7 @@ class GazeUNet(nn.Module):
         return (x - self.mean) / self.std
 
     def heatmap(self, images: torch.Tensor) -> torch.Tensor:
-        """Args: images (B, 3, H, W). Returns (B, 1, *input_size) heatmap logits."""
+        """Args: images (B, 3, H, W). Returns ``(B, 1, *input_size)`` heatmap logits."""
         features = self.encoder(self.preprocess(images))
         skips = [features[3], features[2], features[1], features[0], None]
         x = features[4]

@@ -2,12 +2,14 @@
 
 Variants differ only in the token pattern and where the gaze comes from:
 
-| variant  | pattern  | gaze source                                               |
-|----------|----------|-----------------------------------------------------------|
-| fine     | fine     | none (uniform grid, image centred)                        |
-| coarse   | coarse   | none                                                      |
-| fov-unet | foveated | a frozen GazeUNet; its gaze is also appended to proprio   |
-| fov-act  | foveated | the policy itself: 2 extra action dims, previous plan's   |
+==========  ==========  ==========================================================
+variant     pattern     gaze source
+==========  ==========  ==========================================================
+fine        fine        none (uniform grid, image centred)
+coarse      coarse      none
+fov-unet    foveated    a frozen GazeUNet; its gaze is also appended to proprio
+fov-act     foveated    the policy itself: 2 extra action dims, previous plan's
+==========  ==========  ==========================================================
 
 Sizes: ``paper`` (ViT-B, width 512, 8 blocks, ~150 M parameters) and ``cpu`` (vit_tiny and a small
 flow transformer that trains on a 2-core CPU).

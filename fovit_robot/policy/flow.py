@@ -201,8 +201,11 @@ def flow_matching_loss(
         generator: optional RNG for z0 and t.
 
     Returns:
-        loss: scalar, mean over valid steps of the weighted per-dim squared error (mean over dims).
-        per_dim: (A,) unweighted squared error per dim over valid steps (for logging).
+        ``(loss, per_dim)``:
+
+        - loss: scalar, mean over valid steps of the weighted per-dim squared error (mean over
+          dims).
+        - per_dim: (A,) unweighted squared error per dim over valid steps (for logging).
     """
     batch = actions.shape[0]
     z0 = torch.randn(actions.shape, generator=generator, device=actions.device, dtype=actions.dtype)

@@ -1,11 +1,11 @@
 """GazePolicy: look (gaze), focus (foveated ViT), act (conditional flow matching).
 
-```
-image (B,3,H,W) --resize, ImageNet norm--> ViT(pattern)(image, gaze) --> features (B,N,Dv), valid
-                                   Q-Former (16 queries, masked) --> image tokens (B,16,D)
-state (B,S) [+ gaze (B,2)] --min-max--> proprio MLP --> proprio token (B,1,D)
-FlowTransformer(x_t (B,K,A), t | proprio token, image tokens) --8 Euler steps--> chunk (B,K,A)
-```
+::
+
+    image (B,3,H,W) --resize, ImageNet norm--> ViT(pattern)(image, gaze) --> features (B,N,Dv)
+      + valid --Q-Former (16 queries, masked)--> image tokens (B,16,D)
+    state (B,S) [+ gaze (B,2)] --min-max--> proprio MLP --> proprio token (B,1,D)
+    FlowTransformer(x_t (B,K,A), t | proprio token, image tokens) --8 Euler steps--> chunk (B,K,A)
 
 Where the gaze comes from depends on the variant (see ``config.py``). Batches use LeRobot key
 names (:mod:`fovit_robot.vocab`); the inputs are the config's (``PolicyConfig.input_features``):
@@ -331,8 +331,10 @@ class GazePolicy(nn.Module):
             generator: optional RNG for the flow noise and times (default: torch's global one).
 
         Returns:
-            loss: scalar tensor.
-            metrics: ``loss``, ``action_loss`` and, for fov-act, ``gaze_loss`` (floats).
+            ``(loss, metrics)``:
+
+            - loss: scalar tensor.
+            - metrics: ``loss``, ``action_loss`` and, for fov-act, ``gaze_loss`` (floats).
         """
         loss, per_dim = self.compute_loss(batch, generator)
         metrics = {

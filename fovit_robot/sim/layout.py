@@ -15,11 +15,11 @@ from fovit_robot.vocab import ACTION_DIM  # noqa: F401 (the 21 of ACTUATOR_NAMES
 #: Version of the workcell's look and geometry, stored in every recorded dataset's metadata
 #: (``fovit_robot.data``; datasets without it were recorded with version 1).
 #:
-#: 1: grey table on black, eyes pitched 45.8 deg down at home, thin light-grey finger pads.
-#: 2: the upstream look: eyes 22.9 deg down at home, the upstream's 1.21 x 0.76 m table with a
-#:    wood-grain top, blue gradient sky box, aluminium frame, ViperX-like grippers and wrists
-#:    (visual parts only: the robot's collision geoms, and so the grasps, are those of version 1),
-#:    upstream object colours.
+#: - 1: grey table on black, eyes pitched 45.8 deg down at home, thin light-grey finger pads.
+#: - 2: the upstream look: eyes 22.9 deg down at home, the upstream's 1.21 x 0.76 m table with a
+#:   wood-grain top, blue gradient sky box, aluminium frame, ViperX-like grippers and wrists
+#:   (visual parts only: the robot's collision geoms, and so the grasps, are those of version 1),
+#:   upstream object colours.
 WORKCELL_VERSION = 2
 
 # --------------------------------------------------------------------------------------------------

@@ -1,16 +1,18 @@
 """LeRobotDataset in and out: export a fovit dataset as LeRobot v3.0, read LeRobot v3.0 and v2.1.
 
+The commands::
+
     python -m fovit_robot.data.lerobot export data/cube data/cube_lerobot [--codec lossless]
     python -m fovit_robot.data.lerobot import data/cube_lerobot data/cube_again
     python -m fovit_robot.data.lerobot import paper_ds data/paper \\
         --image-key observation.images.zed_cam_left --gaze-key left_eye --gaze-right-key right_eye
     python -m fovit_robot.data.lerobot keys paper_ds      # what a dataset holds
 
-:class:`LeRobotReader` reads a LeRobot root into fovit's per-episode arrays (the keys of
-:mod:`fovit_robot.data.format`); :class:`fovit_robot.data.EpisodeDataset` and
+:class:`~fovit_robot.data.lerobot.LeRobotReader` reads a LeRobot root into fovit's per-episode
+arrays (the keys of :mod:`fovit_robot.data.format`); :class:`fovit_robot.data.EpisodeDataset` and
 ``python -m fovit_robot.train --data`` use it to train on a LeRobot root directly. Which LeRobot
-key feeds which fovit key is a :class:`KeyMap`; a key that is not in the dataset is an error that
-lists the keys the dataset has.
+key feeds which fovit key is a :class:`~fovit_robot.data.lerobot.KeyMap`; a key that is not in the
+dataset is an error that lists the keys the dataset has.
 
 Parquet is read and written with pyarrow, video with PyAV (the optional extra
 ``fovit[lerobot]``); both are imported on first use. The layout written and read, and where each

@@ -67,8 +67,13 @@ class LeRobotReader:
             (LeRobotDataset's default 1e-4 s).
 
     Attributes:
-        root, info (``meta/info.json``), version ("v3.0" or "v2.1"), fps, features (LeRobot's),
-        keys, image_size ((H, W) of the camera).
+        root: the dataset's root folder.
+        info: ``meta/info.json``.
+        version: "v3.0" or "v2.1".
+        fps: frames per second.
+        features: LeRobot's feature table.
+        keys: the :class:`~fovit_robot.data.lerobot.KeyMap` in use.
+        image_size: (H, W) of the camera.
 
     Raises:
         LeRobotFormatError: not a LeRobot dataset, an unsupported codebase version, a missing or
