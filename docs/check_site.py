@@ -152,11 +152,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     try:
-        for line in check_site(args.site, args.screenshots):
-            print(line)
+        seen = check_site(args.site, args.screenshots)
     except SiteError as error:
-        print(f"check_site: {error}", file=sys.stderr)
-        return 1
+        parser.exit(1, f"{parser.prog}: {error}\n")
+    print("\n".join(seen))
     return 0
 
 
