@@ -144,7 +144,8 @@ class CrossAttention(nn.Module):
         proj_drop: dropout after the output projection.
 
     Forward:
-        x: (B, Q, D); context: (B, M, kv_dim); key_mask: (B, M) bool or None.
+        x: (B, Q, D); context: (B, M, kv_dim); key_mask: (B, M) bool or None; context_kv:
+        :meth:`project_context` of ``context``, or None to project it here.
 
     Returns:
         (B, Q, D).
@@ -170,12 +171,24 @@ class CrossAttention(nn.Module):
         self.proj = nn.Linear(dim, dim)
         self.proj_drop = nn.Dropout(proj_drop)
 
-    def forward(self, x: Tensor, context: Tensor, key_mask: Tensor | None = None) -> Tensor:
-        batch, queries, _ = x.shape
-        keys = context.shape[1]
-        q = self.q(x).view(batch, queries, self.num_heads, self.head_dim).transpose(1, 2)
+    def project_context(self, context: Tensor) -> Tensor:
+        """Keys and values of a context, (2, B, heads, M, head_dim): pass them as ``context_kv``
+        to attend to the same context again without projecting it again (e.g. over the Euler
+        steps of a flow sampler)."""
+        batch, keys, _ = context.shape
         kv = self.kv(context).view(batch, keys, 2, self.num_heads, self.head_dim)
-        k, v = kv.permute(2, 0, 3, 1, 4).unbind(0)
+        return kv.permute(2, 0, 3, 1, 4)
+
+    def forward(
+        self,
+        x: Tensor,
+        context: Tensor,
+        key_mask: Tensor | None = None,
+        context_kv: Tensor | None = None,
+    ) -> Tensor:
+        batch, queries, _ = x.shape
+        q = self.q(x).view(batch, queries, self.num_heads, self.head_dim).transpose(1, 2)
+        k, v = (self.project_context(context) if context_kv is None else context_kv).unbind(0)
         out = _attend(q, k, v, key_mask, self.attn_drop if self.training else 0.0)
         return self.proj_drop(self.proj(out))
 

@@ -78,13 +78,17 @@ class AdaLNZeroBlock(nn.Module):
         cond: torch.Tensor,
         context: torch.Tensor,
         context_mask: torch.Tensor | None,
+        context_kv: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Args: x (B, L, D), cond (B, D), context (B, M, D), context_mask (B, M) bool or None."""
+        """Args: x (B, L, D), cond (B, D), context (B, M, D), context_mask (B, M) bool or None,
+        context_kv: ``cross_attn.project_context(context)`` or None."""
         shift_attn, scale_attn, gate_attn, shift_mlp, scale_mlp, gate_mlp = self.modulation(
             cond
         ).chunk(6, -1)
         x = x + gate_attn.unsqueeze(1) * self.attn(modulate(self.norm1(x), shift_attn, scale_attn))
-        x = x + self.cross_attn(self.norm_cross(x), context, key_mask=context_mask)
+        x = x + self.cross_attn(
+            self.norm_cross(x), context, key_mask=context_mask, context_kv=context_kv
+        )
         x = x + gate_mlp.unsqueeze(1) * self.mlp(modulate(self.norm2(x), shift_mlp, scale_mlp))
         return x
 
@@ -166,6 +170,7 @@ class FlowTransformer(nn.Module):
         proprio_token: torch.Tensor,
         image_tokens: torch.Tensor,
         image_mask: torch.Tensor | None = None,
+        image_kv: list[torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """Args:
             x_t: (B, K, A) noisy chunk.
@@ -173,15 +178,23 @@ class FlowTransformer(nn.Module):
             proprio_token: (B, 1, D).
             image_tokens: (B, M, D) conditioning tokens (from the Q-Former).
             image_mask: (B, M) bool or None.
+            image_kv: :meth:`project_image_tokens` of ``image_tokens`` (the same velocity field
+                is evaluated at every Euler step), or None.
 
         Returns:
             (B, K, A) velocity.
         """
         cond = self.time_embed(t)
         x = torch.cat([self.action_in(x_t), proprio_token], dim=1) + self.pos_embed
-        for block in self.blocks:
-            x = block(x, cond, image_tokens, image_mask)
+        for index, block in enumerate(self.blocks):
+            kv = None if image_kv is None else image_kv[index]
+            x = block(x, cond, image_tokens, image_mask, kv)
         return self.final(x[:, : self.chunk_size], cond)
+
+    def project_image_tokens(self, image_tokens: torch.Tensor) -> list[torch.Tensor]:
+        """Every block's cross-attention keys and values of ``image_tokens`` (B, M, D), computed
+        once for all the Euler steps of a sample (pass them as ``image_kv``)."""
+        return [block.cross_attn.project_context(image_tokens) for block in self.blocks]
 
 
 def flow_matching_loss(

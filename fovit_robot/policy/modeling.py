@@ -381,9 +381,10 @@ class GazePolicy(nn.Module):
         """
         proprio_token, image_tokens, used_gaze = self.encode(batch, gaze)
         self.last_gaze = used_gaze
+        image_kv = self.flow.project_image_tokens(image_tokens)  # the same at every Euler step
 
         def velocity(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            return self.flow(x_t, t, proprio_token, image_tokens)
+            return self.flow(x_t, t, proprio_token, image_tokens, image_kv=image_kv)
 
         shape = (proprio_token.shape[0], self.config.chunk_size, self.config.output_dim)
         sample = euler_sample(

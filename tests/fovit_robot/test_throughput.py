@@ -1,9 +1,10 @@
-"""The policy training step after its throughput work computes what it computed before.
+"""The policy's training step and inference after their throughput work compute what they did.
 
 The reference here is the step as the trainer had it (fovit 41404b9): unfused AdamW, an EMA through
 ``state_dict()``, the DataLoader's default collate, two-pass ImageNet normalisation. The trainer's
 losses and exported weights must equal it to float rounding, and each faster piece must equal the
-piece it replaced.
+piece it replaced; sampling with the image tokens' keys and values projected once gives the same
+chunk as projecting them at every Euler step.
 """
 
 from __future__ import annotations
@@ -169,3 +170,18 @@ def test_bf16_autocast_trains_close_to_fp32(data, tmp_path):
         assert json.loads((out / "run.json").read_text())["precision"] == precision
     assert losses["bf16"] == pytest.approx(losses["fp32"], rel=0.05)
     assert losses["bf16"] != losses["fp32"]  # it did run in bf16
+
+
+def test_chunk_sampling_with_projected_image_tokens_equals_projecting_every_step():
+    from fovit_robot.policy import GazePolicy, make_config
+
+    policy = GazePolicy(make_config("fov-act", "cpu", **TINY)).eval()
+    torch.manual_seed(0)
+    batch = {
+        policy.config.image_key: torch.randint(0, 256, (3, 3, 120, 160), dtype=torch.uint8),
+        policy.config.state_key: torch.randn(3, 21),
+    }
+    cached = policy.predict_chunk(batch, generator=torch.Generator().manual_seed(1))
+    policy.flow.project_image_tokens = lambda tokens: None  # project at every Euler step
+    again = policy.predict_chunk(batch, generator=torch.Generator().manual_seed(1))
+    torch.testing.assert_close(cached, again, rtol=0, atol=0)
