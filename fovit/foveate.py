@@ -46,6 +46,7 @@ NaN/inf pixel spreads to its whole row band).
 
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import Any, NamedTuple
 
@@ -741,12 +742,22 @@ class Foveator(nn.Module):
         return picked.reshape(batch, -1, channels * p * p)
 
     def forward(self, images: Tensor, gaze: Tensor | None = None) -> Tokens:
-        """Foveate ``images`` (B, C, H, W) around ``gaze`` (B, 2); returns :class:`Tokens`."""
+        """Foveate ``images`` (B, C, H, W) around ``gaze`` (B, 2); returns :class:`Tokens`.
+
+        Computed in the images' own dtype also under autocast (which would run the pooling
+        matmuls in bf16 or fp16 and round every pixel sum).
+        """
         images, shift = self._prepare(images, gaze)
         batch, channels = images.shape[:2]
         p = self.token_size
         pieces = []
-        regions = self._regions(images, shift, self.groups)
+        device_type = images.device.type
+        with (
+            torch.autocast(device_type, enabled=False)
+            if device_type in ("cpu", "cuda")
+            else (contextlib.nullcontext())
+        ):
+            regions = self._regions(images, shift, self.groups)
         for group_index, (group, pooled) in enumerate(zip(self.groups, regions, strict=True)):
             index = getattr(self, f"group{group_index}_index")
             pieces.append(self._group_tokens(pooled, group, index))

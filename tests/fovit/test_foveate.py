@@ -455,3 +455,15 @@ def test_bad_options():
         Foveator("foveated", subpixel="no")
     with pytest.raises(ValueError, match="unknown pattern 'nope'; expected one of: foveated"):
         Foveator("nope")
+
+
+@pytest.mark.parametrize("name", ["foveated", "fine", "coarse"])
+def test_autocast_does_not_round_the_tokens(name):
+    foveator = Foveator(fovit.get_pattern(name))
+    torch.manual_seed(0)
+    images, gaze = torch.rand(2, 3, 240, 320), torch.rand(2, 2) * 2 - 1
+    exact = foveator(images, gaze)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        under_autocast = foveator(images, gaze)
+    assert under_autocast.patches.dtype == torch.float32
+    assert torch.equal(under_autocast.patches, exact.patches)
