@@ -15,6 +15,11 @@ class TrainConfig(RunConfig):
 
     ``batch`` is per process; the effective batch is ``batch * world_size`` and, unless ``lr`` is
     given, the learning rate is ``blr * effective_batch / 256`` (MAE's rule).
+
+    ``time_limit_min`` stops the run once that many minutes of optimisation have passed on
+    ``time_clock`` (``wall``, or ``cpu``: this process's CPU time); with ``schedule="time"`` the
+    warm-up + cosine spans that budget instead of the steps (which then only bound the run), so
+    patterns of different cost per step all finish their schedule at the same compute.
     """
 
     out: str
@@ -51,6 +56,9 @@ class TrainConfig(RunConfig):
     amp: bool = True
     resume: bool = False
     init: str | None = None
+    time_limit_min: float | None = None
+    time_clock: str = "wall"
+    schedule: str = "steps"
 
     def __post_init__(self) -> None:
         self.check_path("out")
@@ -79,3 +87,10 @@ class TrainConfig(RunConfig):
         for name in ("norm_pix_loss", "amp", "resume"):
             self.check_bool(name)
         self.check_path("init", optional=True)
+        self.check_number("time_limit_min", above=0.0, optional=True)
+        self.check_choice("time_clock", ("wall", "cpu"))
+        self.check_choice("schedule", ("steps", "time"))
+        if self.schedule == "time" and not self.time_limit_min:
+            raise ValueError(
+                "TrainConfig: schedule 'time' needs a time limit (time_limit_min, --time-limit)"
+            )

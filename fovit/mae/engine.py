@@ -176,6 +176,7 @@ RESUME_RULES = training.ResumeRules(
             for name in (
                 "out", "resume", "epochs", "steps", "blr", "lr", "warmup_epochs", "workers",
                 "save_every", "keep", "log_every", "eval_images", "device", "threads",
+                "time_limit_min",
                 # these reach the model only through "mae", compared there:
                 "pattern", "size", "depth", "mask_ratio", "gaze_std", "norm_pix_loss",
                 "decoder_width", "decoder_depth", "decoder_heads", "drop_path",
@@ -270,7 +271,17 @@ def _train(
         torch.optim.AdamW, _param_groups(mae, cfg.weight_decay), info.device, lr=lr,
         betas=(0.9, 0.95),
     )  # fmt: skip
-    scheduler = training.cosine_schedule(optimizer, warmup_steps, total_steps, cfg.min_lr_ratio)
+    clock = {"wall": time.monotonic, "cpu": time.process_time}[cfg.time_clock]
+    time_limit_s = 60.0 * cfg.time_limit_min if cfg.time_limit_min else 0.0
+    elapsed = {"train_s": 0.0}  # optimisation time so far on cfg.time_clock; restored on resume
+    if cfg.schedule == "time":  # warm-up: 5% of the budget, unless given in epochs
+        by_steps = cfg.warmup_epochs is not None
+        scheduler = training.BudgetCosine(
+            optimizer, warmup_steps if by_steps else 0, time_limit_s, lambda: elapsed["train_s"],
+            cfg.min_lr_ratio, warmup_s=0.0 if by_steps else 0.05 * time_limit_s,
+        )  # fmt: skip
+    else:
+        scheduler = training.cosine_schedule(optimizer, warmup_steps, total_steps, cfg.min_lr_ratio)
     scaler = training.grad_scaler(info.device, enabled=cfg.amp)
     model = training.wrap_ddp(mae, info)
     ckpt = training.CheckpointManager(
@@ -284,13 +295,15 @@ def _train(
         loader=loader,
     )
     step = run.restore(ckpt)
+    if run.checkpoint is not None:
+        elapsed["train_s"] = float(run.checkpoint["extra"].get("train_seconds", 0.0))
     run.write_settings(settings)
     logger = training.JsonlLogger(run.directory / "log.jsonl")
     if step == 0:
         logger.log(event="start", **{k: v for k, v in settings.items() if k != "train"})
 
     bar = training.ProgressBar(
-        total_steps,
+        None if cfg.schedule == "time" else total_steps,  # a time budget: the steps only bound it
         initial=step,
         desc=f"mae {pattern.name or 'custom'}",
         unit="step",
@@ -302,7 +315,9 @@ def _train(
     last_path = None
     loss_value = float("nan")
     window_start, window_images = time.monotonic(), 0
-    while step < total_steps:
+    stop = bool(time_limit_s) and elapsed["train_s"] >= time_limit_s
+    tic = clock()
+    while step < total_steps and not stop:
         images = next(batches).to(info.device, non_blocking=True)
         with training.autocast(info.device, enabled=cfg.amp):
             output = model(images)
@@ -315,11 +330,17 @@ def _train(
             scheduler=scheduler,
         )
         step += 1
+        elapsed["train_s"] += clock() - tic
+        if time_limit_s:
+            stop = elapsed["train_s"] >= time_limit_s
+            if info.is_distributed:
+                stop = training.broadcast_object(stop)
+        final = step == total_steps or stop
         window_images += images.shape[0] * info.world_size
         stats = training.all_reduce_mean(torch.stack([output.loss.detach(), output.baseline]))
         loss_value, baseline_value = stats.tolist()
         bar.update(1, items=images.shape[0] * info.world_size, loss=loss_value, base=baseline_value)
-        if step % cfg.log_every == 0 or step == total_steps:
+        if step % cfg.log_every == 0 or final:
             now = time.monotonic()
             logger.log(
                 step=step,
@@ -328,21 +349,30 @@ def _train(
                 baseline=baseline_value,
                 lr=optimizer.param_groups[0]["lr"],
                 images_per_s=window_images / max(now - window_start, 1e-9),
+                train_s=elapsed["train_s"],
             )
             window_start, window_images = now, 0
         path = ckpt.maybe_save(
             step,
-            final=step == total_steps,
+            final=final,
             mae=mae.config(),
             train=cfg.to_dict(),
+            train_seconds=elapsed["train_s"],
             **run.checkpoint_extra(),
         )
         last_path = path or last_path
         if callback is not None:
             callback(step, output)
+        if stop:
+            bar.write(
+                f"mae: time limit reached after {elapsed['train_s'] / 60:.1f} min "
+                f"({cfg.time_clock}) at step {step}"
+            )
+        tic = clock()
     bar.close()
     result: dict[str, Any] = {
         "step": step,
+        "train_seconds": elapsed["train_s"],
         "loss": loss_value,
         "model": mae,
         "checkpoint": last_path,

@@ -73,6 +73,9 @@ class BudgetCosine:
     steps so far and ``cos_factor`` falls from 1 to ``min_ratio`` as the elapsed fraction goes from
     0 to 1 (and stays there). Runs with different costs per step (a 324-token and a 20-token ViT)
     then all finish their schedule at the same compute budget: the compute-matched comparison.
+    With ``warmup_s`` instead of ``warmup_steps`` the warm-up is linear in the elapsed seconds
+    (``min(1, elapsed() / warmup_s)``, at least one step's worth), so it too spans the same share
+    of every run's budget.
 
     Args:
         optimizer: its groups' ``lr`` are set; their starting values are kept as ``initial_lr``.
@@ -80,6 +83,7 @@ class BudgetCosine:
         budget_s: seconds (on the caller's clock) the schedule spans (> 0).
         elapsed: returns the seconds spent so far on that clock (e.g. CPU seconds of training).
         min_ratio: final lr / initial lr.
+        warmup_s: linear warm-up length in seconds (>= 0; only with ``warmup_steps=0``).
     """
 
     def __init__(
@@ -89,6 +93,7 @@ class BudgetCosine:
         budget_s: float,
         elapsed: Any,
         min_ratio: float = 0.0,
+        warmup_s: float = 0.0,
     ) -> None:
         if isinstance(warmup_steps, bool) or not isinstance(warmup_steps, int) or warmup_steps < 0:
             raise ValueError(
@@ -98,8 +103,15 @@ class BudgetCosine:
             raise ValueError(
                 f"BudgetCosine: budget_s must be a finite number > 0, got {budget_s!r}"
             )
+        if not (isinstance(warmup_s, (int, float)) and math.isfinite(warmup_s) and warmup_s >= 0):
+            raise ValueError(
+                f"BudgetCosine: warmup_s must be a finite number >= 0, got {warmup_s!r}"
+            )
+        if warmup_s and warmup_steps:
+            raise ValueError("BudgetCosine: give warmup_steps or warmup_s, not both")
         self.optimizer = optimizer
         self.warmup_steps = warmup_steps
+        self.warmup_s = float(warmup_s)
         self.budget_s = float(budget_s)
         self.elapsed = elapsed
         self.min_ratio = _check_min_ratio(min_ratio, "BudgetCosine: ")
@@ -110,7 +122,12 @@ class BudgetCosine:
 
     def factor(self) -> float:
         """The current lr multiplier."""
-        warm = 1.0 if self.warmup_steps == 0 else min(1.0, (self.steps + 1) / self.warmup_steps)
+        if self.warmup_steps:
+            warm = min(1.0, (self.steps + 1) / self.warmup_steps)
+        elif self.warmup_s:  # at least the first step's share: a zero lr would waste that step
+            warm = min(1.0, max(float(self.elapsed()), 1e-3 * self.warmup_s) / self.warmup_s)
+        else:
+            warm = 1.0
         progress = min(1.0, max(0.0, float(self.elapsed()) / self.budget_s))
         return warm * _cosine(progress, self.min_ratio)
 
@@ -128,7 +145,8 @@ class BudgetCosine:
 
     def state_dict(self) -> dict[str, Any]:
         return {"steps": self.steps, "warmup_steps": self.warmup_steps,
-                "budget_s": self.budget_s, "min_ratio": self.min_ratio}  # fmt: skip
+                "warmup_s": self.warmup_s, "budget_s": self.budget_s,
+                "min_ratio": self.min_ratio}  # fmt: skip
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         """Restore the step count; the budget and warm-up are this run's (they may be extended)."""

@@ -12,6 +12,7 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
 import torch
 
 from fovit import mae, training
@@ -113,3 +114,20 @@ def test_torchrun_two_cpu_processes_agree(tmp_path, tiny_mae_flags):
     final = training.load_checkpoint(run / "checkpoints" / "step_00000003.safetensors")
     assert final["world_size"] == 2 and len(final["rng"]) == 2
     assert not torch.equal(final["rng"][0]["torch"], final["rng"][1]["torch"])  # per-rank streams
+
+
+def test_a_time_budget_ends_the_run_and_its_schedule(tmp_path, tiny_mae_flags):
+    """--time-limit stops on the CPU clock before --steps; with --schedule time the cosine spans
+    the budget (the lr has reached 0 at the end); a resume after the budget adds no step."""
+    run = tmp_path / "run"
+    args = ["--steps", "100000", "--save-every", "0", "--workers", "0", "--time-limit", "0.02",
+            "--time-clock", "cpu", "--schedule", "time"]  # fmt: skip
+    assert mae.main(_command(tiny_mae_flags, run, *args)) == 0
+    rows = [r for r in training.read_jsonl(run / "log.jsonl") if "loss" in r]
+    steps = rows[-1]["step"]
+    assert 1 <= steps < 100000
+    assert rows[-1]["train_s"] >= 0.02 * 60 and rows[-1]["lr"] == pytest.approx(0.0, abs=1e-9)
+    assert max(r["lr"] for r in rows) > 0
+    assert mae.main(_command(tiny_mae_flags, run, *args, "--resume")) == 0
+    again = [r for r in training.read_jsonl(run / "log.jsonl") if "loss" in r]
+    assert again[-1]["step"] == steps

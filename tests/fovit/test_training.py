@@ -119,6 +119,25 @@ def test_budget_cosine_spans_the_time_budget_not_steps():
             training.BudgetCosine(fresh, elapsed=lambda: 0.0, **args)
 
 
+def test_budget_cosine_warms_up_over_seconds():
+    param = nn.Parameter(torch.zeros(1))
+    optimizer = torch.optim.SGD([param], lr=1.0)
+    elapsed = {"s": 0.0}
+    schedule = training.BudgetCosine(
+        optimizer, 0, budget_s=100.0, elapsed=lambda: elapsed["s"], warmup_s=10.0
+    )
+    assert 0.0 < optimizer.param_groups[0]["lr"] <= 1e-3  # a first step, not a zero lr
+    for seconds, warm in ((2.5, 0.25), (5.0, 0.5), (10.0, 1.0), (20.0, 1.0)):
+        elapsed["s"] = seconds
+        schedule.step()
+        cosine = 0.5 * (1 + math.cos(math.pi * seconds / 100))
+        assert optimizer.param_groups[0]["lr"] == pytest.approx(warm * cosine)
+    with pytest.raises(ValueError, match="not both"):
+        training.BudgetCosine(optimizer, 2, 1.0, lambda: 0.0, warmup_s=1.0)
+    with pytest.raises(ValueError, match="warmup_s"):
+        training.BudgetCosine(optimizer, 0, 1.0, lambda: 0.0, warmup_s=-1.0)
+
+
 def test_rng_state_round_trip_all_generators():
     seed_everything(3)
     state = get_rng_state()
