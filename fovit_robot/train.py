@@ -145,6 +145,67 @@ def compute_unet_gaze(
     return torch.cat(out)
 
 
+GAZE_CACHE_KIND = "unet_gaze_cache"
+
+
+def _gaze_cache_file(gaze_model: str | os.PathLike, dataset: Any, image_key: str) -> Path:
+    """Where the frozen UNet's gaze of every sample of ``dataset`` is kept: beside the gaze model,
+    named by a digest of the model file, the dataset's index and the image key (so a changed
+    model, dataset or key never reuses an old cache)."""
+    import hashlib
+
+    from fovit_robot.gaze.unet import gaze_model_file
+
+    model_file = Path(gaze_model_file(gaze_model))
+    digest = hashlib.sha256()
+    with open(model_file, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    meta = dataset.meta
+    identity = {
+        "episodes": [
+            {k: e.get(k) for k in ("file", "sha256", "num_frames")} for e in meta.episodes
+        ],
+        "selected": list(getattr(dataset, "episodes", [])),
+        "image_key": image_key,
+        "image_size": list(getattr(dataset, "image_size", ())),
+        "samples": len(dataset),
+    }
+    digest.update(json.dumps(identity, sort_keys=True, default=str).encode())
+    return model_file.parent / "gaze_cache" / f"{digest.hexdigest()[:24]}.safetensors"
+
+
+def cached_unet_gaze(
+    gaze_model_path: str | os.PathLike,
+    gaze_model: torch.nn.Module,
+    dataset: Any,
+    image_key: str,
+    device: torch.device,
+) -> torch.Tensor:
+    """:func:`compute_unet_gaze`, computed once per (gaze model, dataset) and kept in a file
+    beside the gaze model (``gaze_cache/``), so the runs that share a UNet and a dataset (seeds,
+    pretraining arms, the Table III grid) do not each run it over every frame again. Where that
+    folder cannot be written, the gaze is computed and not kept."""
+    from fovit import checkpoint
+
+    path = _gaze_cache_file(gaze_model_path, dataset, image_key)
+    if path.is_file():
+        try:
+            stored = checkpoint.load(path, GAZE_CACHE_KIND, expected="a UNet gaze cache")
+            gaze = stored.tensors["gaze"]
+            if gaze.shape == (len(dataset), 2):
+                logger.info("train: UNet gaze of %d frames from %s", len(dataset), path)
+                return gaze
+        except (checkpoint.CheckpointError, KeyError, OSError) as error:
+            logger.warning("train: recomputing the UNet gaze (%s)", error)
+    gaze = compute_unet_gaze(gaze_model, dataset, image_key, device)
+    try:
+        checkpoint.save(path, GAZE_CACHE_KIND, {"gaze": gaze}, {"samples": len(dataset)})
+    except OSError as error:
+        logger.warning("train: could not keep the UNet gaze in %s (%s)", path, error)
+    return gaze
+
+
 def build_optimizer(
     policy, lr: float, vit_lr: float, weight_decay: float, device: str | torch.device = "cpu"
 ) -> torch.optim.Optimizer:
@@ -476,7 +537,9 @@ def train_policy(cfg: PolicyTrainConfig) -> Path:
     run.check_settings(settings, RESUME_RULES)
     training.seed_everything(cfg.seed + info.rank)
     if policy_config.gaze_source == "unet" and cfg.gaze_cache:
-        gaze = compute_unet_gaze(policy.gaze_model, dataset, policy_config.image_key, info.device)
+        gaze = cached_unet_gaze(
+            cfg.gaze_model, policy.gaze_model, dataset, policy_config.image_key, info.device
+        )
         dataset = GazeCacheDataset(dataset, gaze)
     from fovit_robot.data import EpisodeDataset
 

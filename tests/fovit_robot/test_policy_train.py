@@ -100,6 +100,32 @@ def test_fov_unet_training_needs_a_gaze_model_and_others_refuse_one(data, tmp_pa
     for key, value in unet.state_dict().items():  # the frozen UNet travels in the policy file
         torch.testing.assert_close(policy.gaze_model.state_dict()[key], value, rtol=0, atol=0)
 
+    # The UNet's gaze per frame is computed once and kept beside the gaze model: a second run on
+    # the same data reads it (equal to computing it again); another dataset gets its own file.
+    from fovit_robot.data import EpisodeDataset
+    from fovit_robot.train import cached_unet_gaze, compute_unet_gaze
+
+    caches = sorted((gaze_run / "gaze_cache").glob("*.safetensors"))
+    assert len(caches) == 1
+    dataset = EpisodeDataset(data, policy.config.chunk_size, image_dtype="uint8", progress=False)
+    key = policy.config.image_key
+    fresh = compute_unet_gaze(unet, dataset, key, torch.device("cpu"))
+    stamp = caches[0].stat().st_mtime_ns
+    kept = cached_unet_gaze(gaze_run, unet, dataset, key, torch.device("cpu"))
+    torch.testing.assert_close(kept, fresh, rtol=0, atol=0)
+    assert caches[0].stat().st_mtime_ns == stamp  # read, not rewritten
+    subset = EpisodeDataset(
+        data, policy.config.chunk_size, episodes=[0, 1], image_dtype="uint8", progress=False
+    )
+    assert cached_unet_gaze(gaze_run, unet, subset, key, torch.device("cpu")).shape == (
+        len(subset),
+        2,
+    )
+    assert len(list((gaze_run / "gaze_cache").glob("*.safetensors"))) == 2
+    caches[0].write_bytes(b"damaged")  # a damaged cache is recomputed, not trusted
+    again = cached_unet_gaze(gaze_run, unet, dataset, key, torch.device("cpu"))
+    torch.testing.assert_close(again, fresh, rtol=0, atol=0)
+
 
 @pytest.mark.parametrize("source", ["timm", "fovit_mae_export"])
 def test_pretrained_vit_weights_train_at_their_own_lr_and_reload(data, tmp_path, source):
