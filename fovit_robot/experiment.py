@@ -20,9 +20,21 @@ last checkpoint). Layout of ``--out``::
     <Task>/gaze/                  gaze UNet run (fov-unet)
     <Task>/<variant>/train/       policy run
     <Task>/<variant>/eval_<condition>.json
-    stages/<stage>.json           per finished stage: CPU and wall seconds, result
+    <Task>/<variant>/<arm>/...    the same for another arm of the cell (below)
+    pretraining/                  MAE pretraining (frames of all six tasks, one MAE per pattern)
+    stages/<stage>.json           per finished stage: CPU and wall seconds, code revision, result
     results/table3.{json,md,png}  rebuilt whenever a stage finishes
     log.txt
+
+Besides each cell's default *arm* (training seed 0, ViT from scratch, the grid's budget) a grid
+can train more arms of the same cells: ``seed1``, ``seed2``, ... (``--seed-tasks``,
+``--extra-seeds``: the seed-to-seed spread), ``mae`` (``--mae-tasks``: the ViT starts from an
+MAE-pretrained encoder of the variant's pattern and trains at ``--vit-lr-pretrained``, the paper's
+"With MAE Pretraining" columns; the encoders are pretrained once per pattern on frames of all six
+tasks recorded with random lighting at seeds ``--mae-seed-base``.., under one CPU budget each,
+``--mae-budget-cpu-min``) and ``matched`` (``--matched-task``: ``fine`` trained for
+``--matched-budget-cpu-min`` and ``fov-unet`` for exactly the steps ``fine`` reached, so that
+"costs more per step" and "learns less per step" come apart).
 """
 
 from __future__ import annotations
@@ -46,6 +58,16 @@ DEFAULT_TASKS = ("CubeTransfer", "ThreadNeedle", "HookPackage")
 # Demonstrations per task in the paper's datasets: 200 for CubeTransfer and ThreadNeedle, 100 else.
 PAPER_DEMOS = {"CubeTransfer": 200, "ThreadNeedle": 200}
 VALIDATION_SEED_BASE = 200_000  # for tuning; disjoint from recording (0..) and reporting seeds
+PRETRAINING = "pretraining"  # the "task" of the grid-wide MAE stages
+PATTERN_OF = {"fine": "fine", "coarse": "coarse", "fov-act": "foveated", "fov-unet": "foveated"}
+ARM_MAE, ARM_MATCHED = "mae", "matched"
+MATCHED_VARIANTS = ("fine", "fov-unet")  # fine trains for the budget; fov-unet for fine's steps
+# MAE pretraining on the grid's frames: vit_tiny with a small decoder (one CPU thread).
+MAE_SETTINGS = [
+    "--size", "vit_tiny", "--decoder-width", "128", "--decoder-depth", "2", "--decoder-heads", "4",
+    "--batch", "16", "--lr", "5e-4", "--workers", "0", "--threads", "1", "--device", "cpu",
+    "--seed", "0", "--save-every", "200", "--keep", "1", "--log-every", "50", "--eval-images", "0",
+]  # fmt: skip
 
 # "Look, Focus, Act", Table III, no pretraining: success % (fine, coarse, fov-act, fov-unet).
 PAPER_TABLE3: dict[str, dict[str, tuple[int, int, int, int]]] = {
@@ -55,6 +77,15 @@ PAPER_TABLE3: dict[str, dict[str, tuple[int, int, int, int]]] = {
     "PegInsertion": {"standard": (26, 32, 26, 32), "distractors": (12, 18, 26, 28)},
     "SlotInsertion": {"standard": (56, 57, 60, 60), "distractors": (54, 44, 56, 52)},
     "PourTestTube": {"standard": (34, 60, 78, 84), "distractors": (12, 30, 68, 38)},
+}
+# The same table, "With MAE Pretraining" columns.
+PAPER_TABLE3_MAE: dict[str, dict[str, tuple[int, int, int, int]]] = {
+    "CubeTransfer": {"standard": (100, 100, 90, 100), "distractors": (66, 36, 68, 60)},
+    "ThreadNeedle": {"standard": (84, 66, 74, 92), "distractors": (48, 40, 68, 70)},
+    "HookPackage": {"standard": (68, 56, 30, 57), "distractors": (52, 30, 28, 57)},
+    "PegInsertion": {"standard": (40, 32, 38, 32), "distractors": (10, 22, 34, 22)},
+    "SlotInsertion": {"standard": (57, 66, 64, 70), "distractors": (64, 54, 57, 64)},
+    "PourTestTube": {"standard": (68, 78, 80, 92), "distractors": (32, 34, 46, 30)},
 }
 
 
@@ -79,6 +110,16 @@ class ExperimentConfig:
         eval_seed_base: first evaluation seed (the same for every variant and condition).
         eval_max_steps: episode limit; 0 keeps the task's.
         checkpoint_every: policy checkpoint interval in steps.
+        seed_tasks: tasks whose cells also train with each of ``extra_seeds``.
+        extra_seeds: training seeds besides 0 (arms ``seed1``, ...).
+        mae_tasks: tasks whose cells also train from MAE-pretrained encoders (arm ``mae``).
+        mae_budget_cpu_min: CPU minutes of MAE pretraining per pattern (one thread).
+        mae_frame_episodes: episodes per task recorded (random lighting) for MAE's frames.
+        mae_frame_stride: every this-many-th frame of them goes to MAE.
+        mae_seed_base: first seed of those episodes (disjoint from recording and evaluation).
+        vit_lr_pretrained: the ViT's learning rate when it starts pretrained (paper: 1e-5).
+        matched_task: task of the step-matched cell ('' for none).
+        matched_budget_cpu_min: CPU minutes of ``fine`` in the step-matched cell.
     """
 
     budget_cpu_min: float = 45.0
@@ -96,6 +137,16 @@ class ExperimentConfig:
     eval_seed_base: int = 100_000
     eval_max_steps: int = 0
     checkpoint_every: int = 100
+    seed_tasks: tuple[str, ...] = ()
+    extra_seeds: tuple[int, ...] = ()
+    mae_tasks: tuple[str, ...] = ()
+    mae_budget_cpu_min: float = 60.0
+    mae_frame_episodes: int = 20
+    mae_frame_stride: int = 2
+    mae_seed_base: int = 300_000
+    vit_lr_pretrained: float = 1e-5
+    matched_task: str = ""
+    matched_budget_cpu_min: float = 120.0
 
     def __post_init__(self) -> None:
         if not self.budget_cpu_min > 0:
@@ -116,14 +167,33 @@ class ExperimentConfig:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.preset not in ("cpu", "paper"):
             raise ValueError(f"preset must be 'cpu' or 'paper', got {self.preset!r}")
+        for name in ("mae_frame_episodes", "mae_frame_stride"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        if any(isinstance(s, bool) or not isinstance(s, int) or s < 1 for s in self.extra_seeds):
+            raise ValueError(f"extra_seeds must be ints >= 1 (seed 0 is the default arm), got "
+                             f"{list(self.extra_seeds)}")  # fmt: skip
+        if len(set(self.extra_seeds)) != len(self.extra_seeds):
+            raise ValueError(f"extra_seeds must not repeat a seed, got {list(self.extra_seeds)}")
+        for name in ("mae_budget_cpu_min", "matched_budget_cpu_min", "vit_lr_pretrained"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.mae_seed_base < self.eval_seed_base + self.eval_episodes and (
+            self.mae_seed_base + 10_000 > self.eval_seed_base
+        ):
+            raise ValueError(
+                f"mae_seed_base {self.mae_seed_base} overlaps the evaluation seeds "
+                f"{self.eval_seed_base}..{self.eval_seed_base + self.eval_episodes - 1}"
+            )
 
     def demos_for(self, task: str) -> int:
         return self.demos or PAPER_DEMOS.get(task, 100)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
-        d["image_size"] = list(self.image_size)
-        d["policy_overrides"] = list(self.policy_overrides)
+        for name in ("image_size", "policy_overrides", "seed_tasks", "extra_seeds", "mae_tasks"):
+            d[name] = list(getattr(self, name))
         return d
 
     @classmethod
@@ -133,44 +203,92 @@ class ExperimentConfig:
         if unknown:
             raise ValueError(f"experiment.json: unknown settings {unknown}")
         d = dict(d)
-        if "image_size" in d:
-            d["image_size"] = tuple(d["image_size"])
-        if "policy_overrides" in d:
-            d["policy_overrides"] = tuple(d["policy_overrides"])
+        for name in ("image_size", "policy_overrides", "seed_tasks", "extra_seeds", "mae_tasks"):
+            if name in d:
+                d[name] = tuple(d[name])
         return cls(**d)
+
+    def arms(self, task: str) -> list[str]:
+        """The arms of ``task``'s cells, the default ``""`` first."""
+        arms = [""]
+        if task in self.seed_tasks:
+            arms += [f"seed{seed}" for seed in self.extra_seeds]
+        if task == self.matched_task:
+            arms.append(ARM_MATCHED)
+        if task in self.mae_tasks:
+            arms.append(ARM_MAE)
+        return arms
 
 
 @dataclass(frozen=True)
 class Stage:
-    """One unit of work: ``kind`` on ``task`` (and ``variant`` / ``condition``), after ``deps``."""
+    """One unit of work: ``kind`` on ``task`` (and ``variant`` / ``condition`` / ``arm``), after
+    ``deps``. The MAE stages have the task :data:`PRETRAINING` and the pattern as ``variant``."""
 
-    kind: str  # record | gaze | train | eval
+    kind: str  # record | gaze | frames | mae | train | eval
     task: str
     variant: str = ""
     condition: str = ""
+    arm: str = ""
     deps: tuple[str, ...] = field(default=(), compare=False)
 
     @property
     def id(self) -> str:
-        return ".".join(p for p in (self.kind, self.task, self.variant, self.condition) if p)
+        parts = (self.kind, self.task, self.variant, self.arm, self.condition)
+        return ".".join(p for p in parts if p)
 
 
-def plan_stages(tasks: Sequence[str], variants: Sequence[str]) -> list[Stage]:
-    """Every stage of the grid, in priority order (task by task, cells in the given order)."""
+def _arm_seed(arm: str) -> int:
+    return int(arm[len("seed") :]) if arm.startswith("seed") else 0
+
+
+def _cell(task: str, variant: str, arm: str, deps: tuple[str, ...]) -> list[Stage]:
+    """A cell's training stage and its evaluations."""
+    train = Stage("train", task, variant, arm=arm, deps=deps)
+    evals = [Stage("eval", task, variant, c, arm, deps=(train.id,)) for c in CONDITIONS]
+    return [train, *evals]
+
+
+def plan_stages(
+    tasks: Sequence[str], variants: Sequence[str], config: ExperimentConfig | None = None
+) -> list[Stage]:
+    """Every stage of the grid, in priority order: task by task, each task's default cells first,
+    then its other arms; the MAE pretraining right after the first task's default cells (its
+    arms wait for it while the rest goes on)."""
+    config = config or ExperimentConfig()
     stages: list[Stage] = []
-    for task in tasks:
+    encoders: dict[str, str] = {}
+    for index, task in enumerate(tasks):
         record = Stage("record", task)
         stages.append(record)
-        gaze = None
+        needs = {variant: (record.id,) for variant in variants}
         if "fov-unet" in variants:
             gaze = Stage("gaze", task, deps=(record.id,))
             stages.append(gaze)
+            needs["fov-unet"] = (record.id, gaze.id)
         for variant in variants:
-            deps = (record.id,) + ((gaze.id,) if variant == "fov-unet" and gaze else ())
-            train = Stage("train", task, variant, deps=deps)
-            stages.append(train)
-            for condition in CONDITIONS:
-                stages.append(Stage("eval", task, variant, condition, deps=(train.id,)))
+            stages += _cell(task, variant, "", needs[variant])
+        if index == 0 and any(t in config.mae_tasks for t in tasks):
+            frames = Stage("frames", PRETRAINING)
+            stages.append(frames)
+            for pattern in dict.fromkeys(PATTERN_OF[v] for v in variants):
+                encoder = Stage("mae", PRETRAINING, pattern, deps=(frames.id,))
+                stages.append(encoder)
+                encoders[pattern] = encoder.id
+        for arm in config.arms(task)[1:]:
+            if arm == ARM_MATCHED:
+                if all(v in variants for v in MATCHED_VARIANTS):
+                    fine = _cell(task, "fine", arm, needs["fine"])
+                    stages += fine
+                    stages += _cell(task, "fov-unet", arm, (*needs["fov-unet"], fine[0].id))
+            elif arm == ARM_MAE:
+                for variant in variants:
+                    stages += _cell(
+                        task, variant, arm, (*needs[variant], encoders[PATTERN_OF[variant]])
+                    )
+            else:
+                for variant in variants:
+                    stages += _cell(task, variant, arm, needs[variant])
     return stages
 
 
@@ -201,11 +319,23 @@ class Experiment:
     def gaze_dir(self, task: str) -> Path:
         return self.out / task / "gaze"
 
-    def train_dir(self, task: str, variant: str) -> Path:
-        return self.out / task / variant / "train"
+    def cell_dir(self, task: str, variant: str, arm: str = "") -> Path:
+        return self.out / task / variant / arm if arm else self.out / task / variant
 
-    def eval_file(self, task: str, variant: str, condition: str) -> Path:
-        return self.out / task / variant / f"eval_{condition}.json"
+    def train_dir(self, task: str, variant: str, arm: str = "") -> Path:
+        return self.cell_dir(task, variant, arm) / "train"
+
+    def eval_file(self, task: str, variant: str, condition: str, arm: str = "") -> Path:
+        return self.cell_dir(task, variant, arm) / f"eval_{condition}.json"
+
+    def frames_dir(self) -> Path:
+        return self.out / PRETRAINING / "frames"
+
+    def mae_dir(self, pattern: str) -> Path:
+        return self.out / PRETRAINING / "mae" / pattern
+
+    def encoder_file(self, pattern: str) -> Path:
+        return self.mae_dir(pattern) / "encoder.safetensors"
 
     def stage_file(self, stage_id: str) -> Path:
         return self.out / "stages" / f"{stage_id}.json"
@@ -261,6 +391,7 @@ class Experiment:
             "cpu_s": sum(u.ru_utime + u.ru_stime for u in usage),
             "wall_s": time.monotonic() - wall,
             "peak_rss_mib": max(u.ru_maxrss for u in usage) / 1024,
+            "code_revision": code_revision(),
             "result": result,
         }
         atomic_write_text(json.dumps(record, indent=2), self.stage_file(stage.id))
@@ -295,18 +426,74 @@ class Experiment:
         keep = ("mean_px", "median_px", "centre_mean_px", "frames", "image_hw")
         return {"steps": c.gaze_steps, **{k: errors[k] for k in keep if k in errors}}
 
+    def _stage_frames(self, stage: Stage) -> dict[str, Any]:
+        """Frames for MAE: episodes of every task with random lighting, every n-th frame."""
+        from fovit_robot import list_tasks, record
+        from fovit_robot.data.export import export_frames
+
+        c = self.config
+        h, w = c.image_size
+        frames = 0
+        for task in list_tasks():
+            data = self.out / PRETRAINING / "data" / task
+            argv = ["--task", task, "--episodes", str(c.mae_frame_episodes), "--out", str(data)]
+            argv += ["--seed", str(c.mae_seed_base), "--lighting", "random"]
+            argv += ["--image-size", str(h), str(w), "--no-progress"]
+            argv += ["--resume"] if (data / "meta.json").exists() else []
+            _call(record.main, argv, "record (MAE frames)")
+            frames += len(
+                export_frames(data, self.frames_dir(), stride=c.mae_frame_stride, progress=False)
+            )
+        return {"frames": frames, "tasks": list_tasks(), "episodes_per_task": c.mae_frame_episodes}
+
+    def _stage_mae(self, stage: Stage) -> dict[str, Any]:
+        """One MAE per pattern on the frames, for ``mae_budget_cpu_min``; its encoder exported."""
+        from fovit.mae.cli import main as mae_main
+        from fovit.training import read_jsonl
+
+        c = self.config
+        run, encoder = self.mae_dir(stage.variant), self.encoder_file(stage.variant)
+        if not encoder.exists():
+            argv = ["train", "--out", str(run), "--pattern", stage.variant]
+            argv += ["--data", str(self.frames_dir()), *MAE_SETTINGS, "--steps", "1000000"]
+            argv += ["--time-limit", str(c.mae_budget_cpu_min), "--time-clock", "cpu"]
+            argv += ["--schedule", "time"] + (
+                ["--resume"] if (run / "config.json").exists() else []
+            )
+            _call(mae_main, argv, "mae train")
+            _call(mae_main, ["export", str(run), "--out", str(encoder)], "mae export")
+        last = [r for r in read_jsonl(run / "log.jsonl") if "loss" in r][-1]
+        return {
+            "pattern": stage.variant,
+            "steps": int(last["step"]),
+            "cpu_minutes": float(last["train_s"]) / 60,
+            "final_loss": float(last["loss"]),
+            "baseline": float(last["baseline"]),
+        }
+
     def _stage_train(self, stage: Stage) -> dict[str, Any]:
         from fovit.training import read_jsonl
         from fovit_robot import train
 
         c = self.config
-        run = self.train_dir(stage.task, stage.variant)
-        # The step count only bounds the run: the CPU budget ends it, and the schedule spans it.
+        run = self.train_dir(stage.task, stage.variant, stage.arm)
         argv = ["--data", str(self.data_dir(stage.task)), "--policy", stage.variant]
         argv += ["--out", str(run), "--preset", c.preset, "--batch", str(c.batch)]
-        argv += ["--lr", str(c.lr), "--warmup", str(c.warmup), "--steps", "1000000"]
-        argv += ["--time-limit", str(c.budget_cpu_min), "--time-clock", "cpu"]
-        argv += ["--schedule", "time", "--checkpoint-every", str(c.checkpoint_every)]
+        argv += ["--lr", str(c.lr), "--warmup", str(c.warmup), "--time-clock", "cpu"]
+        argv += ["--checkpoint-every", str(c.checkpoint_every)]
+        argv += ["--seed", str(_arm_seed(stage.arm))]
+        budget = c.budget_cpu_min
+        if stage.arm == ARM_MATCHED and stage.variant != "fine":  # fine's steps, no time limit
+            steps = self.stage_record(f"train.{stage.task}.fine.{ARM_MATCHED}")["result"]["steps"]
+            argv += ["--steps", str(steps), "--schedule", "steps"]
+            budget = None
+        else:  # the steps only bound the run: the CPU budget ends it, the schedule spans it
+            if stage.arm == ARM_MATCHED:
+                budget = c.matched_budget_cpu_min
+            argv += ["--steps", "1000000", "--time-limit", str(budget), "--schedule", "time"]
+        if stage.arm == ARM_MAE:
+            argv += ["--vit-weights", str(self.encoder_file(PATTERN_OF[stage.variant]))]
+            argv += ["--vit-lr", str(c.vit_lr_pretrained)]
         if stage.variant == "fov-unet":
             argv += ["--gaze-model", str(self.gaze_dir(stage.task))]
         if c.policy_overrides:
@@ -322,14 +509,17 @@ class Experiment:
             "ms_per_step": 1000 * float(last["train_s"]) / max(1, int(last["step"])),
             "final_loss": float(last["loss"]),
             "params_m": run_info.get("params_m"),
+            "train_seed": _arm_seed(stage.arm),
+            "budget_cpu_min": budget,
+            "precision": run_info.get("precision", "fp32"),
         }
 
     def _stage_eval(self, stage: Stage) -> dict[str, Any]:
         from fovit_robot import eval as evaluation
 
         c = self.config
-        target = self.eval_file(stage.task, stage.variant, stage.condition)
-        argv = [str(self.train_dir(stage.task, stage.variant)), "--task", stage.task]
+        target = self.eval_file(stage.task, stage.variant, stage.condition, stage.arm)
+        argv = [str(self.train_dir(stage.task, stage.variant, stage.arm)), "--task", stage.task]
         argv += ["--episodes", str(c.eval_episodes), "--seed-base", str(c.eval_seed_base)]
         argv += ["--json", str(target)]
         argv += ["--distractors"] if stage.condition == "distractors" else []
@@ -339,40 +529,60 @@ class Experiment:
 
     # ------------------------------------------------------------------------------ results
     def rows(self, tasks: Iterable[str], variants: Iterable[str]) -> list[dict[str, Any]]:
-        """One row per finished (task, variant, condition) cell."""
+        """One row per finished (task, variant, arm, condition) cell."""
         rows = []
+        planned = {
+            (s.task, s.variant, s.arm)
+            for s in plan_stages(list(tasks), list(variants), self.config)
+            if s.kind == "train"
+        }
         for task in tasks:
             gaze = self.stage_record(f"gaze.{task}")
             for variant in variants:
-                train = self.stage_record(f"train.{task}.{variant}")
-                for condition in CONDITIONS:
-                    evaluation = self.stage_record(f"eval.{task}.{variant}.{condition}")
-                    if train is None or evaluation is None:
+                for arm in self.config.arms(task):
+                    if (task, variant, arm) not in planned:
                         continue
-                    t, e = train["result"], evaluation["result"]
-                    row = {
-                        "task": task,
-                        "variant": variant,
-                        "condition": condition,
-                        "episodes": e["episodes"],
-                        "successes": e["successes"],
-                        "success_rate": e["success_rate"],
-                        "ci_low": e["ci_low"],
-                        "ci_high": e["ci_high"],
-                        "stage_rates": e["stage_rates"],
-                        "mean_episode_steps": e["mean_steps"],
-                        "cpu_minutes": t["cpu_minutes"],
-                        "steps": t["steps"],
-                        "ms_per_step": t["ms_per_step"],
-                        "train_peak_rss_mib": train["peak_rss_mib"],
-                        "train_stage_cpu_minutes": train["cpu_s"] / 60,
-                        "eval_cpu_minutes": evaluation["cpu_s"] / 60,
-                        "paper_success_rate": _paper(task, variant, condition),
-                    }
-                    if variant == "fov-unet" and gaze is not None:
-                        row["gaze_unet_cpu_minutes"] = gaze["cpu_s"] / 60
-                        row["gaze_unet_error_px"] = gaze["result"].get("mean_px")
-                    rows.append(row)
+                    suffix = f".{arm}" if arm else ""
+                    train = self.stage_record(f"train.{task}.{variant}{suffix}")
+                    for condition in CONDITIONS:
+                        evaluation = self.stage_record(f"eval.{task}.{variant}{suffix}.{condition}")
+                        if train is None or evaluation is None:
+                            continue
+                        t, e = train["result"], evaluation["result"]
+                        row = {
+                            "task": task,
+                            "variant": variant,
+                            "condition": condition,
+                            "arm": arm,
+                            "pretraining": "mae" if arm == ARM_MAE else "none",
+                            "train_seed": t.get("train_seed", _arm_seed(arm)),
+                            "code_revision": train.get("code_revision"),
+                            "episodes": e["episodes"],
+                            "successes": e["successes"],
+                            "success_rate": e["success_rate"],
+                            "ci_low": e["ci_low"],
+                            "ci_high": e["ci_high"],
+                            "stage_rates": e["stage_rates"],
+                            "mean_episode_steps": e["mean_steps"],
+                            "cpu_minutes": t["cpu_minutes"],
+                            "steps": t["steps"],
+                            "ms_per_step": t["ms_per_step"],
+                            "train_peak_rss_mib": train["peak_rss_mib"],
+                            "train_stage_cpu_minutes": train["cpu_s"] / 60,
+                            "eval_cpu_minutes": evaluation["cpu_s"] / 60,
+                            "paper_success_rate": _paper(task, variant, condition, arm == ARM_MAE),
+                        }
+                        if t.get("budget_cpu_min") is not None:
+                            row["budget_cpu_min"] = t["budget_cpu_min"]
+                        if arm == ARM_MAE:
+                            mae = self.stage_record(f"mae.{PRETRAINING}.{PATTERN_OF[variant]}")
+                            if mae is not None:
+                                row["mae_cpu_minutes"] = mae["result"]["cpu_minutes"]
+                                row["mae_steps"] = mae["result"]["steps"]
+                        if variant == "fov-unet" and gaze is not None:
+                            row["gaze_unet_cpu_minutes"] = gaze["cpu_s"] / 60
+                            row["gaze_unet_error_px"] = gaze["result"].get("mean_px")
+                        rows.append(row)
         return rows
 
     def write_results(self, tasks: Sequence[str], variants: Sequence[str]) -> list[Path]:
@@ -396,8 +606,9 @@ class Experiment:
         paths = [atomic_write_text(json.dumps(blob, indent=2), folder / "table3.json")]
         paths.append(atomic_write_text(format_markdown(rows, tasks, variants, self.config),
                                        folder / "table3.md"))  # fmt: skip
-        if rows:
-            paths.append(plot_table(rows, tasks, variants, folder / "table3.png"))
+        default = [r for r in rows if not r.get("arm")]
+        if default:
+            paths.append(plot_table(default, tasks, variants, folder / "table3.png"))
         return paths
 
     def published_settings(self) -> dict[str, Any] | None:
@@ -422,9 +633,27 @@ class Experiment:
         return kept, [*old_tasks, *tasks], [*variants, *extra]
 
 
-def _paper(task: str, variant: str, condition: str) -> float | None:
-    values = PAPER_TABLE3.get(task, {}).get(condition)
+def _paper(task: str, variant: str, condition: str, mae: bool = False) -> float | None:
+    values = (PAPER_TABLE3_MAE if mae else PAPER_TABLE3).get(task, {}).get(condition)
     return None if values is None else values[VARIANTS.index(variant)] / 100
+
+
+def code_revision() -> str | None:
+    """The git commit of the fovit code this process runs (``+dirty`` with uncommitted changes to
+    tracked files), or None outside a git checkout."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
+            timeout=30, check=True,
+        ).stdout.strip()  # fmt: skip
+        changed = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True, text=True, timeout=30, check=True,
+        ).stdout.strip()  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return commit + ("+dirty" if changed else "")
 
 
 def _call(main: Any, argv: list[str], what: str) -> None:
@@ -437,7 +666,10 @@ def format_markdown(
     rows: list[dict[str, Any]], tasks: Sequence[str], variants: Sequence[str],
     config: ExperimentConfig,
 ) -> str:  # fmt: skip
-    """Success % per task and condition, ours with its 95% Wilson interval beside the paper's."""
+    """Success % per task and condition, ours with its 95% Wilson interval beside the paper's;
+    then the other arms (training seeds, MAE pretraining, the step-matched cell) where run."""
+    arms = rows
+    rows = [r for r in rows if not r.get("arm")]  # the default arm: the table itself
     by_key = {(r["task"], r["variant"], r["condition"]): r for r in rows}
     lines = [
         "# Table III at CPU scale",
@@ -485,7 +717,90 @@ def format_markdown(
             error = r.get("gaze_unet_error_px")
             lines.append(f"| {r['task']} | {r['gaze_unet_cpu_minutes']:.1f} | "
                          f"{'-' if error is None else f'{error:.1f}'} |")  # fmt: skip
+    lines += _arm_sections(arms, tasks, variants, config)
     return "\n".join(lines) + "\n"
+
+
+def _cell_text(row: dict[str, Any] | None) -> str:
+    if row is None:
+        return "-"
+    return f"{row['success_rate']:.0%} [{row['ci_low']:.0%}, {row['ci_high']:.0%}]"
+
+
+def _arm_sections(
+    rows: list[dict[str, Any]], tasks: Sequence[str], variants: Sequence[str],
+    config: ExperimentConfig,
+) -> list[str]:  # fmt: skip
+    """Markdown for the arms besides the default: seeds, MAE pretraining, step-matched."""
+    by_key = {(r["task"], r["variant"], r.get("arm", ""), r["condition"]): r for r in rows}
+    lines: list[str] = []
+    seed_tasks = [t for t in tasks if t in config.seed_tasks and config.extra_seeds]
+    if seed_tasks:
+        seeds = [0, *config.extra_seeds]
+        lines += ["", "## Training seeds", "",
+                  f"Success % per training seed ({', '.join(map(str, seeds))}; the data, the "
+                  "evaluation seeds and everything else the same), their mean and range.", "",
+                  "| task | condition | variant | " + " | ".join(f"seed {s}" for s in seeds)
+                  + " | mean | range |",
+                  "|---|---|---|" + "---|" * (len(seeds) + 2)]  # fmt: skip
+        for task in seed_tasks:
+            for condition in CONDITIONS:
+                for variant in variants:
+                    found = [by_key.get((task, variant, f"seed{s}" if s else "", condition))
+                             for s in seeds]  # fmt: skip
+                    rates = [r["success_rate"] for r in found if r is not None]
+                    summary = (
+                        f"{sum(rates) / len(rates):.0%} | {min(rates):.0%}-{max(rates):.0%}"
+                        if len(rates) == len(seeds) else "- | -"
+                    )  # fmt: skip
+                    cells = " | ".join(_cell_text(r) for r in found)
+                    lines.append(f"| {task} | {condition} | {variant} | {cells} | {summary} |")
+    mae_tasks = [t for t in tasks if t in config.mae_tasks]
+    if mae_tasks:
+        lines += ["", "## With MAE pretraining", "",
+                  f"The ViT starts from an MAE encoder of its pattern (pretrained once per pattern "
+                  f"for {config.mae_budget_cpu_min:g} CPU-minutes on frames of all six tasks, "
+                  f"random lighting) and trains at lr {config.vit_lr_pretrained:g}; everything "
+                  "else as in the table above. Ours [95% Wilson] (paper, with MAE pretraining); "
+                  "no pretraining beside it.", "",
+                  "| task | condition | " + " | ".join(variants) + " |",
+                  "|---|---|" + "---|" * len(variants)]  # fmt: skip
+        for task in mae_tasks:
+            for condition in CONDITIONS:
+                cells = []
+                for variant in variants:
+                    row = by_key.get((task, variant, ARM_MAE, condition))
+                    scratch = by_key.get((task, variant, "", condition))
+                    paper = _paper(task, variant, condition, mae=True)
+                    text = _cell_text(row) + ("" if paper is None else f" ({paper:.0%})")
+                    if scratch is not None:
+                        text += f"; none: {scratch['success_rate']:.0%}"
+                    cells.append(text)
+                lines.append(f"| {task} | {condition} | " + " | ".join(cells) + " |")
+        costs = {r["variant"]: r for r in rows if r.get("arm") == ARM_MAE and "mae_steps" in r}
+        if costs:
+            lines += ["", "MAE pretraining (outside the policy budget): "
+                      + "; ".join(f"{PATTERN_OF[v]} {r['mae_steps']} steps in "
+                                  f"{r['mae_cpu_minutes']:.0f} CPU-min"
+                                  for v, r in costs.items() if v != "fov-act") + "."]  # fmt: skip
+    if config.matched_task in tasks:
+        task = config.matched_task
+        lines += ["", "## Step-matched", "",
+                  f"{task}: fine for {config.matched_budget_cpu_min:g} CPU-minutes, fov-unet for "
+                  "exactly the steps fine reached (cosine over those steps); fov-unet's "
+                  f"{config.budget_cpu_min:g}-minute cell beside them.", "",
+                  "| cell | steps | CPU-min | standard | distractors |",
+                  "|---|---|---|---|---|"]  # fmt: skip
+        for label, variant, arm in (("fine, long budget", "fine", ARM_MATCHED),
+                                    ("fov-unet, fine's steps", "fov-unet", ARM_MATCHED),
+                                    ("fov-unet, the table's cell", "fov-unet", "")):  # fmt: skip
+            found = [by_key.get((task, variant, arm, c)) for c in CONDITIONS]
+            first = next((r for r in found if r is not None), None)
+            steps = "-" if first is None else str(first["steps"])
+            minutes = "-" if first is None else f"{first['cpu_minutes']:.0f}"
+            lines.append(f"| {label} | {steps} | {minutes} | "
+                         + " | ".join(_cell_text(r) for r in found) + " |")  # fmt: skip
+    return lines
 
 
 def plot_table(
@@ -557,7 +872,7 @@ def run_grid(
     Raises:
         RuntimeError: a stage failed (the others already running are finished first).
     """
-    stages = plan_stages(tasks, variants)
+    stages = plan_stages(tasks, variants, experiment.config)
     pending = [s for s in stages if not experiment.is_done(s.id)]
     say = _logger(experiment.out / "log.txt", log)
     say(f"{len(stages) - len(pending)}/{len(stages)} stages done; {len(pending)} to run, "
@@ -583,7 +898,7 @@ def run_grid(
             with open(log_path, "ab") as stream:
                 command = [sys.executable, "-m", "fovit_robot.experiment", "_stage",
                            str(experiment.out), stage.kind, stage.task, stage.variant,
-                           stage.condition]  # fmt: skip
+                           stage.condition, stage.arm]  # fmt: skip
                 process = subprocess.Popen(command, stdout=stream, stderr=subprocess.STDOUT,
                                            env=env)  # fmt: skip
             running[stage.id] = (process, time.monotonic(), stage)
@@ -627,14 +942,14 @@ def _logger(path: Path, stream: Any) -> Any:
 
 
 def _stage_main(argv: list[str]) -> int:
-    """Child process: ``_stage OUT KIND TASK VARIANT CONDITION``."""
+    """Child process: ``_stage OUT KIND TASK VARIANT CONDITION [ARM]``."""
     import torch
 
     torch.set_num_threads(1)
-    out, kind, task, variant, condition = argv
+    out, kind, task, variant, condition, *arm = argv
     stored = json.loads((Path(out) / "experiment.json").read_text())
     experiment = Experiment(out, ExperimentConfig.from_dict(stored["config"]))
-    record = experiment.run_stage(Stage(kind, task, variant, condition))
+    record = experiment.run_stage(Stage(kind, task, variant, condition, arm[0] if arm else ""))
     print(json.dumps(record), flush=True)
     return 0
 
@@ -678,6 +993,55 @@ def build_parser() -> argparse.ArgumentParser:
         "--eval-max-steps", type=int, default=defaults.eval_max_steps, help="0: the task's limit"
     )
     parser.add_argument("--checkpoint-every", type=int, default=defaults.checkpoint_every)
+    arms = parser.add_argument_group("more arms of the cells (see above)")
+    arms.add_argument(
+        "--seed-tasks",
+        nargs="*",
+        default=[],
+        metavar="TASK",
+        help="tasks whose cells also train with each of --extra-seeds",
+    )
+    arms.add_argument(
+        "--extra-seeds",
+        nargs="*",
+        type=int,
+        default=[],
+        metavar="SEED",
+        help="training seeds besides 0, e.g. 1 2",
+    )
+    arms.add_argument(
+        "--mae-tasks",
+        nargs="*",
+        default=[],
+        metavar="TASK",
+        help="tasks whose cells also train from MAE-pretrained encoders",
+    )
+    arms.add_argument(
+        "--mae-budget-cpu-min",
+        type=float,
+        default=defaults.mae_budget_cpu_min,
+        help="CPU minutes of MAE pretraining per pattern",
+    )
+    arms.add_argument(
+        "--mae-frame-episodes",
+        type=int,
+        default=defaults.mae_frame_episodes,
+        help="episodes per task (random lighting) recorded for MAE's frames",
+    )
+    arms.add_argument(
+        "--vit-lr-pretrained",
+        type=float,
+        default=defaults.vit_lr_pretrained,
+        help="ViT learning rate when it starts pretrained",
+    )
+    arms.add_argument(
+        "--matched-task",
+        default="",
+        metavar="TASK",
+        help="fine for --matched-budget-cpu-min, fov-unet for fine's steps",
+    )
+    arms.add_argument("--matched-budget-cpu-min", type=float,
+                      default=defaults.matched_budget_cpu_min)  # fmt: skip
     parser.add_argument(
         "--results",
         default=None,
@@ -698,6 +1062,17 @@ def main(argv: list[str] | None = None) -> int:
         from fovit_robot import resolve_task_name
 
         tasks = [resolve_task_name(t) for t in args.tasks]
+        seed_tasks = tuple(resolve_task_name(t) for t in args.seed_tasks)
+        mae_tasks = tuple(resolve_task_name(t) for t in args.mae_tasks)
+        matched_task = resolve_task_name(args.matched_task) if args.matched_task else ""
+        for name, chosen in (
+            ("--seed-tasks", seed_tasks),
+            ("--mae-tasks", mae_tasks),
+            ("--matched-task", (matched_task,) if matched_task else ()),
+        ):
+            outside = [t for t in chosen if t not in tasks]
+            if outside:
+                raise ValueError(f"{name} {outside} are not among --tasks {tasks}")  # fmt: skip
         if len(set(tasks)) != len(tasks) or len(set(args.variants)) != len(args.variants):
             raise ValueError("--tasks and --variants must not repeat a name")
         if args.jobs < 1:
@@ -708,7 +1083,12 @@ def main(argv: list[str] | None = None) -> int:
             lr=args.lr, warmup=args.warmup, preset=args.preset,
             policy_overrides=tuple(args.set), eval_episodes=args.eval_episodes,
             eval_seed_base=args.eval_seed_base, eval_max_steps=args.eval_max_steps,
-            checkpoint_every=args.checkpoint_every,
+            checkpoint_every=args.checkpoint_every, seed_tasks=seed_tasks,
+            extra_seeds=tuple(args.extra_seeds), mae_tasks=mae_tasks,
+            mae_budget_cpu_min=args.mae_budget_cpu_min,
+            mae_frame_episodes=args.mae_frame_episodes,
+            vit_lr_pretrained=args.vit_lr_pretrained, matched_task=matched_task,
+            matched_budget_cpu_min=args.matched_budget_cpu_min,
         )  # fmt: skip
         experiment = Experiment(args.out, config, publish=args.results)
         published = experiment.published_settings()
@@ -721,7 +1101,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as error:
         parser.exit(2, f"{parser.prog}: error: {error}\n")
     if args.plan:
-        for stage in plan_stages(tasks, args.variants):
+        for stage in plan_stages(tasks, args.variants, config):
             state = "done" if experiment.is_done(stage.id) else "todo"
             print(f"{state}  {stage.id}")
         return 0

@@ -131,3 +131,89 @@ def test_published_results_keep_the_rows_of_other_tasks(tmp_path: Path) -> None:
     )  # fmt: skip
     assert result.returncode == 2 and "other settings" in result.stderr
     assert not (tmp_path / "g2").exists()  # refused before anything is written
+
+
+def test_plan_of_the_arms_orders_dependencies_first() -> None:
+    config = ExperimentConfig(
+        seed_tasks=("CubeTransfer",), extra_seeds=(1, 2), mae_tasks=("CubeTransfer",),
+        matched_task="CubeTransfer",
+    )  # fmt: skip
+    stages = plan_stages(["CubeTransfer", "ThreadNeedle"], ["fine", "fov-unet"], config)
+    ids = [s.id for s in stages]
+    assert len(ids) == len(set(ids))
+    for stage in stages:
+        assert all(ids.index(dep) < ids.index(stage.id) for dep in stage.deps)
+    trains = [s.id for s in stages if s.kind == "train"]
+    assert trains[:2] == ["train.CubeTransfer.fine", "train.CubeTransfer.fov-unet"]
+    assert "train.CubeTransfer.fov-unet.seed2" in trains and "train.ThreadNeedle.fine" in trains
+    assert "train.ThreadNeedle.fine.mae" not in trains  # MAE only where asked
+    mae = next(s for s in stages if s.id == "train.CubeTransfer.fov-unet.mae")
+    assert "mae.pretraining.foveated" in mae.deps and "gaze.CubeTransfer" in mae.deps
+    matched = next(s for s in stages if s.id == "train.CubeTransfer.fov-unet.matched")
+    assert "train.CubeTransfer.fine.matched" in matched.deps  # it trains for fine's steps
+    assert {s.id for s in stages if s.kind == "mae"} == {
+        "mae.pretraining.fine", "mae.pretraining.foveated"
+    }  # fmt: skip
+    assert "eval.CubeTransfer.fine.seed1.distractors" in ids
+    # The default arm's ids are those of a grid without arms: such grids resume as they were.
+    plain = [s.id for s in plan_stages(["CubeTransfer"], ["fine", "fov-unet"])]
+    assert all(i in ids for i in plain)
+    with pytest.raises(ValueError, match="extra_seeds"):
+        ExperimentConfig(extra_seeds=(0,))
+    with pytest.raises(ValueError, match="overlaps the evaluation seeds"):
+        ExperimentConfig(mae_seed_base=100_010)
+
+
+def test_tiny_grid_with_mae_pretraining_and_a_step_matched_cell(tmp_path: Path) -> None:
+    from fovit_robot import list_tasks
+
+    out = tmp_path / "grid"
+    extra = [
+        "--mae-tasks", "CubeTransfer", "--mae-budget-cpu-min", "0.005", "--mae-frame-episodes",
+        "1", "--matched-task", "CubeTransfer", "--matched-budget-cpu-min", "0.02", "--variants",
+        "fine", "fov-unet",
+    ]  # fmt: skip
+    command = [sys.executable, "-m", "fovit_robot.experiment", "--out", str(out), *TINY, *extra]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=1500)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    rows = json.loads((out / "results" / "table3.json").read_text())["rows"]
+    assert {(r["variant"], r["arm"]) for r in rows} == {
+        (v, a) for v in ("fine", "fov-unet") for a in ("", "matched", "mae")
+    }
+    for row in rows:
+        assert row["pretraining"] == ("mae" if row["arm"] == "mae" else "none")
+        assert row["train_seed"] == 0
+        assert row["code_revision"] is None or len(row["code_revision"].split("+")[0]) == 40
+    by = {(r["variant"], r["arm"], r["condition"]): r for r in rows}
+    # fov-unet's matched cell trained for exactly the steps fine reached in its longer budget.
+    fine_steps = by[("fine", "matched", "standard")]["steps"]
+    assert by[("fov-unet", "matched", "standard")]["steps"] == fine_steps
+    assert by[("fine", "matched", "standard")]["budget_cpu_min"] == 0.02
+    assert by[("fine", "mae", "standard")]["mae_steps"] >= 1
+    fine_mae = json.loads(
+        (out / "CubeTransfer" / "fine" / "mae" / "train" / "run.json").read_text()
+    )
+    assert fine_mae["vit_lr"] == 1e-5 and fine_mae["seed"] == 0
+    frames = list((out / "pretraining" / "frames").glob("*.png"))
+    assert {f.name.split("_ep")[0] for f in frames} == set(list_tasks())  # all six tasks
+    text = (out / "results" / "table3.md").read_text()
+    assert "## With MAE pretraining" in text and "## Step-matched" in text
+    assert "| fov-unet, fine's steps | " + str(fine_steps) in text
+
+
+def test_markdown_of_the_seed_arms_gives_each_seed_its_mean_and_range() -> None:
+    config = ExperimentConfig(seed_tasks=("CubeTransfer",), extra_seeds=(1, 2))
+    rows = [
+        {"task": "CubeTransfer", "variant": "fine", "condition": "standard", "arm": arm,
+         "success_rate": rate, "ci_low": rate - 0.1, "ci_high": rate + 0.1, "steps": 10,
+         "ms_per_step": 1.0}
+        for arm, rate in (("", 0.5), ("seed1", 0.3), ("seed2", 0.4))
+    ]  # fmt: skip
+    text = format_markdown(rows, ["CubeTransfer"], ["fine"], config)
+    assert "| CubeTransfer | standard | **50%** [40%, 60%] (72%) |" in text  # seed 0 is the table
+    line = next(x for x in text.splitlines() if x.startswith("| CubeTransfer | standard | fine |"))
+    assert line.endswith("| 40% | 30%-50% |") and "30% [20%, 40%]" in line
+    missing = next(
+        x for x in text.splitlines() if x.startswith("| CubeTransfer | distractors | fine |")
+    )
+    assert missing.endswith("| - | - | - | - | - |")

@@ -1,0 +1,105 @@
+"""How large CubeTransfer's cube is in the policy's view, and in its foveal tokens.
+
+    python benchmarks/cube_in_view.py                    # this checkout's workcell
+    PYTHONPATH=OLD_CHECKOUT python benchmarks/cube_in_view.py --label v1   # another fovit's
+
+For the evaluation seeds (100000.. by default) the left eye is rendered at reset (240 x 320, as the
+policies see it) and the red cube is found by colour (red well above green and blue; it is the
+only saturated red object when distractors are off). Printed: the cube's visible area and bounding
+box in pixels, its centre, and what share of the foveated pattern's innermost ring it fills with
+the gaze on it (the fovea's four 16 x 16 tokens span 32 x 32 image pixels at the policy's native
+scale, the next ring's 32-px boxes pool 2:1); and how many image pixels one centimetre of the
+cube's position moves it, across the table (x) and in depth (y), fitted over the seeds from the
+cube's true position (``environment_state``): what the policy reads the grasp target from.
+Only the simulator's public API is used, so the same script measures an older fovit checkout
+(put it on ``PYTHONPATH``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+FOVEA_PX = 32  # the foveated pattern's innermost level: 2 x 2 tokens of 16 px, unpooled
+
+
+def cube_pixels(image: np.ndarray) -> np.ndarray:
+    """(H, W) mask of saturated red pixels."""
+    rgb = image.astype(np.int32)
+    red, green, blue = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    return (red > 90) & (red > 2 * green + 20) & (red > 2 * blue + 20)
+
+
+def measure(seeds: list[int]) -> dict[str, float]:
+    from fovit_robot import make
+
+    env = make("CubeTransfer", cameras=("left_eye",), image_size=(240, 320))
+    areas, widths, heights, centres, positions = [], [], [], [], []
+    for seed in seeds:
+        observation, _ = env.reset(seed=seed)
+        mask = cube_pixels(observation["pixels"]["left_eye"])
+        rows, cols = np.nonzero(mask)
+        if rows.size == 0:
+            continue
+        positions.append(np.asarray(observation["environment_state"][:2], dtype=np.float64))
+        areas.append(int(mask.sum()))
+        heights.append(int(rows.max() - rows.min() + 1))
+        widths.append(int(cols.max() - cols.min() + 1))
+        centres.append((float(cols.mean()), float(rows.mean())))
+    env.close()
+    side = statistics.mean(np.sqrt(areas))
+    xy = np.stack(positions) * 100.0  # cm
+    design = np.column_stack([xy, np.ones(len(xy))])
+    image = np.asarray(centres)  # (u, v) pixels
+    slope = np.linalg.lstsq(design, image, rcond=None)[0]  # rows: d/dx, d/dy, offset
+    return {
+        "seeds": len(seeds),
+        "found": len(areas),
+        "area_px": statistics.mean(areas),
+        "bbox_w_px": statistics.mean(widths),
+        "bbox_h_px": statistics.mean(heights),
+        "side_px": side,  # sqrt of the area: the side of a square of the same area
+        "centre_x_px": statistics.mean(c[0] for c in centres),
+        "centre_y_px": statistics.mean(c[1] for c in centres),
+        "fovea_share": statistics.mean(areas) / FOVEA_PX**2,
+        "fovea_tokens_covered": statistics.mean(areas) / 16**2,
+        # image pixels moved per cm of the cube's position: |d(u, v)/dx| and |d(u, v)/dy|
+        "px_per_cm_x": float(np.hypot(*slope[0])),
+        "px_per_cm_y": float(np.hypot(*slope[1])),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seeds", type=int, default=50)
+    parser.add_argument("--seed-base", type=int, default=100_000)
+    parser.add_argument("--label", default=None, help="name of this checkout in the output")
+    parser.add_argument("--json", default=None, help="append the result to this JSON-lines file")
+    args = parser.parse_args()
+    import fovit_robot
+
+    result = measure([args.seed_base + i for i in range(args.seeds)])
+    label = args.label or os.path.dirname(fovit_robot.__file__)
+    print(
+        f"{label}: cube in {result['found']}/{result['seeds']} views; area "
+        f"{result['area_px']:.0f} px ({result['side_px']:.1f} px a side), bounding box "
+        f"{result['bbox_w_px']:.1f} x {result['bbox_h_px']:.1f} px at "
+        f"({result['centre_x_px']:.0f}, {result['centre_y_px']:.0f}); "
+        f"{100 * result['fovea_share']:.0f}% of the 32 x 32 px fovea, "
+        f"{result['fovea_tokens_covered']:.2f} foveal tokens' worth of pixels; 1 cm moves it "
+        f"{result['px_per_cm_x']:.2f} px across the table (x), {result['px_per_cm_y']:.2f} px "
+        "in depth (y)"
+    )
+    if args.json:
+        with open(args.json, "a") as stream:
+            stream.write(json.dumps({"label": label, **result}) + "\n")
+
+
+if __name__ == "__main__":
+    main()
