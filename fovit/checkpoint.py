@@ -13,12 +13,19 @@ tensors under their own names, and in the header's ``__metadata__`` (string -> s
 - ``sha256``: a digest of format, version, kind, meta and every tensor's name, dtype, shape and
   bytes. Loading recomputes it: one changed byte anywhere is a :class:`CorruptCheckpointError`.
 
-Loading never executes code: the header is parsed as JSON here and the tensors are read by
-safetensors, which holds no code. Files of the old pickle-based ``.pt`` format are read only with
-``torch.load(weights_only=True)`` (and only on torch >= 2.6, whose restricted unpickler is not
+Loading never executes code: the header is parsed as JSON here (by the bounded reader of
+:mod:`fovit.files`, so a hostile header is an error, not a ``RecursionError``) and the tensors are
+read by safetensors, which holds no code. Only regular files are opened (a FIFO named like a
+checkpoint is refused, not waited on). Files of the old pickle-based ``.pt`` format are read only
+with ``torch.load(weights_only=True)`` (and only on torch >= 2.6, whose restricted unpickler is not
 known to be bypassable); anything that would need ``weights_only=False`` is refused with
 :class:`UnsafeCheckpointError`. Files are written to a temporary name and renamed
 (:mod:`fovit.utils`), so a crash never leaves a partial file.
+
+Every kind of saved object is one :class:`FileKind` (its kind tag, what its errors call it, how
+to re-create it, its old ``.pt`` reader), which saves and loads it and builds the model a file
+describes only after checking, on the meta device, that the file's config agrees with its tensors
+and asks for no more memory than they hold (:func:`build_checked`).
 """
 
 from __future__ import annotations
@@ -31,11 +38,12 @@ import warnings
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import torch
 from torch import Tensor
 
+from fovit.files import UntrustedFileError, open_regular, parse_json
 from fovit.utils import atomic_write_bytes
 
 __all__ = [
@@ -53,6 +61,10 @@ __all__ = [
     "unflatten",
     "read_state_dict",
     "file_kind",
+    "FileKind",
+    "build_checked",
+    "check_config",
+    "state_differences",
 ]
 
 FORMAT = "fovit"
@@ -306,8 +318,8 @@ def _describe_start(data: bytes) -> str:
 
 def _read_header(path: Path, expected: str) -> tuple[dict[str, Any], int]:
     """The safetensors header of ``path`` and the length of its data section, checked."""
-    size = path.stat().st_size
-    with open(path, "rb") as handle:
+    with _open(path, expected) as handle:
+        size = os.fstat(handle.fileno()).st_size
         start = handle.read(64)
         if size == 0:
             raise CheckpointError(f"{str(path)!r} is empty (0 bytes): expected {expected}")
@@ -325,11 +337,11 @@ def _read_header(path: Path, expected: str) -> tuple[dict[str, Any], int]:
         handle.seek(8)
         raw = handle.read(header_len)
     try:
-        header = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        header = parse_json(raw, path, max_bytes=_MAX_HEADER_BYTES, allow_nan=False)
+    except UntrustedFileError as error:
         if looks_like_header:
             raise CorruptCheckpointError(
-                f"{str(path)!r} is damaged: its safetensors header is not valid JSON ({error})"
+                f"{str(path)!r} is damaged: its safetensors header cannot be read ({error})"
             ) from None
         raise _not_a_checkpoint(path, expected, _describe_start(start)) from None
     if not isinstance(header, dict):
@@ -454,12 +466,7 @@ def load(
     """
     path = Path(path)
     kinds = {kind} if isinstance(kind, str) else set(kind)
-    if not path.exists():
-        raise FileNotFoundError(f"{str(path)!r} does not exist (expected {expected})")
-    if path.is_dir():
-        raise CheckpointError(f"{str(path)!r} is a folder, expected a file: {expected}")
-    with open(path, "rb") as handle:
-        start = handle.read(10)
+    start = _first_bytes(path, f" (expected {expected})", expected)
     if _is_legacy(start):
         return _load_legacy(path, kinds, expected, legacy, recreate, map_location)
 
@@ -507,11 +514,11 @@ def load(
             f"{str(path)!r} is damaged: the SHA-256 of its contents ({actual[:16]}...) differs "
             f"from the one recorded when it was written ({metadata['sha256'][:16]}...)"
         )
-    try:
-        meta = json.loads(metadata["meta"])
-    except json.JSONDecodeError as error:  # only possible for a file written by something else
+    try:  # bounded: a checksum is no signature, anyone can re-save a file with hostile metadata
+        meta = parse_json(metadata["meta"], path, max_bytes=_MAX_HEADER_BYTES)
+    except UntrustedFileError as error:
         raise CorruptCheckpointError(
-            f"{str(path)!r} is damaged: its metadata is not JSON ({error})"
+            f"{str(path)!r} is damaged: its metadata cannot be read ({error})"
         ) from None
     if not isinstance(meta, dict):
         raise CorruptCheckpointError(f"{str(path)!r} is damaged: its metadata is not an object")
@@ -569,7 +576,7 @@ def read_state_dict(path: str | os.PathLike, expected: str = "a state dict") -> 
         FileNotFoundError, CheckpointError: as :func:`load`.
     """
     path = Path(path)
-    if _is_legacy(_first_bytes(path, f" (expected {expected})")):
+    if _is_legacy(_first_bytes(path, f" (expected {expected})", expected)):
         content = _read_legacy(path, expected, _DEFAULT_RECREATE)
         for key in ("state_dict", "model"):
             if isinstance(content, dict) and isinstance(content.get(key), dict):
@@ -598,15 +605,24 @@ def read_state_dict(path: str | os.PathLike, expected: str = "a state dict") -> 
         ) from None
 
 
-def _first_bytes(path: Path, expected: str = "") -> bytes:
+def _open(path: Path, expected: str) -> Any:
+    """``path`` opened for reading if it is a regular file; else a CheckpointError naming it."""
+    try:
+        return open_regular(path, expected)
+    except UntrustedFileError as error:
+        raise CheckpointError(str(error)) from None
+
+
+def _first_bytes(path: Path, suffix: str = "", expected: str = "a fovit checkpoint") -> bytes:
     """The first 10 bytes of a file (enough to tell a pickle/zip ``.pt`` from safetensors).
 
     Raises:
-        FileNotFoundError: ``path`` is not a file (``expected`` is appended to the message).
+        FileNotFoundError: no such file (``suffix`` is appended to the message).
+        CheckpointError: a folder, FIFO, device or socket (never opened in a way that blocks).
     """
-    if not path.is_file():
-        raise FileNotFoundError(f"{str(path)!r} does not exist{expected}")
-    with open(path, "rb") as handle:
+    if not path.exists():
+        raise FileNotFoundError(f"{str(path)!r} does not exist{suffix}")
+    with _open(path, expected) as handle:
         return handle.read(10)
 
 
@@ -621,9 +637,9 @@ def file_kind(path: str | os.PathLike) -> str | None:
         FileNotFoundError: no such file.
     """
     path = Path(path)
-    if _is_legacy(_first_bytes(path)):
-        return None
     try:
+        if _is_legacy(_first_bytes(path)):
+            return None
         header, _ = _read_header(path, "a fovit checkpoint")
     except CheckpointError:
         return None
@@ -632,3 +648,230 @@ def file_kind(path: str | os.PathLike) -> str | None:
         return None
     kind = metadata.get("kind")
     return kind if isinstance(kind, str) else None
+
+
+# --------------------------------------------------------------------------------------------------
+# Building the model a file describes: config and tensors checked against each other first
+# --------------------------------------------------------------------------------------------------
+
+ModelT = TypeVar("ModelT", bound=torch.nn.Module)
+
+#: Slack of the memory a model built from a file may ask for beyond the file's own tensors (its
+#: non-persistent buffers, e.g. a Foveator's index tables, and temporaries of its constructor).
+BUILD_SLACK_ELEMENTS = 1 << 22
+BUILD_SLACK_TENSORS = 1024
+
+
+class _OverBudget(Exception):
+    def __init__(self, elements: int, tensors: int) -> None:
+        self.elements, self.tensors = elements, tensors
+
+
+def _constructors() -> frozenset[Any]:
+    try:
+        from torch.utils._device import _device_constructors
+
+        return frozenset(_device_constructors())
+    except ImportError:  # pragma: no cover - a torch without that helper
+        names = ("empty", "zeros", "ones", "full", "rand", "randn", "randint", "arange", "tensor")
+        return frozenset(getattr(torch, name) for name in names)
+
+
+class _MetaBudget(torch.overrides.TorchFunctionMode):
+    """Builds on the meta device (nothing is allocated) and counts what the constructors ask for;
+    past the budget the build stops at once (a config of 4096 blocks never builds them all)."""
+
+    def __init__(self, elements: int, tensors: int) -> None:
+        super().__init__()
+        self.constructors = _constructors()
+        self.limits = (elements, tensors)
+        self.elements = self.tensors = 0
+
+    def __torch_function__(self, func: Any, types: Any, args: Any = (), kwargs: Any = None) -> Any:
+        kwargs = dict(kwargs or {})
+        constructor = func in self.constructors
+        if constructor and kwargs.get("device") is None:
+            kwargs["device"] = "meta"
+        result = func(*args, **kwargs)
+        if constructor and isinstance(result, Tensor):
+            self.elements += result.numel()
+            self.tensors += 1
+            if self.elements > self.limits[0] or self.tensors > self.limits[1]:
+                raise _OverBudget(self.elements, self.tensors)
+        return result
+
+
+def state_differences(
+    expected: Mapping[str, Any], found: Mapping[str, Any], limit: int = 3
+) -> list[str]:
+    """How the tensors ``found`` (a file's) differ from the state dict ``expected`` (a model's).
+
+    Args:
+        expected: name -> tensor (or anything with ``shape``) of the model.
+        found: name -> tensor of the file.
+        limit: names shown per kind of difference.
+
+    Returns:
+        Phrases such as ``"2 tensors of another shape (blocks.0.mlp.fc1.weight (64, 16) saved vs
+        (32, 16) here; ...)"``, ``"1 tensors missing (...)"``, ``"3 unknown tensors (...)"``;
+        empty when names and shapes agree.
+    """
+    missing = sorted(set(expected) - set(found))
+    unexpected = sorted(set(found) - set(expected))
+    reshaped = [
+        f"{key} {tuple(found[key].shape)} saved vs {tuple(value.shape)} here"
+        for key, value in expected.items()
+        if key in found
+        and isinstance(found[key], Tensor)
+        and tuple(found[key].shape) != tuple(value.shape)
+    ]
+    reshaped += [f"{key} is not a tensor" for key in expected if key in found and not isinstance(
+        found[key], Tensor)]  # fmt: skip
+    details = []
+    if reshaped:
+        details.append(f"{len(reshaped)} tensors of another shape ({'; '.join(reshaped[:limit])})")
+    if missing:
+        details.append(f"{len(missing)} tensors missing ({', '.join(missing[:limit])})")
+    if unexpected:
+        details.append(f"{len(unexpected)} unknown tensors ({', '.join(unexpected[:limit])})")
+    return details
+
+
+def check_config(
+    factory: Callable[[], torch.nn.Module],
+    tensors: Mapping[str, Tensor],
+    source: str,
+    what: str,
+) -> None:
+    """Check that the model a file's config describes fits the file's tensors; nothing is
+    allocated.
+
+    ``factory`` (which builds the model from the file's config) runs on the meta device under a
+    budget: the model may ask for at most twice the elements the file's tensors hold (plus
+    :data:`BUILD_SLACK_ELEMENTS` for buffers that are not saved) and a bounded number of tensors,
+    so a config edited to ``embed_dim=16384, depth=4096`` is refused before any memory is taken
+    (and before thousands of blocks are even constructed). Then the skeleton's state dict must
+    have the file's tensor names and shapes.
+
+    Args:
+        factory: builds the model (it may raise TypeError/ValueError/KeyError for a bad config).
+        tensors: the file's tensors (name -> tensor).
+        source: the file, for messages (e.g. its quoted path).
+        what: what the model is, for messages (e.g. ``"ViT"``).
+
+    Raises:
+        CheckpointError: an invalid config, a model larger than the file accounts for, or tensors
+            whose names or shapes disagree with the config (the message names the file).
+    """
+    held = sum(t.numel() for t in tensors.values() if isinstance(t, Tensor))
+    budget = _MetaBudget(2 * held + BUILD_SLACK_ELEMENTS, 4 * len(tensors) + BUILD_SLACK_TENSORS)
+    try:
+        with budget:
+            skeleton = factory()
+    except _OverBudget as over:
+        raise CheckpointError(
+            f"{source} describes a {what} larger than its tensors: building it would take more "
+            f"than {over.elements:,} values in {over.tensors:,} tensors, the file holds {held:,} "
+            f"values in {len(tensors):,} tensors (its config was changed, or it is not a {what})"
+        ) from None
+    except (TypeError, ValueError, KeyError) as error:
+        raise CheckpointError(f"{source} holds an invalid {what} config: {error}") from None
+    differences = state_differences(skeleton.state_dict(), tensors)
+    if differences:
+        raise CheckpointError(
+            f"{source}: its tensors do not fit the {what} its config describes: "
+            f"{', '.join(differences)}"
+        )
+
+
+def build_checked(
+    factory: Callable[[], ModelT], tensors: Mapping[str, Tensor], source: str, what: str
+) -> ModelT:
+    """The model a file describes, built and loaded only after :func:`check_config` passed.
+
+    Returns:
+        The model, on the CPU, with ``tensors`` loaded.
+
+    Raises:
+        CheckpointError: see :func:`check_config`.
+    """
+    check_config(factory, tensors, source, what)
+    model = factory()
+    model.load_state_dict(tensors)
+    return model
+
+
+@dataclass(frozen=True)
+class FileKind:
+    """One kind of object fovit saves: its kind tag, its words in errors and its old reader.
+
+    Every saved object (ViT, gaze UNet, policy, training checkpoint) is one ``FileKind``; saving,
+    loading, reading its metadata and building its model go through it, so the checks are the
+    same for all.
+
+    Attributes:
+        kind: the tag stored in the file (``"vit"``, ``"gaze_unet"``, ...).
+        expected: what the loaders expect, for messages (``"a ViT written by ..."``).
+        recreate: the sentence telling a user how to get the file in the current format.
+        legacy: converts an old ``.pt`` file's content (read with ``weights_only=True``) to
+            ``(meta, tensors)``, raising ValueError/KeyError/TypeError for foreign content; None
+            refuses old files.
+        what: a short name of the object for messages (default: ``kind``).
+    """
+
+    kind: str
+    expected: str
+    recreate: str = _DEFAULT_RECREATE
+    legacy: Callable[[Any], tuple[dict[str, Any], dict[str, Tensor]]] | None = None
+    what: str = ""
+
+    @property
+    def name(self) -> str:
+        return self.what or self.kind
+
+    def save(
+        self,
+        path: str | os.PathLike,
+        tensors: Mapping[str, Tensor],
+        meta: Mapping[str, Any] | None = None,
+    ) -> Path:
+        """Write a file of this kind atomically (see :func:`save`)."""
+        return save(path, self.kind, tensors, meta)
+
+    def load(self, path: str | os.PathLike, map_location: str | torch.device = "cpu") -> Checkpoint:
+        """Read and verify a file of this kind (see :func:`load`)."""
+        legacy = None
+        if self.legacy is not None:
+            convert = self.legacy
+
+            def legacy(content: Any) -> tuple[str, dict[str, Any], dict[str, Tensor]]:
+                return (self.kind, *convert(content))
+
+        return load(
+            path,
+            self.kind,
+            expected=self.expected,
+            legacy=legacy,
+            recreate=self.recreate,
+            map_location=map_location,
+        )
+
+    def meta_dict(self, stored: Checkpoint, key: str) -> dict[str, Any]:
+        """``stored.meta[key]``, which must be a JSON object (a CheckpointError naming the file
+        otherwise)."""
+        value = stored.meta.get(key)
+        if not isinstance(value, dict):
+            raise CheckpointError(
+                f"{str(stored.path)!r} is a fovit {self.name} file without its {key!r} metadata"
+            )
+        return value
+
+    def check(self, stored: Checkpoint, factory: Callable[[], torch.nn.Module]) -> None:
+        """Check ``stored``'s config (as ``factory`` builds it) against its tensors, allocating
+        nothing (see :func:`check_config`)."""
+        check_config(factory, stored.tensors, repr(str(stored.path)), self.name)
+
+    def build(self, stored: Checkpoint, factory: Callable[[], ModelT]) -> ModelT:
+        """The model ``factory`` builds from ``stored``'s config, checked against ``stored``'s
+        tensors first, then loaded (see :func:`build_checked`)."""
+        return build_checked(factory, stored.tensors, repr(str(stored.path)), self.name)

@@ -31,8 +31,11 @@ def trunc_normal_(tensor: Tensor, std: float = 0.02, bound: float = 2.0) -> Tens
     """Fill ``tensor`` in place from N(0, std^2) truncated to ``[-bound * std, bound * std]``.
 
     Inverse-CDF sampling with no data-dependent steps, so it also runs on meta and fake tensors
-    (``nn.init.trunc_normal_`` rejection-samples, which needs real data).
+    (``nn.init.trunc_normal_`` rejection-samples, which needs real data). A meta tensor holds no
+    values, so it is returned as it is (building a model on the meta device stays fast).
     """
+    if tensor.is_meta:
+        return tensor
     low = 0.5 * (1 + math.erf(-bound / math.sqrt(2)))
     high = 0.5 * (1 + math.erf(bound / math.sqrt(2)))
     tensor.uniform_(2 * low - 1, 2 * high - 1).erfinv_()

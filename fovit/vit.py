@@ -58,12 +58,6 @@ __all__ = [
 CHECKPOINT_FORMAT = (
     "fovit.vit/1"  # the in-memory dict of FoveatedViT.checkpoint() (and old .pt files)
 )
-FILE_KIND = "vit"  # the kind of a ViT file in fovit's checkpoint format (fovit.checkpoint)
-_EXPECTED = "a ViT written by FoveatedViT.save() or `python -m fovit.mae export`"
-_RECREATE = (
-    "Re-create it with this fovit: FoveatedViT.save(path) or `python -m fovit.mae export RUN "
-    "--out encoder.safetensors` write the current format."
-)
 
 # Config fields that may differ between a checkpoint and the model it is loaded into.
 NON_STRUCTURAL_FIELDS = ("drop_path", "scale", "subpixel")
@@ -474,7 +468,7 @@ class FoveatedViT(nn.Module):
         :mod:`fovit.checkpoint`).
         """
         meta = {"config": asdict(self.config), "pattern": self.pattern.to_dict()}
-        checkpoint_format.save(path, FILE_KIND, self.state_dict(), meta)
+        VIT_CHECKPOINT.save(path, self.state_dict(), meta)
 
     def load_checkpoint(self, checkpoint: dict[str, Any], source: str = "checkpoint") -> None:
         """Load a :meth:`checkpoint` dict into this model, checking architecture and pattern.
@@ -538,11 +532,23 @@ def _is_timm_file(path: str | os.PathLike) -> bool:
     return os.path.isfile(path) and is_timm_checkpoint(path)
 
 
-def _from_legacy(content: Any) -> tuple[str, dict[str, Any], dict[str, Tensor]]:
-    """An old ``.pt`` ViT file (read with weights_only=True) as (kind, meta, tensors)."""
+def _from_legacy(content: Any) -> tuple[dict[str, Any], dict[str, Tensor]]:
+    """An old ``.pt`` ViT file (read with weights_only=True) as (meta, tensors)."""
     _check_checkpoint(content, "the file")
     meta = {"config": content["config"], "pattern": content["pattern"]}
-    return FILE_KIND, meta, content["state_dict"]
+    return meta, content["state_dict"]
+
+
+#: ViT files in fovit's checkpoint format (:mod:`fovit.checkpoint`).
+VIT_CHECKPOINT = checkpoint_format.FileKind(
+    kind="vit",
+    expected="a ViT written by FoveatedViT.save() or `python -m fovit.mae export`",
+    recreate="Re-create it with this fovit: FoveatedViT.save(path) or `python -m fovit.mae export "
+    "RUN --out encoder.safetensors` write the current format.",
+    legacy=_from_legacy,
+    what="ViT",
+)
+FILE_KIND = VIT_CHECKPOINT.kind
 
 
 def _check_path(path: Any, name: str) -> None:
@@ -552,19 +558,24 @@ def _check_path(path: Any, name: str) -> None:
 
 
 def _read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
-    """The :meth:`FoveatedViT.checkpoint` dict stored in a ViT file (never runs code from it)."""
-    stored = checkpoint_format.load(
-        path, FILE_KIND, expected=_EXPECTED, legacy=_from_legacy, recreate=_RECREATE
-    )
-    for key in ("config", "pattern"):
-        if not isinstance(stored.meta.get(key), dict):
-            raise checkpoint_format.CheckpointError(
-                f"{os.fspath(path)!r} is a fovit ViT file without its {key!r} metadata"
-            )
+    """The :meth:`FoveatedViT.checkpoint` dict stored in a ViT file (never runs code from it).
+
+    The saved config and pattern are checked against the file's tensors before anything is built
+    from them (:meth:`fovit.checkpoint.FileKind.build`, on the meta device): a config that
+    disagrees with the tensors, or asks for more memory than they hold, is a CheckpointError.
+    """
+    stored = VIT_CHECKPOINT.load(path)
+    config = VIT_CHECKPOINT.meta_dict(stored, "config")
+    pattern = VIT_CHECKPOINT.meta_dict(stored, "pattern")
+
+    def saved_model() -> FoveatedViT:
+        return FoveatedViT(Pattern.from_dict(pattern), ViTConfig.from_dict(config))
+
+    VIT_CHECKPOINT.check(stored, saved_model)  # callers build their own model (pattern, overrides)
     return {
         "format": CHECKPOINT_FORMAT,
-        "config": stored.meta["config"],
-        "pattern": stored.meta["pattern"],
+        "config": config,
+        "pattern": pattern,
         "state_dict": stored.tensors,
     }
 

@@ -4,14 +4,14 @@ model a run starts from (``--init``)."""
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from fovit import training
-from fovit.checkpoint import CheckpointError
+from fovit.checkpoint import CheckpointError, build_checked
+from fovit.files import read_json
 from fovit.mae.config import TrainConfig
 from fovit.mae.model import MAE, resolve_pattern
 from fovit.patterns import Pattern
@@ -57,9 +57,15 @@ def run_config(run_or_file: str | os.PathLike) -> TrainConfig:
         config_file = path.parent.parent / "config.json"
         if not config_file.is_file():
             raise ValueError(f"{str(path)!r} does not record its training settings")
-        saved = json.loads(config_file.read_text(encoding="utf-8"))["train"]
+        stored = read_json(config_file, "an MAE run's config.json")
+        saved = stored.get("train") if isinstance(stored, dict) else None
+    if not isinstance(saved, dict):
+        raise CheckpointError(f"{str(path)!r} records no valid training settings ('train')")
     known = {field.name for field in dataclasses.fields(TrainConfig)}
-    return TrainConfig(**{key: value for key, value in saved.items() if key in known})
+    try:
+        return TrainConfig(**{key: value for key, value in saved.items() if key in known})
+    except (TypeError, ValueError) as error:
+        raise CheckpointError(f"{str(path)!r} records invalid training settings: {error}") from None
 
 
 def load_mae(
@@ -83,10 +89,14 @@ def load_mae(
     config = ckpt["extra"].get("mae")
     if config is None or "model" not in ckpt["state"]:
         raise CheckpointError(f"{str(path)!r} is a training checkpoint but not an MAE one")
-    check_pattern(config, None if pattern is None else resolve_pattern(pattern), str(path))
-    mae = MAE.from_config(config)
-    mae.load_state_dict(ckpt["state"]["model"])
-    return mae.eval()
+    if not isinstance(config, dict):
+        raise CheckpointError(f"{str(path)!r} is a training checkpoint without its MAE config")
+    try:
+        check_pattern(config, None if pattern is None else resolve_pattern(pattern), str(path))
+    except (KeyError, TypeError) as error:
+        raise CheckpointError(f"{str(path)!r} holds an invalid MAE config: {error!r}") from None
+    state = ckpt["state"]["model"]
+    return build_checked(lambda: MAE.from_config(config), state, repr(str(path)), "MAE").eval()
 
 
 def transfer_mae(

@@ -29,27 +29,38 @@ from fovit.training.distributed import (
 )
 from fovit.training.rng import get_rng_state, set_rng_state
 
-__all__ = ["CHECKPOINT_FORMAT", "CHECKPOINT_KIND", "CheckpointManager", "load_checkpoint"]
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "CHECKPOINT_KIND",
+    "TRAINING_CHECKPOINT",
+    "CheckpointManager",
+    "load_checkpoint",
+]
 
 CHECKPOINT_FORMAT = "fovit.training/1"  # the "format" of old step_*.pt files and of loaded dicts
 
 
-CHECKPOINT_KIND = "training"  # the kind of a training checkpoint in fovit's format
-_CHECKPOINT_EXPECTED = "a training checkpoint written by fovit.training.CheckpointManager"
-_CHECKPOINT_RECREATE = (
-    "Re-create it with this fovit: resume the run from an older intact checkpoint (--resume takes "
-    "the newest intact one) or start the run again."
-)
 _CHECKPOINT_PARTS = ("step", "state", "rng", "world_size", "extra")
 
 
-def _checkpoint_from_legacy(content: Any) -> tuple[str, dict[str, Any], dict[str, torch.Tensor]]:
-    """An old ``step_*.pt`` (read with weights_only=True) as (kind, meta tree, tensors)."""
+def _checkpoint_from_legacy(content: Any) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+    """An old ``step_*.pt`` (read with weights_only=True) as (meta tree, tensors)."""
     if not isinstance(content, dict) or content.get("format") != CHECKPOINT_FORMAT:
         found = content.get("format") if isinstance(content, dict) else type(content).__name__
         raise ValueError(f"its format is {found!r}, not {CHECKPOINT_FORMAT!r}")
-    tree, tensors = checkpoint_format.flatten({key: content[key] for key in _CHECKPOINT_PARTS})
-    return CHECKPOINT_KIND, tree, tensors
+    return checkpoint_format.flatten({key: content[key] for key in _CHECKPOINT_PARTS})
+
+
+#: Training checkpoints in fovit's checkpoint format (:mod:`fovit.checkpoint`).
+TRAINING_CHECKPOINT = checkpoint_format.FileKind(
+    kind="training",
+    expected="a training checkpoint written by fovit.training.CheckpointManager",
+    recreate="Re-create it with this fovit: resume the run from an older intact checkpoint "
+    "(--resume takes the newest intact one) or start the run again.",
+    legacy=_checkpoint_from_legacy,
+    what="training checkpoint",
+)
+CHECKPOINT_KIND = TRAINING_CHECKPOINT.kind  # the kind of a training checkpoint
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict[str, Any]:
@@ -69,14 +80,7 @@ def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict[
         fovit.checkpoint.CheckpointError: not a readable, intact training checkpoint (its
             subclass CorruptCheckpointError for a truncated file or a checksum mismatch).
     """
-    stored = checkpoint_format.load(
-        path,
-        CHECKPOINT_KIND,
-        expected=_CHECKPOINT_EXPECTED,
-        legacy=_checkpoint_from_legacy,
-        recreate=_CHECKPOINT_RECREATE,
-        map_location=map_location,
-    )
+    stored = TRAINING_CHECKPOINT.load(path, map_location=map_location)
     try:
         content = checkpoint_format.unflatten(stored.meta, stored.tensors)
     except KeyError as error:
@@ -95,27 +99,12 @@ def _check_module_state(
     name: str, module: nn.Module, saved: Mapping[str, Any], source: str
 ) -> None:
     """Refuse, in words, a state dict of another architecture (before load_state_dict does)."""
-    current = module.state_dict()
-    missing = sorted(set(current) - set(saved))
-    unexpected = sorted(set(saved) - set(current))
-    reshaped = [
-        f"{key} {tuple(saved[key].shape)} saved vs {tuple(value.shape)} here"
-        for key, value in current.items()
-        if key in saved and isinstance(saved[key], torch.Tensor) and saved[key].shape != value.shape
-    ]
-    if not (missing or unexpected or reshaped):
-        return
-    details = []
-    if reshaped:
-        details.append(f"{len(reshaped)} tensors of another shape ({'; '.join(reshaped[:3])})")
-    if missing:
-        details.append(f"{len(missing)} tensors missing ({', '.join(missing[:3])})")
-    if unexpected:
-        details.append(f"{len(unexpected)} unknown tensors ({', '.join(unexpected[:3])})")
-    raise checkpoint_format.CheckpointError(
-        f"{source} holds a {name} of another architecture than the one built now: "
-        f"{', '.join(details)}"
-    )
+    details = checkpoint_format.state_differences(module.state_dict(), saved)
+    if details:
+        raise checkpoint_format.CheckpointError(
+            f"{source} holds a {name} of another architecture than the one built now: "
+            f"{', '.join(details)}"
+        )
 
 
 class CheckpointManager:
@@ -244,7 +233,7 @@ class CheckpointManager:
         }
         tree, tensors = checkpoint_format.flatten(content)
         path = self.path_for(step)
-        checkpoint_format.save(path, CHECKPOINT_KIND, tensors, tree)
+        TRAINING_CHECKPOINT.save(path, tensors, tree)
         for other in self.checkpoints():
             if other != path and self.step_of(other) >= step:  # an abandoned future, or an old .pt
                 with contextlib.suppress(FileNotFoundError):

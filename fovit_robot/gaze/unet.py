@@ -12,8 +12,10 @@ is the top-left corner of the image, so pixel column j has its centre at x = (2 
 from __future__ import annotations
 
 import logging
+import numbers
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -25,6 +27,26 @@ from fovit_robot.vocab import IMAGENET_MEAN, IMAGENET_STD
 logger = logging.getLogger(__name__)
 DEFAULT_INPUT_SIZE = (120, 160)
 DEFAULT_DECODER_CHANNELS = (256, 128, 64, 32, 16)
+
+
+MAX_INPUT_SIDE = 4096
+"""Largest side of the UNet's input (the paper's is 120 x 160)."""
+MAX_DECODER_CHANNELS = 1 << 16
+"""Widest decoder stage (like :data:`fovit.vit.MAX_CONFIG_INT`): beyond it a width is a typo."""
+
+
+def _ints(value: Any, name: str, length: int, low: int, high: int, shape: str) -> tuple[int, ...]:
+    """``value`` as ``length`` ints in [low, high] (numpy ints too; bools and floats refused)."""
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
+        raise TypeError(f"GazeUNet: {name} must be {shape}, got {value!r}")
+    items = tuple(value)
+    if any(isinstance(v, bool) or not isinstance(v, numbers.Integral) for v in items):
+        raise TypeError(f"GazeUNet: {name} must be {length} ints ({shape}), got {value!r}")
+    if len(items) != length or not all(low <= v <= high for v in items):
+        raise ValueError(
+            f"GazeUNet: {name} must be {shape}: {length} ints in [{low}, {high}], got {value!r}"
+        )
+    return tuple(int(v) for v in items)
 
 
 class BasicBlock(nn.Module):
@@ -193,16 +215,10 @@ class GazeUNet(nn.Module):
         pretrained: str | os.PathLike | None = None,
     ) -> None:
         super().__init__()
-        input_size = tuple(int(s) for s in input_size)
-        decoder_channels = tuple(int(c) for c in decoder_channels)
-        if len(input_size) != 2 or min(input_size) < 32:
-            raise ValueError(
-                f"GazeUNet: input_size must be (H, W) with both >= 32, got {input_size}"
-            )
-        if len(decoder_channels) != 5 or min(decoder_channels) < 1:
-            raise ValueError(
-                f"GazeUNet: decoder_channels must be 5 positive ints, got {decoder_channels}"
-            )
+        input_size = _ints(input_size, "input_size", 2, 32, MAX_INPUT_SIDE, "(H, W)")
+        decoder_channels = _ints(
+            decoder_channels, "decoder_channels", 5, 1, MAX_DECODER_CHANNELS, "5 positive ints"
+        )
         self.input_size = input_size
         self.decoder_channels = decoder_channels
         self.encoder = ResNet18Encoder()
@@ -218,6 +234,22 @@ class GazeUNet(nn.Module):
         self._frozen = False
         if pretrained is not None:
             self.load_resnet18_weights(pretrained)
+
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any]) -> GazeUNet:
+        """The UNet of a :meth:`config` dict (e.g. read from a file); unknown keys are named.
+
+        Raises:
+            ValueError: a key that is not ``input_size`` / ``decoder_channels``, or a bad value.
+            TypeError: ``config`` is not a mapping, or a value of the wrong type.
+        """
+        if not isinstance(config, Mapping):
+            raise TypeError(f"GazeUNet config must be a mapping, got {type(config).__name__}")
+        known = ("input_size", "decoder_channels")
+        unknown = sorted(set(config) - set(known))
+        if unknown:
+            raise ValueError(f"unknown GazeUNet config keys {unknown}; known: {list(known)}")
+        return cls(**dict(config))
 
     def config(self) -> dict:
         """Constructor arguments that rebuild this architecture (weights not included)."""
@@ -312,12 +344,6 @@ class GazeUNet(nn.Module):
 
 GAZE_FILE = "gaze.safetensors"  # the export of a gaze training run
 LEGACY_GAZE_FILE = "gaze.pt"  # what older fovit versions wrote
-FILE_KIND = "gaze_unet"
-_EXPECTED = "a GazeUNet written by save_gaze_model() or `python -m fovit_robot.gaze train`"
-_RECREATE = (
-    "Re-create it with this fovit: `python -m fovit_robot.gaze train ... --resume` on its run "
-    f"exports {GAZE_FILE} again from the run's checkpoints."
-)
 
 
 def save_gaze_model(model: GazeUNet, path: str | os.PathLike, extra: dict | None = None) -> None:
@@ -326,16 +352,26 @@ def save_gaze_model(model: GazeUNet, path: str | os.PathLike, extra: dict | None
     A safetensors file (:mod:`fovit.checkpoint`) with the state dict's tensors and, as JSON, the
     constructor config and ``extra`` (e.g. held-out errors), checksummed.
     """
-    checkpoint.save(
-        path, FILE_KIND, model.state_dict(), {**(extra or {}), "config": model.config()}
-    )
+    GAZE_UNET_CHECKPOINT.save(path, model.state_dict(), {**(extra or {}), "config": model.config()})
 
 
-def _from_legacy(content: object) -> tuple[str, dict, dict]:
-    if not isinstance(content, dict) or content.get("kind") != FILE_KIND:
+def _from_legacy(content: object) -> tuple[dict, dict]:
+    if not isinstance(content, dict) or content.get("kind") != "gaze_unet":
         raise ValueError("it holds no 'gaze_unet' checkpoint")
     meta = {key: value for key, value in content.items() if key not in ("kind", "model")}
-    return FILE_KIND, meta, content["model"]
+    return meta, content["model"]
+
+
+#: Gaze UNet files in fovit's checkpoint format (:mod:`fovit.checkpoint`).
+GAZE_UNET_CHECKPOINT = checkpoint.FileKind(
+    kind="gaze_unet",
+    expected="a GazeUNet written by save_gaze_model() or `python -m fovit_robot.gaze train`",
+    recreate="Re-create it with this fovit: `python -m fovit_robot.gaze train ... --resume` on its "
+    f"run exports {GAZE_FILE} again from the run's checkpoints.",
+    legacy=_from_legacy,
+    what="GazeUNet",
+)
+FILE_KIND = GAZE_UNET_CHECKPOINT.kind
 
 
 def gaze_model_file(path: str | os.PathLike) -> str:
@@ -362,12 +398,6 @@ def load_gaze_model(path: str | os.PathLike) -> GazeUNet:
             what it is).
     """
     path = gaze_model_file(path)
-    stored = checkpoint.load(
-        path, FILE_KIND, expected=_EXPECTED, legacy=_from_legacy, recreate=_RECREATE
-    )
-    config = stored.meta.get("config")
-    if not isinstance(config, dict):
-        raise checkpoint.CheckpointError(f"{path!r} is a gaze file without its 'config' metadata")
-    model = GazeUNet(**config)
-    model.load_state_dict(stored.tensors)
-    return model.eval()
+    stored = GAZE_UNET_CHECKPOINT.load(path)
+    config = GAZE_UNET_CHECKPOINT.meta_dict(stored, "config")
+    return GAZE_UNET_CHECKPOINT.build(stored, lambda: GazeUNet.from_config(config)).eval()

@@ -161,7 +161,7 @@ class GazePolicy(nn.Module):
             from fovit_robot.gaze import GazeUNet
 
             if gaze_model is None:
-                gaze_model = GazeUNet(**config.gaze_unet)
+                gaze_model = GazeUNet.from_config(config.gaze_unet)
             elif not isinstance(gaze_model, GazeUNet):
                 raise TypeError(
                     f"GazePolicy: gaze_model must be a GazeUNet, got {type(gaze_model)}"
@@ -445,7 +445,7 @@ class GazePolicy(nn.Module):
         and evaluation results), checksummed.
         """
         meta = {**dict(extra or {}), "config": self.config.to_dict()}
-        checkpoint.save(path, FILE_KIND, self.state_dict(), meta)
+        POLICY_CHECKPOINT.save(path, self.state_dict(), meta)
 
     @classmethod
     def load(cls, path: str | os.PathLike, map_location: str | torch.device = "cpu") -> GazePolicy:
@@ -459,34 +459,36 @@ class GazePolicy(nn.Module):
                 file and what it is).
         """
         path = policy_file(path)
-        stored = checkpoint.load(
-            path, FILE_KIND, expected=_EXPECTED, legacy=_from_legacy, recreate=_RECREATE
-        )
-        config = stored.meta.get("config")
-        if not isinstance(config, dict):
-            raise checkpoint.CheckpointError(
-                f"{path!r} is a policy file without its 'config' metadata"
-            )
-        policy = cls(PolicyConfig.from_dict(config), load_vit_weights=False)
-        policy.load_state_dict(stored.tensors)
-        return policy.to(map_location).eval()
+        stored = POLICY_CHECKPOINT.load(path)
+        config = POLICY_CHECKPOINT.meta_dict(stored, "config")
+
+        def saved_policy() -> GazePolicy:
+            return cls(PolicyConfig.from_dict(config), load_vit_weights=False)
+
+        return POLICY_CHECKPOINT.build(stored, saved_policy).to(map_location).eval()
 
 
 POLICY_FILE = "policy.safetensors"  # a training run's export (EMA weights)
 LEGACY_POLICY_FILE = "policy.pt"  # what older fovit versions wrote
-FILE_KIND = "gaze_policy"
-_EXPECTED = "a policy written by GazePolicy.save() or `python -m fovit_robot.train`"
-_RECREATE = (
-    "Re-create it with this fovit: `python -m fovit_robot.train ... --resume` on its run exports "
-    f"{POLICY_FILE} again from the run's checkpoints."
-)
 
 
-def _from_legacy(content: Any) -> tuple[str, dict[str, Any], dict[str, torch.Tensor]]:
-    if not isinstance(content, dict) or content.get("kind") != FILE_KIND:
+def _from_legacy(content: Any) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+    if not isinstance(content, dict) or content.get("kind") != "gaze_policy":
         raise ValueError("it holds no 'gaze_policy' checkpoint")
     meta = {key: value for key, value in content.items() if key not in ("kind", "model")}
-    return FILE_KIND, meta, content["model"]
+    return meta, content["model"]
+
+
+#: Policy files in fovit's checkpoint format (:mod:`fovit.checkpoint`).
+POLICY_CHECKPOINT = checkpoint.FileKind(
+    kind="gaze_policy",
+    expected="a policy written by GazePolicy.save() or `python -m fovit_robot.train`",
+    recreate="Re-create it with this fovit: `python -m fovit_robot.train ... --resume` on its run "
+    f"exports {POLICY_FILE} again from the run's checkpoints.",
+    legacy=_from_legacy,
+    what="policy",
+)
+FILE_KIND = POLICY_CHECKPOINT.kind
 
 
 def policy_file(path: str | os.PathLike) -> str:
@@ -501,7 +503,8 @@ def policy_file(path: str | os.PathLike) -> str:
     return exported_file(
         path,
         (POLICY_FILE, LEGACY_POLICY_FILE),
-        f"expected {_EXPECTED}; a training run folder gets {POLICY_FILE} when it ends",
+        f"expected {POLICY_CHECKPOINT.expected}; a training run folder gets {POLICY_FILE} when it "
+        "ends",
     )
 
 
