@@ -2,7 +2,10 @@
 
 Bad arguments (:class:`OneLineArgumentParser`), a file that is not the checkpoint expected
 (:class:`fovit.checkpoint.CheckpointError`), a run folder that cannot be used as asked
-(:class:`fovit.training.RunError`) and a missing file (:func:`run_command`) are the user's to fix,
+(:class:`fovit.training.RunError`), a file refused by :mod:`fovit.files` (not a regular file,
+malformed, beyond its limits: :class:`~fovit.files.UntrustedFileError`), a folder another process
+writes (:class:`~fovit.files.FolderInUseError`) and a missing file (:func:`run_command`) are the
+user's to fix,
 not bugs: the command prints ``PROG: error: MESSAGE`` on stderr, as argparse does, and exits with
 status 2 instead of showing a usage block or a traceback.
 """
@@ -15,11 +18,18 @@ from collections.abc import Callable
 from typing import Any, NoReturn
 
 from fovit.checkpoint import CheckpointError
+from fovit.files import FolderInUseError, UntrustedFileError
 from fovit.training import RunError
 
 __all__ = ["USER_ERRORS", "OneLineArgumentParser", "one_line", "run_command"]
 
-USER_ERRORS: tuple[type[BaseException], ...] = (CheckpointError, RunError, FileNotFoundError)
+USER_ERRORS: tuple[type[BaseException], ...] = (
+    CheckpointError,
+    RunError,
+    FileNotFoundError,
+    UntrustedFileError,
+    FolderInUseError,
+)
 ERROR_FORMAT = "{prog}: error: {message}"
 
 

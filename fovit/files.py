@@ -15,12 +15,14 @@ it through these helpers, never through a bare ``open`` / ``json.loads``:
   ``video_path``) stays inside the folder it belongs to, symlinks resolved.
 - :class:`FolderLock`: one writer per folder (a training run, a dataset), an OS lock held for the
   writer's life. A second writer is refused with :class:`FolderInUseError` naming the holder's pid
-  and host; the operating system drops the lock of a process that dies, so a killed run resumes.
+  and host; the operating system drops the lock of a process that dies (its forked workers do not
+  inherit it), so a killed run resumes at once.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import gc
 import json
 import os
@@ -54,7 +56,8 @@ MAX_JSON_DEPTH = 64
 MAX_NUMBER_CHARS = 64
 """Longest number, in characters (a 64-bit integer has 20 digits, a float's repr <= 24)."""
 LOCK_FILE = ".writer.lock"
-"""The lock file :class:`FolderLock` keeps in the folder it locks (it names the holder)."""
+"""The lock file :class:`FolderLock` keeps in the folder it locks while it holds it (it names the
+holder)."""
 
 
 class UntrustedFileError(ValueError):
@@ -325,14 +328,33 @@ def _read_holder(handle: int) -> dict[str, Any]:
     return {}
 
 
-class FolderLock:
-    """An exclusive OS lock on a folder (``flock`` on ``FOLDER/.writer.lock``) for one writer.
+# The locks this process holds, by the lock file's (device, inode). POSIX locks belong to the
+# process, so a second lock of the same file in this process would not conflict (and closing any
+# descriptor of the file would drop the first): it is refused here, without opening the file.
+_HELD: dict[tuple[int, int], weakref.ref[FolderLock]] = {}
 
-    The lock belongs to the open file, so it lasts as long as the writer holds this object (or
-    until :meth:`release`), and the operating system drops it when the process ends, however it
-    ends: a lock left by a killed process never blocks the next writer. The lock file records the
-    holder (pid, host, start time, writer) for the message a second writer gets. On systems
-    without ``fcntl`` (Windows) nothing is locked.
+
+def _holder_in_process(path: Path) -> FolderLock | None:
+    try:
+        info = os.stat(path)
+    except OSError:
+        return None
+    found = _HELD.get((info.st_dev, info.st_ino))
+    lock = found() if found is not None else None
+    return lock if lock is not None and lock.held else None
+
+
+class FolderLock:
+    """An exclusive OS lock on a folder (``FOLDER/.writer.lock``) for one writer.
+
+    The lock is a POSIX record lock (``fcntl.lockf``): it belongs to this process and lasts as
+    long as this object holds it (or until :meth:`release`). The operating system drops it when
+    the process ends, however it ends, and processes forked from the writer (DataLoader workers)
+    do not inherit it: a killed writer never blocks the next one, even while its workers wind
+    down. A second lock of the same folder in this process is refused too. The lock file
+    records the holder (pid, host, start time, writer) for the message a second writer gets; it
+    is removed when the lock is released.
+    On systems without ``fcntl`` (Windows) nothing is locked.
 
     Args:
         directory: the folder (created if missing).
@@ -350,6 +372,7 @@ class FolderLock:
         self.writer = writer
         self.path = self.directory / LOCK_FILE
         self._handle: int | None = None
+        self._key: tuple[int, int] | None = None
         self._finalizer: weakref.finalize | None = None
 
     @property
@@ -373,28 +396,40 @@ class FolderLock:
         except ImportError:  # pragma: no cover - Windows
             return self
         self.directory.mkdir(parents=True, exist_ok=True)
-        for attempt in range(2):
-            flags = os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0)
-            flags |= getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
+        holder = _holder_in_process(self.path)
+        if holder is not None:
+            gc.collect()  # a writer of this process that nothing references any more
+            holder = _holder_in_process(self.path)
+        if holder is not None:
+            raise self._in_use(holder.record)
+        flags = os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0)
+        flags |= getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
+        while True:
             handle = os.open(self.path, flags, 0o644)
             try:
-                mode = os.fstat(handle).st_mode
-                if not stat.S_ISREG(mode):
-                    raise _refuse(self.path, mode, "the folder's lock file")
-                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                holder = _read_holder(handle)
-                os.close(handle)
-                mine = holder.get("pid") == os.getpid() and holder.get("host") == _host()
-                if attempt == 0 and mine:
-                    gc.collect()  # a writer of this process that nothing references any more
-                    continue
-                raise self._in_use(holder) from None
+                info = os.fstat(handle)
+                if not stat.S_ISREG(info.st_mode):
+                    raise _refuse(self.path, info.st_mode, "the folder's lock file")
+                try:
+                    fcntl.lockf(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except OSError as error:
+                    if error.errno not in (errno.EACCES, errno.EAGAIN):
+                        raise
+                    raise self._in_use(_read_holder(handle)) from None
+                try:  # the holder before us removes the file when it releases: lock the new one
+                    current = os.stat(self.path, follow_symlinks=False)
+                except FileNotFoundError:
+                    current = None
             except BaseException:
                 os.close(handle)
                 raise
-            break
-        record = {
+            if current is not None and (current.st_dev, current.st_ino) == (
+                info.st_dev,
+                info.st_ino,
+            ):
+                break
+            os.close(handle)
+        self.record = {
             "pid": os.getpid(),
             "host": _host(),
             "since": time.strftime("%Y-%m-%d %H:%M:%S"),
@@ -403,9 +438,11 @@ class FolderLock:
         }
         os.ftruncate(handle, 0)
         os.lseek(handle, 0, os.SEEK_SET)
-        os.write(handle, (json.dumps(record) + "\n").encode("utf-8"))
+        os.write(handle, (json.dumps(self.record) + "\n").encode("utf-8"))
         self._handle = handle
-        self._finalizer = weakref.finalize(self, os.close, handle)
+        self._key = (info.st_dev, info.st_ino)
+        _HELD[self._key] = weakref.ref(self)
+        self._finalizer = weakref.finalize(self, _close, handle, self._key, str(self.path))
         return self
 
     def _in_use(self, holder: dict[str, Any]) -> FolderInUseError:
@@ -425,8 +462,8 @@ class FolderLock:
         )
 
     def release(self) -> None:
-        """Drop the lock (no-op when not held). The lock file stays: removing it would let two
-        writers lock two different files."""
+        """Drop the lock and remove its file (no-op when not held). A writer that is killed
+        leaves the file, which the next writer takes over."""
         if self._finalizer is not None:
             self._finalizer()  # closes the descriptor, which releases the lock
         self._handle = None
@@ -437,6 +474,18 @@ class FolderLock:
 
     def __exit__(self, *exc: Any) -> None:
         self.release()
+
+
+def _close(handle: int, key: tuple[int, int], path: str) -> None:
+    """Release a lock: remove its file while still holding it (a writer waiting on the old file
+    sees it gone and locks a new one), then close it, which drops the lock."""
+    _HELD.pop(key, None)
+    with contextlib.suppress(OSError):
+        current = os.stat(path, follow_symlinks=False)
+        if (current.st_dev, current.st_ino) == key:
+            os.unlink(path)
+    with contextlib.suppress(OSError):
+        os.close(handle)
 
 
 def _host() -> str:

@@ -2,7 +2,8 @@
 
 An existing run is never overwritten; ``--resume`` continues the newest intact checkpoint (or
 restarts a run that stopped before its first); settings changed on resume are applied or refused
-by name (:class:`fovit.training.rules.ResumeRules`); logs never hold a step twice.
+by name (:class:`fovit.training.rules.ResumeRules`); logs never hold a step twice; one process
+writes a run folder at a time (:class:`fovit.files.FolderLock`, held for the run's life).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from typing import Any
 import torch
 
 from fovit import checkpoint as checkpoint_format
+from fovit.files import FolderLock, UntrustedFileError, read_json
 from fovit.training.checkpoints import CheckpointManager
 from fovit.training.distributed import barrier, is_main_process
 from fovit.training.jsonl import JsonlLogger
@@ -88,7 +90,10 @@ class RunFolder:
     - artefacts but no checkpoint (killed before its first), ``resume``: the run starts again
       from step 0 and its logs are cleared (it says so); refused if an export exists, since that
       came from a run whose checkpoints are gone;
-    - checkpoints but none intact: :class:`RunError` naming each.
+    - checkpoints but none intact: :class:`RunError` naming each;
+    - another process writing the folder: :class:`fovit.files.FolderInUseError` naming its pid
+      and host. Rank 0 holds the folder's lock from here until this object is dropped (or
+      :meth:`release`); a killed run's lock goes with its process.
 
     Construct it on every rank after :func:`init_distributed` (it ends with a barrier); only rank
     0 writes.
@@ -124,8 +129,16 @@ class RunFolder:
         self.checkpoint_path: Path | None = None
         self.changes: dict[str, tuple[Any, Any]] = {}
         self.settings: dict[str, Any] | None = None
-        found = self.artefacts()
         where = str(self.directory)
+        if self.directory.exists() and not self.directory.is_dir():
+            raise RunError(f"{where!r} is a file, not a run folder: choose another --out")
+        self.lock = FolderLock(self.directory, "a training run")
+        if is_main_process():  # one writer per run folder, for the run's life (see release)
+            try:
+                self.lock.acquire()
+            except (NotADirectoryError, FileExistsError, PermissionError) as error:
+                raise RunError(f"cannot create the run folder {where!r}: {error}") from None
+        found = self.artefacts()
         if found and not self.resume:
             raise RunError(
                 f"{where!r} already holds a run ({', '.join(found)}): pass --resume to continue "
@@ -184,11 +197,14 @@ class RunFolder:
         recorded = self.checkpoint["extra"].get("run")
         if isinstance(recorded, dict):
             return recorded
-        if self.settings_path.is_file():
+        if self.settings_path.exists():
             try:
-                return json.loads(self.settings_path.read_text(encoding="utf-8"))
-            except json.JSONDecodeError as error:
-                raise RunError(f"{str(self.settings_path)!r} is not valid JSON ({error})") from None
+                saved = read_json(self.settings_path, "a run's settings file")
+            except UntrustedFileError as error:
+                raise RunError(f"cannot resume {str(self.directory)!r}: {error}") from None
+            if not isinstance(saved, dict):
+                raise RunError(f"{str(self.settings_path)!r} is not a JSON object of settings")
+            return saved
         return {}
 
     def saved(self, name: str, default: Any) -> Any:
@@ -311,8 +327,8 @@ class RunFolder:
         content = {**as_json(dict(settings)), **as_json(dict(info or {}))}
         history: list[Any] = []
         if self.mode == "resume" and self.settings_path.is_file():
-            with contextlib.suppress(json.JSONDecodeError, AttributeError):
-                history = list(json.loads(self.settings_path.read_text("utf-8")).get("resumed", []))
+            with contextlib.suppress(UntrustedFileError, AttributeError, TypeError):
+                history = list(read_json(self.settings_path).get("resumed", []))
         if self.changes:
             history.append(
                 {
@@ -326,6 +342,11 @@ class RunFolder:
         if history:
             content["resumed"] = history
         atomic_write_text(json.dumps(content, indent=2) + "\n", self.settings_path)
+
+    def release(self) -> None:
+        """Let another writer have the folder (the run's lock is otherwise held until this object
+        is dropped, or the process ends)."""
+        self.lock.release()
 
     def checkpoint_extra(self) -> dict[str, Any]:
         """What every checkpoint of the run stores besides state: ``{"run": settings}``."""

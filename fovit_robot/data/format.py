@@ -49,12 +49,13 @@ import json
 import math
 import os
 import zipfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from fovit.files import MAX_JSON_BYTES, UntrustedFileError, inside_root, open_regular, parse_json
 from fovit_robot.vocab import (
     ACTION_KEY,
     FRAME_INDEX_KEY,
@@ -90,6 +91,10 @@ __all__ = [
     "decode_episode",
     "read_meta",
     "write_meta",
+    "check_index",
+    "episode_name",
+    "episode_path",
+    "read_episode_file",
     "load_episode",
     "verify_dataset",
     "sha256_bytes",
@@ -118,6 +123,11 @@ VECTOR_DTYPES = {
     GAZE_RIGHT_KEY: np.float32,
 }
 IMAGE_CODECS = ("png", "jpeg", "raw")
+#: Bounds of what an index may claim (checked before anything is allocated for it).
+MAX_FPS = 1000.0
+MAX_IMAGE_SIDE = 8192
+MAX_VECTOR_DIM = 4096
+MAX_EPISODE_BYTES = 1 << 40
 
 
 class CorruptEpisodeError(ValueError):
@@ -293,24 +303,166 @@ class DatasetMeta:
         return json.dumps(data, indent=1, allow_nan=False)
 
     @classmethod
-    def from_json(cls, text: str, source: str = "meta.json") -> DatasetMeta:
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as error:
-            raise ValueError(f"{source} is not valid JSON: {error}") from error
+    def from_json(cls, text: str | bytes, source: str = "meta.json") -> DatasetMeta:
+        """The index of a ``meta.json`` text, every field checked (see :func:`check_index`).
+
+        Raises:
+            fovit.files.UntrustedFileError: (a ValueError) not JSON within the reader's limits,
+                not a fovit-episodes index, or a field of the wrong type, out of bounds or naming
+                a file outside ``episodes/``; the message names ``source`` and the field.
+        """
+        data = parse_json(text, source, allow_nan=False)
         if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
-            raise ValueError(
-                f"{source} is not a {FORMAT_NAME} index (format={data.get('format')!r})"
+            found = data.get("format") if isinstance(data, dict) else type(data).__name__
+            raise UntrustedFileError(
+                source, f"{source} is not a {FORMAT_NAME} index (format={found!r})"
             )
         if data.get("version") != FORMAT_VERSION:
-            raise ValueError(
+            raise UntrustedFileError(
+                source,
                 f"{source} has format version {data.get('version')!r}; this code reads "
-                f"version {FORMAT_VERSION}"
+                f"version {FORMAT_VERSION}",
             )
         data.pop("num_episodes", None)
         data.pop("num_frames", None)
+        check_index(data, source)
         data["stats"] = {k: RunningStats.from_dict(v) for k, v in data.get("stats", {}).items()}
         return cls(**data)
+
+
+def _bad(source: str, where: str, expected: str, value: Any) -> UntrustedFileError:
+    shown = repr(value)
+    shown = shown if len(shown) <= 80 else shown[:77] + "..."
+    return UntrustedFileError(source, f"{source}: {where} must be {expected}, got {shown}")
+
+
+def _int_in(value: Any, low: int, high: int, source: str, where: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise _bad(source, where, f"an int in [{low}, {high}]", value)
+    return value
+
+
+def _check_features(features: Any, source: str) -> None:
+    if not isinstance(features, dict):
+        raise _bad(source, "features", "an object", features)
+    for key, feature in features.items():
+        where = f"features[{key!r}]"
+        if not isinstance(feature, dict) or not isinstance(feature.get("dtype"), str):
+            raise _bad(source, where, 'an object with "dtype" and "shape"', feature)
+        shape = feature.get("shape")
+        if not isinstance(shape, list) or len(shape) > 4:
+            raise _bad(source, f"{where}.shape", "a list of at most 4 ints", shape)
+        high = MAX_IMAGE_SIDE if key == IMAGE_KEY else MAX_VECTOR_DIM
+        for side in shape:
+            _int_in(side, 1, high, source, f"{where}.shape")
+    if IMAGE_KEY in features:
+        shape = features[IMAGE_KEY]["shape"]
+        if len(shape) != 3 or shape[2] != 3:
+            raise _bad(source, f"features[{IMAGE_KEY!r}].shape", "[H, W, 3]", shape)
+
+
+def _check_episode(entry: Any, position: int, source: str) -> None:
+    where = f"episodes[{position}]"
+    if not isinstance(entry, dict):
+        raise _bad(source, where, "an object", entry)
+    if entry.get("episode_index") != position or isinstance(entry.get("episode_index"), bool):
+        raise _bad(source, f"{where}.episode_index", str(position), entry.get("episode_index"))
+    episode_name(entry.get("file"), f"{source}: {where}.file")
+    size = _int_in(entry.get("bytes"), 1, MAX_EPISODE_BYTES, source, f"{where}.bytes")
+    # every frame takes bytes of the file (its state alone takes more than one): a frame count
+    # beyond the file's size is a lie, refused before anything is allocated for it
+    _int_in(entry.get("num_frames"), 1, size, source, f"{where}.num_frames (<= its bytes)")
+    digest = entry.get("sha256")
+    if not isinstance(digest, str) or len(digest) != 64 or set(digest) - set("0123456789abcdef"):
+        raise _bad(source, f"{where}.sha256", "64 hex digits", digest)
+
+
+def check_index(data: dict[str, Any], source: str = "meta.json") -> None:
+    """Check the fields of a parsed ``meta.json`` before anything trusts them.
+
+    Types and bounds of ``task``, ``fps`` (in (0, 1000]), ``image_codec``, ``features`` (image
+    sides <= 8192, vectors <= 4096 values), ``episodes`` (each: its position as
+    ``episode_index``, a plain file name inside ``episodes/``, ``bytes``, ``num_frames`` <= bytes
+    and a SHA-256), ``discarded``, ``stats`` and ``info``; keys that are no field are named.
+
+    Raises:
+        fovit.files.UntrustedFileError: naming ``source`` and the first bad field.
+    """
+    known = {f.name for f in fields(DatasetMeta)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise UntrustedFileError(
+            source, f"{source} holds unknown fields {unknown} (known: {sorted(known)})"
+        )
+    task = data.get("task")
+    if not isinstance(task, str) or not task or len(task) > 256:
+        raise _bad(source, "task", "a non-empty name of at most 256 characters", task)
+    fps = data.get("fps")
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps <= MAX_FPS:
+        raise _bad(source, "fps", f"a number in (0, {MAX_FPS:g}]", fps)
+    if data.get("image_codec", "png") not in IMAGE_CODECS:
+        raise _bad(source, "image_codec", f"one of {list(IMAGE_CODECS)}", data.get("image_codec"))
+    _check_features(data.get("features", {}), source)
+    episodes = data.get("episodes", [])
+    if not isinstance(episodes, list):
+        raise _bad(source, "episodes", "a list", episodes)
+    for position, entry in enumerate(episodes):
+        _check_episode(entry, position, source)
+    for name in ("discarded",):
+        value = data.get(name, [])
+        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+            raise _bad(source, name, "a list of objects", value)
+    if not isinstance(data.get("info", {}), dict):
+        raise _bad(source, "info", "an object", data.get("info"))
+    stats = data.get("stats", {})
+    if not isinstance(stats, dict):
+        raise _bad(source, "stats", "an object", stats)
+    for key, value in stats.items():
+        where = f"stats[{key!r}]"
+        if not isinstance(value, dict):
+            raise _bad(source, where, "an object", value)
+        _int_in(value.get("count"), 0, 2**62, source, f"{where}.count")
+        lengths = set()
+        for name in ("mean", "m2", "min", "max"):
+            column = value.get(name)
+            if (
+                not isinstance(column, list)
+                or len(column) > MAX_VECTOR_DIM
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in column)
+            ):
+                raise _bad(source, f"{where}.{name}", "a list of numbers", column)
+            lengths.add(len(column))
+        if len(lengths) != 1:
+            raise _bad(source, where, "mean, m2, min and max of one length", value)
+
+
+def episode_name(file: Any, where: str = "an episode's file") -> str:
+    """The file name of an episode index entry's ``file``: ``episodes/NAME`` with a plain NAME.
+
+    Raises:
+        fovit.files.UntrustedFileError: anything else (an absolute path, ``..``, a sub-folder, a
+            path into another dataset).
+    """
+    prefix = EPISODES_DIR + "/"
+    name = file[len(prefix) :] if isinstance(file, str) and file.startswith(prefix) else None
+    if not name or "/" in name or "\\" in name or name in (".", "..") or "\0" in name:
+        raise UntrustedFileError(
+            str(file),
+            f"{where} is {file!r}: expected a plain file name inside {EPISODES_DIR}/ "
+            f"(e.g. {episode_file_name(0)!r})",
+        )
+    return name
+
+
+def episode_path(root: str | os.PathLike, entry: dict[str, Any]) -> Path:
+    """Where an index entry's episode file is: inside ``root/episodes/``, links resolved.
+
+    Raises:
+        fovit.files.UntrustedFileError: ``entry["file"]`` is not a plain name inside
+            ``episodes/``, or it is a link that leads elsewhere.
+    """
+    name = episode_name(entry.get("file"), f"episode {entry.get('episode_index')}'s file")
+    return inside_root(Path(root) / EPISODES_DIR, name, f"episode file {entry.get('file')!r}")
 
 
 def workcell_version(record: DatasetMeta | dict[str, Any]) -> int:
@@ -341,9 +493,11 @@ def read_meta(root: str | os.PathLike) -> DatasetMeta:
         ValueError: if the index is not a readable fovit-episodes index.
     """
     path = Path(root) / META_FILE
-    if not path.is_file():
+    if not path.exists():
         raise FileNotFoundError(f"no dataset at {Path(root)} (missing {META_FILE})")
-    return DatasetMeta.from_json(path.read_text(encoding="utf-8"), source=str(path))
+    with open_regular(path, f"a dataset index ({META_FILE})") as stream:
+        data = stream.read(MAX_JSON_BYTES + 1)
+    return DatasetMeta.from_json(data, source=str(path))
 
 
 def write_meta(root: str | os.PathLike, meta: DatasetMeta) -> None:
@@ -418,6 +572,37 @@ def _check_offsets(path: Path, encoded: np.ndarray, offsets: np.ndarray, count: 
         raise CorruptEpisodeError(path, "image offsets are not increasing")
 
 
+_JPEG_FRAMES = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # start-of-frame markers
+
+
+def encoded_image_size(data: bytes | np.ndarray) -> tuple[int, int] | None:
+    """(H, W) that a PNG or JPEG declares in its header (read without decoding), or None.
+
+    Lets a reader refuse an image that claims 100000 x 100000 pixels before the decoder
+    allocates them.
+    """
+    head = bytes(data[:65536])
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR" and len(head) >= 24:
+        return int.from_bytes(head[20:24], "big"), int.from_bytes(head[16:20], "big")
+    if head[:2] != b"\xff\xd8":
+        return None
+    position = 2
+    while position + 9 <= len(head) and head[position] == 0xFF:
+        marker = head[position + 1]
+        if marker == 0xFF:  # fill byte
+            position += 1
+            continue
+        if marker in (0x01, 0xD8) or 0xD0 <= marker <= 0xD7:
+            position += 2
+            continue
+        if marker in _JPEG_FRAMES:
+            height = int.from_bytes(head[position + 5 : position + 7], "big")
+            width = int.from_bytes(head[position + 7 : position + 9], "big")
+            return height, width
+        position += 2 + int.from_bytes(head[position + 2 : position + 4], "big")
+    return None
+
+
 def _decode_images(
     path: Path, encoded: np.ndarray, offsets: np.ndarray, count: int, shape: tuple[int, ...] | None
 ) -> np.ndarray:
@@ -425,7 +610,19 @@ def _decode_images(
 
     images = None
     for i in range(count):
-        bgr = cv2.imdecode(encoded[offsets[i] : offsets[i + 1]], cv2.IMREAD_COLOR)
+        data = encoded[offsets[i] : offsets[i + 1]]
+        declared = encoded_image_size(data)
+        wanted = tuple(shape[:2]) if shape is not None else None
+        if declared is not None and (
+            (wanted is not None and declared != wanted) or max(declared) > MAX_IMAGE_SIDE
+        ):
+            expected = f"{wanted[0]}x{wanted[1]}" if wanted else f"at most {MAX_IMAGE_SIDE}"
+            raise CorruptEpisodeError(
+                path,
+                f"frame {i}: its image header declares {declared[0]}x{declared[1]} pixels, "
+                f"expected {expected} (not decoded)",
+            )
+        bgr = cv2.imdecode(data, cv2.IMREAD_COLOR)
         if bgr is None:
             raise CorruptEpisodeError(path, f"frame {i}: image bytes do not decode")
         if images is None:
@@ -476,9 +673,11 @@ def decode_episode(
     if EPISODE_META_KEY not in arrays:
         raise CorruptEpisodeError(path, f"missing key {EPISODE_META_KEY!r}")
     try:
-        episode_meta = json.loads(arrays.pop(EPISODE_META_KEY).tobytes().decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise CorruptEpisodeError(path, f"episode_meta is not JSON ({error})") from error
+        episode_meta = parse_json(arrays.pop(EPISODE_META_KEY).tobytes(), path, allow_nan=False)
+    except UntrustedFileError as error:
+        raise CorruptEpisodeError(path, f"episode_meta cannot be read ({error})") from error
+    if not isinstance(episode_meta, dict):
+        raise CorruptEpisodeError(path, "episode_meta is not a JSON object")
 
     required = [*VECTOR_DTYPES, STAGE_KEY, FRAME_INDEX_KEY, TIMESTAMP_KEY]
     encoded = IMAGE_KEY + ENCODED_SUFFIX in arrays
@@ -564,21 +763,39 @@ def load_episode(
     root = Path(root)
     meta = meta or read_meta(root)
     entry = _entry(meta, episode_index)
+    data = read_episode_file(root, entry)
     path = root / entry["file"]
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError as error:
-        raise CorruptEpisodeError(path, "file is missing") from error
-    if len(data) != entry["bytes"]:
-        raise CorruptEpisodeError(
-            path, f"{len(data)} bytes, the index says {entry['bytes']} (truncated?)"
-        )
     if verify and sha256_bytes(data) != entry["sha256"]:
         raise CorruptEpisodeError(path, "SHA-256 differs from the index (file modified or damaged)")
     frames, _ = decode_episode(
         data, path, meta.features, int(entry["num_frames"]), decode_images=decode_images
     )
     return frames
+
+
+def read_episode_file(root: str | os.PathLike, entry: dict[str, Any]) -> bytes:
+    """The bytes of an index entry's episode file, read only if it is a regular file inside
+    ``root/episodes/`` of the size the index gives (never more than that is read).
+
+    Raises:
+        CorruptEpisodeError: a file outside ``episodes/``, missing, not a regular file, or of
+            another size than the index says.
+    """
+    path = Path(root) / str(entry.get("file"))
+    try:
+        path = episode_path(root, entry)
+        with open_regular(path, "an episode file (.npz)") as stream:
+            data = stream.read(int(entry["bytes"]) + 1)
+    except FileNotFoundError as error:
+        raise CorruptEpisodeError(path, "file is missing") from error
+    except UntrustedFileError as error:
+        raise CorruptEpisodeError(path, str(error)) from error
+    if len(data) != entry["bytes"]:
+        size = f"more than {entry['bytes']}" if len(data) > entry["bytes"] else str(len(data))
+        raise CorruptEpisodeError(
+            path, f"{size} bytes, the index says {entry['bytes']} (truncated or replaced?)"
+        )
+    return data
 
 
 def verify_dataset(

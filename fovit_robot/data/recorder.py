@@ -36,7 +36,13 @@ Guarantees:
 - A resume never changes what a dataset is: a different task, fps, image codec, image size or
   recording condition (any key of ``info`` the dataset already has, e.g. ``distractors``) is
   refused with one message naming each changed setting, ``old -> new``.
-- One writer per dataset at a time.
+- One writer per dataset at a time: the writer holds an OS lock on the folder from its
+  construction (for a folder that does not exist yet: from its first write, which creates it) to
+  :meth:`DatasetWriter.close` (:class:`fovit.files.FolderLock`); a second writer,
+  in this process or another, is refused with :class:`fovit.files.FolderInUseError` naming the
+  holder's pid and host, and a killed writer's lock goes with its process.
+- ``resume=True`` first verifies every episode the index lists (size and SHA-256) and refuses,
+  naming each damaged or missing file, before anything is appended.
 """
 
 from __future__ import annotations
@@ -50,6 +56,7 @@ from typing import Any
 
 import numpy as np
 
+from fovit.files import FolderLock, UntrustedFileError, open_regular
 from fovit_robot import vocab
 from fovit_robot.data import format as fmt
 from fovit_robot.data.format import EPISODES_DIR, CorruptEpisodeError, DatasetMeta, RunningStats
@@ -112,6 +119,15 @@ def _vector(value: Any, name: str, expected: tuple[int, ...] | None) -> np.ndarr
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{name} must be finite, got {value!r}")
     return array
+
+
+def _read_episode(path: Path) -> bytes:
+    """An episode file's bytes, if it is a regular file (a CorruptEpisodeError otherwise)."""
+    try:
+        with open_regular(path, "an episode file (.npz)") as stream:
+            return stream.read()
+    except UntrustedFileError as error:
+        raise CorruptEpisodeError(path, str(error)) from error
 
 
 class DatasetWriter:
@@ -191,7 +207,25 @@ class DatasetWriter:
         self._episode: dict[str, list] | None = None
         self._episode_seed: int | None = None
         self._episode_extra: dict[str, Any] = {}
+        if self.root.exists() and not self.root.is_dir():
+            raise FileExistsError(f"{self.root} is a file, not a dataset folder")
+        meta_path = self.root / fmt.META_FILE
+        if meta_path.exists() and not meta_path.is_file():
+            raise FileExistsError(f"{meta_path} is not a file (expected the dataset's index)")
+        # One writer per dataset, for the writer's life (released by close()); a folder that does
+        # not exist yet is locked when the first episode creates it (_create).
+        self._lock = FolderLock(self.root, "a DatasetWriter")
+        if self.root.is_dir():
+            self._lock.acquire()
+        try:
+            self._open(task, fps, image_codec, info, resume)
+        except BaseException:
+            self._lock.release()
+            raise
 
+    def _open(self, task: str, fps: float, image_codec: str, info: dict, resume: bool) -> None:
+        """Start a new dataset, or reopen (checked, recovered) an existing one."""
+        workcell_version = self.workcell_version
         exists = (self.root / fmt.META_FILE).is_file()
         files = fmt.episode_files(self.root)
         if (exists or files) and not resume:
@@ -213,6 +247,7 @@ class DatasetWriter:
                     f"cannot resume {self.root}: {error}; move {fmt.META_FILE} aside to rebuild "
                     "the index from the episode files"
                 ) from error
+            self._verify_listed()
         elif files:
             self.meta = self._rebuild_index(files, task, fps, image_codec)
         else:
@@ -439,7 +474,8 @@ class DatasetWriter:
         self._episode_extra = {}
 
     def close(self) -> None:
-        """Discard an open episode (committed episodes are already safe on disk)."""
+        """Discard an open episode (committed episodes are already safe on disk) and let another
+        writer have the dataset."""
         if self._episode is not None:
             warnings.warn(
                 f"DatasetWriter closed with an unfinished episode (seed {self._episode_seed}); "
@@ -447,6 +483,7 @@ class DatasetWriter:
                 stacklevel=2,
             )
         self.discard_episode()
+        self._lock.release()
 
     def __enter__(self) -> DatasetWriter:
         return self
@@ -462,6 +499,7 @@ class DatasetWriter:
         """Create the dataset on disk (folder and index) before its first write."""
         if self._created:
             return
+        self._lock.acquire()  # FolderInUseError when another writer created it meanwhile
         if (self.root / fmt.META_FILE).exists() or fmt.episode_files(self.root):
             raise FileExistsError(
                 f"{self.root} was turned into a dataset by someone else meanwhile"
@@ -469,6 +507,30 @@ class DatasetWriter:
         (self.root / EPISODES_DIR).mkdir(parents=True, exist_ok=True)
         fmt.write_meta(self.root, self.meta)
         self._created = True
+
+    def _verify_listed(self) -> None:
+        """Before appending: every episode the index lists has the size and SHA-256 it records.
+
+        Raises:
+            ValueError: naming each damaged or missing episode file (nothing is changed).
+        """
+        problems = []
+        for entry in self.meta.episodes:
+            try:
+                data = fmt.read_episode_file(self.root, entry)
+                if fmt.sha256_bytes(data) != entry["sha256"]:
+                    raise CorruptEpisodeError(
+                        self.root / entry["file"], "SHA-256 differs from the index"
+                    )
+            except CorruptEpisodeError as error:
+                problems.append(str(error))
+        if problems:
+            shown = "; ".join(problems[:3]) + ("; ..." if len(problems) > 3 else "")
+            raise ValueError(
+                f"cannot resume {self.root}: {len(problems)} of its {self.meta.num_episodes} "
+                f"episodes are damaged or missing ({shown}); restore them from a copy, or record "
+                "into another directory (nothing was changed)"
+            )
 
     def _check_unchanged(self, task: str, fps: float, image_codec: str, info: dict) -> None:
         """Refuse a resume that would change what the dataset is, naming every changed setting."""
@@ -515,8 +577,8 @@ class DatasetWriter:
             )
         meta: DatasetMeta | None = None
         for index, path in files.items():
-            data = path.read_bytes()
             try:
+                data = _read_episode(path)
                 raw, described = fmt.decode_episode(data, path, decode_images=False)
                 if "content_sha256" in described and (
                     fmt.content_sha256(raw) != described["content_sha256"]
@@ -598,8 +660,8 @@ class DatasetWriter:
             path = self.root / name
             if name in indexed or not path.is_file():
                 break
-            data = path.read_bytes()
             try:
+                data = _read_episode(path)
                 arrays, entry = fmt.decode_episode(data, path, self.meta.features or None)
                 if entry.get("episode_index") != self.meta.num_episodes:
                     raise CorruptEpisodeError(path, "its episode_meta names another episode index")

@@ -162,6 +162,7 @@ def test_crash_while_writing_the_episode_file_leaves_no_partial_file(tmp_path, m
         record(writer, make_episode(rng, 3), seed=1)
     monkeypatch.undo()
     assert files_in(tmp_path) == ["episode_000000.npz"]
+    del writer  # the crashed process is gone, and with it its lock on the folder
     # A hard kill can leave a temporary file behind; resume removes it.
     (tmp_path / "episodes" / ".episode_000001.npz.x1y2.tmp").write_bytes(b"partial")
     resumed = DatasetWriter(tmp_path, task="t", fps=FPS, resume=True)
@@ -183,6 +184,7 @@ def test_crash_between_episode_file_and_index_adopts_the_episode(tmp_path, monke
     monkeypatch.undo()
     assert read_meta(tmp_path).num_episodes == 1
     assert files_in(tmp_path) == ["episode_000000.npz", "episode_000001.npz"]
+    del writer  # the crashed process is gone, and with it its lock on the folder
     with pytest.warns(UserWarning, match="adopting episodes/episode_000001.npz"):
         resumed = DatasetWriter(tmp_path, task="t", fps=FPS, resume=True)
     assert resumed.num_episodes == 2 and resumed.seeds == [0, 1]
