@@ -164,6 +164,43 @@ def _resize(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     )
 
 
+def _check_episode_file(root: Path, entry: dict[str, Any]) -> None:
+    """Before allocating for an episode: its file is a regular file inside ``episodes/`` of the
+    size the index gives (so the frame count, <= that size, is backed by real bytes)."""
+    from fovit.files import UntrustedFileError, regular_file
+
+    path = root / str(entry.get("file"))
+    try:
+        path = fmt.episode_path(root, entry)
+        size = regular_file(path, "an episode file (.npz)").stat().st_size
+    except FileNotFoundError as error:
+        raise fmt.CorruptEpisodeError(path, "file is missing") from error
+    except UntrustedFileError as error:
+        raise fmt.CorruptEpisodeError(path, str(error)) from error
+    if size != entry["bytes"]:
+        raise fmt.CorruptEpisodeError(
+            path, f"{size} bytes, the index says {entry['bytes']} (truncated or replaced?)"
+        )
+
+
+def _physical_memory() -> int | None:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, OSError, ValueError):  # not POSIX
+        return None
+
+
+def _check_memory(nbytes: int, what: str, frames: int) -> None:
+    """Refuse, in words, a cache larger than this machine's memory (before allocating it)."""
+    memory = _physical_memory()
+    if memory is not None and nbytes > memory:
+        raise ValueError(
+            f"{what} need {nbytes / 2**30:.1f} GiB ({frames} frames), more than this machine's "
+            f"{memory / 2**30:.1f} GiB of memory: select fewer episodes (episodes=...) or a "
+            "smaller image_size"
+        )
+
+
 class EpisodeDataset(Dataset):
     """Training samples (image, state, gaze, action chunk) from a dataset written by DatasetWriter,
     or from a LeRobot dataset (v3.0 or v2.1, read by :class:`fovit_robot.data.lerobot.LeRobotReader`
@@ -242,6 +279,10 @@ class EpisodeDataset(Dataset):
         lengths = [int(self.meta.episodes[e]["num_frames"]) for e in self.episodes]
         total = sum(lengths)
         height, width = self.image_size
+        if self._reader is None:  # frame counts are bounded by files that exist, as indexed
+            for episode in self.episodes:
+                _check_episode_file(self.root, self.meta.episodes[episode])
+        _check_memory(total * 3 * height * width, f"the images of {self.root}", total)
         self._images = torch.empty((total, 3, height, width), dtype=torch.uint8)
         columns: dict[str, list[np.ndarray]] = {
             k: [] for k in (*STATS_KEYS, STAGE_KEY, TIMESTAMP_KEY)

@@ -5,6 +5,8 @@ defaults), the error every reader and writer raises, and the small helpers they 
 from __future__ import annotations
 
 import os
+import re
+import string
 from pathlib import Path
 from typing import Any
 
@@ -70,6 +72,56 @@ def require(module: str) -> Any:
         raise ImportError(
             f"LeRobot datasets need {module.split('.')[0]!r}: pip install 'fovit[lerobot]'"
         ) from error
+
+
+#: The fields each path template of ``info.json`` may use, by codebase version and template.
+TEMPLATE_FIELDS = {
+    ("v3.0", "data_path"): ("chunk_index", "file_index"),
+    ("v3.0", "video_path"): ("video_key", "chunk_index", "file_index"),
+    ("v2.1", "data_path"): ("episode_chunk", "episode_index"),
+    ("v2.1", "video_path"): ("episode_chunk", "video_key", "episode_index"),
+}
+# A field's format spec: nothing, or an int's zero-padded width of at most two digits ("03d").
+_FORMAT_SPEC = re.compile(r"(0?[1-9]?[0-9]?d?)")
+MAX_TEMPLATE_CHARS = 1024
+
+
+def check_template(template: Any, name: str, version: str, source: Path) -> str:
+    """A path template of ``info.json`` (``data_path``, ``video_path``), checked before use.
+
+    Only the fields LeRobot fills in for ``name`` are allowed, each with at most a conversion to
+    a zero-padded int of width <= 99 (``{chunk_index:03d}``): no attribute or item access, no
+    ``!r``, no width such as ``{chunk_index:>200000000}`` that would build a 200 MB path.
+
+    Raises:
+        LeRobotFormatError: naming the template and what is wrong with it.
+    """
+    allowed = TEMPLATE_FIELDS[(version, name)]
+    if not isinstance(template, str) or not template or len(template) > MAX_TEMPLATE_CHARS:
+        raise LeRobotFormatError(
+            source,
+            f"{name} must be a path template of at most {MAX_TEMPLATE_CHARS} characters, got "
+            f"{str(template)[:80]!r}",
+        )
+    try:
+        parts = list(string.Formatter().parse(template))
+    except ValueError as error:
+        reason = f"{name} {template!r} is not a template ({error})"
+        raise LeRobotFormatError(source, reason) from None
+    for _, field, spec, conversion in parts:
+        if field is None:
+            continue
+        if field not in allowed:
+            raise LeRobotFormatError(
+                source, f"{name} {template!r} uses {{{field}}}; it may use {list(allowed)}"
+            )
+        if conversion is not None or not _FORMAT_SPEC.fullmatch(spec or ""):
+            raise LeRobotFormatError(
+                source,
+                f"{name} {template!r}: {{{field}}} has the format {spec!r}; only a zero-padded "
+                "width such as '03d' is read",
+            )
+    return template
 
 
 def chunk_file(position: int, chunks_size: int) -> dict[str, int]:

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from fovit.files import UntrustedFileError, inside_root, open_regular
 from fovit_robot import vocab
 from fovit_robot.data import format as fmt
 from fovit_robot.data.lerobot.keys import KeyMap
@@ -22,6 +23,7 @@ from fovit_robot.data.lerobot.layout import (
     READABLE_VERSIONS,
     TASKS_PATH,
     LeRobotFormatError,
+    check_template,
     require,
 )
 from fovit_robot.data.lerobot.tables import (
@@ -36,10 +38,27 @@ from fovit_robot.data.lerobot.video import (
 
 __all__ = ["LeRobotReader"]
 
+MAX_IMAGE_FILE_BYTES = 256 * 2**20  # an image file of an "image" feature, encoded
+
+
+def _shape(feature: Any, key: str, info_path: Path, high: int) -> list[int]:
+    """A feature's shape: a list of ints in [1, ``high``] (a LeRobotFormatError otherwise)."""
+    shape = feature.get("shape") if isinstance(feature, dict) else None
+    if (
+        not isinstance(shape, list)
+        or len(shape) > 4
+        or not all(isinstance(s, int) and not isinstance(s, bool) and 1 <= s <= high for s in shape)
+    ):
+        raise LeRobotFormatError(
+            info_path, f"feature {key!r} has shape {shape!r}; expected ints in [1, {high}]"
+        )
+    return shape
+
 
 def _image_hw(feature: dict[str, Any], key: str, info_path: Path) -> tuple[int, int]:
-    shape = list(feature.get("shape") or [])
-    names = list(feature.get("names") or [])
+    shape = _shape(feature, key, info_path, fmt.MAX_IMAGE_SIDE)
+    names = feature.get("names")
+    names = list(names) if isinstance(names, list) else []
     if len(shape) != 3:
         raise LeRobotFormatError(info_path, f"feature {key!r} has shape {shape}, not 3-D")
     if names[:1] in (["channel"], ["channels"]) or (shape[0] == 3 and shape[2] != 3):
@@ -103,7 +122,22 @@ class LeRobotReader:
             if name not in self.info:
                 raise LeRobotFormatError(info_path, f"has no {name!r}")
         self.fps = fmt.finite_float(self.info["fps"], f"{info_path} fps")
-        self.features: dict[str, dict[str, Any]] = self.info["features"]
+        if not 0 < self.fps <= fmt.MAX_FPS:
+            raise LeRobotFormatError(
+                info_path, f"fps is {self.info['fps']!r}; expected a rate in (0, {fmt.MAX_FPS:g}]"
+            )
+        features = self.info["features"]
+        if not isinstance(features, dict) or not all(
+            isinstance(feature, dict) for feature in features.values()
+        ):
+            raise LeRobotFormatError(info_path, "features must be an object of feature objects")
+        self.features: dict[str, dict[str, Any]] = features
+        for name in ("data_path", "video_path"):
+            if name in self.info or name == "data_path":
+                check_template(self.info[name], name, self.version, info_path)
+        chunks = self.info.get("chunks_size", DEFAULT_CHUNK_SIZE)
+        if isinstance(chunks, bool) or not isinstance(chunks, int) or not 1 <= chunks <= 10**9:
+            raise LeRobotFormatError(info_path, f"chunks_size {chunks!r} is not an int >= 1")
         self.tolerance_s = float(tolerance_s)
         self.keys = self._check_keys(keys or KeyMap(), info_path)
         self.image_size = _image_hw(self.features[self.keys.image], self.keys.image, info_path)
@@ -111,6 +145,8 @@ class LeRobotReader:
         self._episodes = self._read_episodes()
         total = self.info.get("total_frames")
         lengths = sum(e.length for e in self._episodes)
+        if total is not None and (isinstance(total, bool) or not isinstance(total, int)):
+            raise LeRobotFormatError(info_path, f"total_frames {total!r} is not an int")
         if total is not None and int(total) != lengths:
             raise LeRobotFormatError(
                 info_path, f"total_frames is {total} but the episodes hold {lengths} frames"
@@ -147,6 +183,16 @@ class LeRobotReader:
                     k for k, f in self.features.items() if f.get("dtype") in ("video", "image")
                 ),
             )
+        for role in ("state", "action"):
+            key = getattr(keys, role)
+            if key is not None:
+                shape = _shape(self.features[key], key, info_path, fmt.MAX_VECTOR_DIM)
+                if int(np.prod(shape)) > fmt.MAX_VECTOR_DIM:
+                    raise LeRobotFormatError(
+                        info_path,
+                        f"feature {key!r} has {int(np.prod(shape))} values per frame; at most "
+                        f"{fmt.MAX_VECTOR_DIM} are read",
+                    )
         for role in ("gaze", "gaze_right"):
             key = getattr(keys, role)
             if key is not None and list(self.features[key].get("shape", [])) != [2]:
@@ -200,10 +246,14 @@ class LeRobotReader:
                 episodes.append(
                     _Episode(int(row["episode_index"]), int(row["length"]), list(row["tasks"]), row)
                 )
-            except (KeyError, TypeError, ValueError) as error:
+            except (KeyError, TypeError, ValueError, OverflowError) as error:
                 raise LeRobotFormatError(
                     path, f"an episode entry is malformed ({error!r})"
                 ) from error
+            if episodes[-1].length < 1 or episodes[-1].index < 0:
+                raise LeRobotFormatError(
+                    path, f"episode {episodes[-1].index} has length {episodes[-1].length}"
+                )
         episodes.sort(key=lambda e: e.index)
         if not episodes:
             raise LeRobotFormatError(path, "lists no episodes")
@@ -295,7 +345,14 @@ class LeRobotReader:
                     self.root / "meta" / "episodes",
                     f"episode {episode.index} has no {error} entry",
                 ) from error
-        return self.root / relative
+        return self._inside(relative, f"episode {episode.index}'s data file")
+
+    def _inside(self, relative: str, what: str) -> Path:
+        """A path built from the dataset's metadata, refused unless inside the root."""
+        try:
+            return inside_root(self.root, relative, what)
+        except UntrustedFileError as error:
+            raise LeRobotFormatError(self.root / INFO_PATH, str(error)) from None
 
     def _video_path(self, episode: _Episode, key: str) -> tuple[Path, float]:
         """The mp4 holding ``key`` for ``episode`` and the time its first frame starts at."""
@@ -307,14 +364,15 @@ class LeRobotReader:
             relative = str(template).format(
                 episode_chunk=chunk, video_key=key, episode_index=episode.index
             )
-            return self.root / relative, 0.0
+            return self._inside(relative, f"episode {episode.index}'s video"), 0.0
         prefix = f"videos/{key}/"
         relative = str(template).format(
             video_key=key,
             chunk_index=int(episode.row[prefix + "chunk_index"]),
             file_index=int(episode.row[prefix + "file_index"]),
         )
-        return self.root / relative, float(episode.row[prefix + "from_timestamp"])
+        start = fmt.finite_float(episode.row[prefix + "from_timestamp"], prefix + "from_timestamp")
+        return self._inside(relative, f"episode {episode.index}'s video"), start
 
     def _episode_rows(self, episode: _Episode, columns: list[str]) -> tuple[Any, Path]:
         path = self._data_path(episode)
@@ -418,8 +476,22 @@ class LeRobotReader:
         for i, cell in enumerate(rows.column(key).to_pylist()):
             data = cell.get("bytes") if isinstance(cell, dict) else cell
             if data is None and isinstance(cell, dict) and cell.get("path"):
-                data = (self.root / cell["path"]).read_bytes()
-            bgr = None if data is None else cv2.imdecode(np.frombuffer(data, np.uint8), 1)
+                image_path = self._inside(cell["path"], f"{key!r} row {i}'s image path")
+                try:
+                    with open_regular(image_path, "an image file") as stream:
+                        data = stream.read(MAX_IMAGE_FILE_BYTES)
+                except (FileNotFoundError, UntrustedFileError) as error:
+                    raise LeRobotFormatError(image_path, str(error)) from None
+            if not isinstance(data, (bytes, bytearray)):
+                raise LeRobotFormatError(path, f"{key!r} row {i} holds no image bytes")
+            declared = fmt.encoded_image_size(data)
+            if declared is not None and declared != (height, width):
+                raise LeRobotFormatError(
+                    path,
+                    f"{key!r} row {i} declares a {declared[0]}x{declared[1]} image, info.json "
+                    f"says {height}x{width} (not decoded)",
+                )
+            bgr = cv2.imdecode(np.frombuffer(data, np.uint8), 1)
             if bgr is None or bgr.shape != (height, width, 3):
                 raise LeRobotFormatError(path, f"{key!r} row {i} is not a {height}x{width} image")
             images[i] = bgr[..., ::-1]

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from fovit import files
 from fovit_robot.data.lerobot.layout import (
     DATA_PATH,
     LeRobotFormatError,
@@ -20,31 +21,60 @@ from fovit_robot.data.lerobot.layout import (
 
 
 def read_json(path: Path) -> Any:
-    if not path.is_file():
-        raise LeRobotFormatError(path, "file is missing")
+    """A JSON file of the dataset, through fovit's bounded reader (:func:`fovit.files.read_json`).
+
+    Raises:
+        LeRobotFormatError: missing, not a regular file, or not JSON within the reader's limits.
+    """
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise LeRobotFormatError(path, f"not valid JSON ({error})") from error
+        return files.read_json(path, "a LeRobot JSON file")
+    except FileNotFoundError:
+        raise LeRobotFormatError(path, "file is missing") from None
+    except files.UntrustedFileError as error:
+        raise LeRobotFormatError(path, _reason(error, path)) from None
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    if not path.is_file():
-        raise LeRobotFormatError(path, "file is missing")
+    """A JSON-lines file of the dataset, each line through the bounded reader; every row must be
+    an object."""
+    try:
+        with files.open_regular(path, "a LeRobot JSON-lines file") as stream:
+            data = stream.read(files.MAX_JSON_BYTES + 1)
+    except FileNotFoundError:
+        raise LeRobotFormatError(path, "file is missing") from None
+    except files.UntrustedFileError as error:
+        raise LeRobotFormatError(path, _reason(error, path)) from None
+    if len(data) > files.MAX_JSON_BYTES:
+        raise LeRobotFormatError(path, f"holds more than {files.MAX_JSON_BYTES} bytes")
     rows = []
-    for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+    for number, line in enumerate(data.splitlines(), 1):
         if line.strip():
             try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError as error:
-                raise LeRobotFormatError(path, f"line {number} is not JSON ({error})") from error
+                row = files.parse_json(line, f"{path} line {number}")
+            except files.UntrustedFileError as error:
+                raise LeRobotFormatError(path, _reason(error, path)) from None
+            if not isinstance(row, dict):
+                raise LeRobotFormatError(path, f"line {number} is not a JSON object")
+            rows.append(row)
     return rows
+
+
+def _reason(error: Exception, path: Path) -> str:
+    """The message of a fovit.files error without its leading quoted path (the LeRobot error
+    names the file itself)."""
+    text = str(error)
+    quoted = repr(str(path))
+    return text[len(quoted) :].strip() if text.startswith(quoted) else text
 
 
 def read_parquet(path: Path, columns: Sequence[str] | None = None) -> Any:
     pq = require("pyarrow.parquet")
-    if not path.is_file():
-        raise LeRobotFormatError(path, "file is missing")
+    try:
+        files.regular_file(path, "a LeRobot parquet file")
+    except FileNotFoundError:
+        raise LeRobotFormatError(path, "file is missing") from None
+    except files.UntrustedFileError as error:
+        raise LeRobotFormatError(path, _reason(error, path)) from None
     try:
         return pq.read_table(path, columns=list(columns) if columns is not None else None)
     except Exception as error:  # pyarrow raises several types for unreadable or short files

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from fovit.files import UntrustedFileError, regular_file
 from fovit_robot.data.lerobot.layout import (
     VIDEO_PATH,
     LeRobotFormatError,
@@ -74,20 +75,28 @@ def decode_video(
     matched by one frame within ``tolerance_s``.
     """
     av = require("av")
-    if not path.is_file():
-        raise LeRobotFormatError(path, f"video file of episode {episode_index} is missing")
+    try:
+        regular_file(path, f"the video of episode {episode_index}")
+    except FileNotFoundError:
+        missing = f"video file of episode {episode_index} is missing"
+        raise LeRobotFormatError(path, missing) from None
+    except UntrustedFileError as error:
+        raise LeRobotFormatError(path, str(error)) from None
     height, width = image_size
-    images = np.empty((len(times), height, width, 3), dtype=np.uint8)
     found = np.zeros(len(times), dtype=bool)
     first, last = times[0] - tolerance_s, times[-1] + tolerance_s
     try:
         with av.open(str(path)) as container:
+            if not container.streams.video:
+                raise LeRobotFormatError(path, "holds no video stream")
             stream = container.streams.video[0]
             if (stream.height, stream.width) != (height, width):
                 raise LeRobotFormatError(
                     path,
                     f"video is {stream.height}x{stream.width}, info.json says {height}x{width}",
                 )
+            # allocated only once the video's own header agrees with info.json
+            images = np.empty((len(times), height, width, 3), dtype=np.uint8)
             if first > 0:
                 container.seek(
                     max(int(math.floor(first / stream.time_base)), 0), stream=stream, backward=True
