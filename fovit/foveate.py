@@ -54,14 +54,15 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from fovit.patterns import Pattern, get_pattern
+from fovit.patterns import MAX_CANVAS_SIDE, Pattern, get_pattern
 
 __all__ = ["Foveator", "Tokens", "gaze_to_shift"]
 
 
 MAX_SCALE = 64.0
 """Largest ``scale``: the image is resized by it before foveation, so a huge value is refused
-rather than left to fail in an allocation."""
+rather than left to fail in an allocation. The resized image is bounded too: its sides may not
+exceed :data:`fovit.patterns.MAX_CANVAS_SIDE` (a 200 x 200 image at scale 64 would be 2 GB)."""
 
 
 class Tokens(NamedTuple):
@@ -435,6 +436,12 @@ class Foveator(nn.Module):
         if self.scale != 1.0:
             height, width = images.shape[2:]
             size = (max(1, round(height * self.scale)), max(1, round(width * self.scale)))
+            if max(size) > MAX_CANVAS_SIDE:  # before the resize allocates it
+                raise ValueError(
+                    f"scale {self.scale:g} resizes {height}x{width} images to {size[0]}x{size[1]}; "
+                    f"a resized image has sides of at most {MAX_CANVAS_SIDE} pixels (the largest "
+                    "canvas): use a smaller scale or smaller images"
+                )
             if self.scale < 1.0:
                 images = F.interpolate(images, size=size, mode="area")
             else:

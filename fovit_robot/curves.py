@@ -9,11 +9,13 @@ draws the success rates of all runs in one chart. A run's label is its policy va
 from __future__ import annotations
 
 import argparse
-import json
+import contextlib
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+from fovit.files import MAX_JSON_BYTES, UntrustedFileError, open_regular, parse_json, read_json
 
 
 def read_evals(run: str | Path) -> list[dict[str, Any]]:
@@ -27,13 +29,17 @@ def read_evals(run: str | Path) -> list[dict[str, Any]]:
     if not path.is_file():
         raise FileNotFoundError(f"curves: {path} not found (is {run} a training run directory?)")
     records = []
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
+    with open_regular(path, "a training run's evals.jsonl") as stream:
+        text = stream.read(MAX_JSON_BYTES + 1).decode("utf-8", errors="replace")
+    for number, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
             continue
         try:
-            record = json.loads(line)
-        except json.JSONDecodeError as error:
-            raise ValueError(f"curves: {path} line {number} is not JSON: {error}") from None
+            record = parse_json(line, f"{path} line {number}")
+        except UntrustedFileError as error:
+            raise ValueError(f"curves: {error}") from None
+        if not isinstance(record, dict):
+            raise ValueError(f"curves: {path} line {number} is not a JSON object")
         missing = {"step", "success_rate", "episodes"} - set(record)
         if missing:
             raise ValueError(f"curves: {path} line {number} lacks {sorted(missing)}")
@@ -45,9 +51,11 @@ def run_label(run: str | Path) -> str:
     """The run's policy variant from ``run.json``, else the directory name."""
     info = Path(run) / "run.json"
     if info.is_file():
-        policy = json.loads(info.read_text()).get("policy")
-        if policy:
-            return str(policy)
+        with contextlib.suppress(UntrustedFileError):
+            settings = read_json(info, "a training run's run.json")
+            policy = settings.get("policy") if isinstance(settings, dict) else None
+            if policy:
+                return str(policy)
     return Path(run).name
 
 

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from fovit.files import read_json
 from fovit_robot.vocab import PIXELS_KEY, resolve_task_name
 
 DEFAULT_SEED_BASE = 100_000
@@ -203,6 +204,20 @@ def evaluate_policy(
         raise ValueError(f"evaluate_policy: episodes must be a positive int, got {episodes!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"evaluate_policy: workers must be a positive int, got {workers!r}")
+    if max_steps is not None and (
+        isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1
+    ):
+        raise ValueError(
+            f"evaluate_policy: max_steps must be None or an int >= 1, got {max_steps!r}"
+        )
+    if isinstance(seed_base, bool) or not isinstance(seed_base, int) or seed_base < 0:
+        raise ValueError(f"evaluate_policy: seed_base must be an int >= 0, got {seed_base!r}")
+    if task is not None:
+        task = resolve_task_name(task)  # a ValueError naming the known tasks, before any work
+    if video is not None:
+        from fovit.cli import check_output_file
+
+        check_output_file(video, "video")
     from fovit_robot.policy import GazePolicy
     from fovit_robot.policy.modeling import policy_file
 
@@ -290,7 +305,9 @@ def write_video(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: floa
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
+    from fovit.cli import OneLineArgumentParser
+
+    parser = OneLineArgumentParser(
         prog="python -m fovit_robot.eval",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -311,7 +328,35 @@ def main(argv: list[str] | None = None) -> int:
     return run_command("python -m fovit_robot.eval", lambda: _run(args))
 
 
+def _check_arguments(args: argparse.Namespace) -> None:
+    """Every option, before the policy is loaded or an episode rolled out.
+
+    Raises:
+        fovit.cli.UsageError: naming the option, its value and what was expected.
+    """
+    from fovit.cli import UsageError, check_input, check_output_file
+
+    for option, value, minimum in (
+        ("--episodes", args.episodes, 1),
+        ("--workers", args.workers, 1),
+        ("--video-episodes", args.video_episodes, 1),
+        ("--seed-base", args.seed_base, 0),
+        ("--max-steps", args.max_steps, 1),
+    ):
+        if value is not None and value < minimum:
+            raise UsageError(f"{option} must be an int >= {minimum}, got {value}")
+    if args.task is not None:
+        try:
+            resolve_task_name(args.task)
+        except ValueError as error:
+            raise UsageError(f"--task: {error}") from None
+    check_input(args.run, "run", "a training run folder or a policy file")
+    check_output_file(args.json, "--json")
+    check_output_file(args.video, "--video")
+
+
 def _run(args: argparse.Namespace) -> int:
+    _check_arguments(args)
     result = evaluate_policy(
         args.run, args.task, args.episodes, distractors=args.distractors, workers=args.workers,
         seed_base=args.seed_base, video=args.video, video_episodes=args.video_episodes,
@@ -331,9 +376,14 @@ def _task_of_run(run: str | os.PathLike) -> str:
     run_file = (path if path.is_dir() else path.parent) / "run.json"
     if not run_file.exists():
         raise FileNotFoundError(f"{str(run_file)!r} not found: pass --task to say what to evaluate")
-    run_info = json.loads(run_file.read_text())
-    if "task" in run_info:
+    run_info = read_json(run_file, "a training run's run.json")
+    if isinstance(run_info, dict) and isinstance(run_info.get("task"), str):
         return run_info["task"]
+    if not isinstance(run_info, dict) or not isinstance(run_info.get("data"), str):
+        raise FileNotFoundError(
+            f"{str(run_file)!r} records neither the task nor the data: pass --task to say what "
+            "to evaluate"
+        )
     from fovit_robot.data import read_dataset_meta  # runs written before "task" was recorded
 
     return read_dataset_meta(run_info["data"]).task

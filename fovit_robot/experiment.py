@@ -40,6 +40,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from fovit.files import read_json
+
 CONDITIONS = ("standard", "distractors")
 VARIANTS = ("fine", "coarse", "fov-act", "fov-unet")
 DEFAULT_TASKS = ("CubeTransfer", "ThreadNeedle", "HookPackage")
@@ -218,7 +220,7 @@ class Experiment:
 
     def stage_record(self, stage_id: str) -> dict[str, Any] | None:
         path = self.stage_file(stage_id)
-        return json.loads(path.read_text()) if path.exists() else None
+        return read_json(path) if path.exists() else None
 
     # ------------------------------------------------------------------------------ settings
     def open(self) -> None:
@@ -231,7 +233,7 @@ class Experiment:
 
         settings = self.out / "experiment.json"
         if settings.exists():
-            stored = json.loads(settings.read_text())
+            stored = read_json(settings)
             if stored.get("kind") != "fovit_experiment":
                 raise ValueError(f"{settings} is not a fovit experiment's settings file")
             old = ExperimentConfig.from_dict(stored["config"]).to_dict()
@@ -315,7 +317,7 @@ class Experiment:
             _call(train.main, [*argv, "--resume"], "train")  # resumes, or starts a new run
         rows = [r for r in read_jsonl(run / "log.jsonl") if "train_s" in r]
         last = rows[-1]
-        run_info = json.loads((run / "run.json").read_text())
+        run_info = read_json(run / "run.json")
         return {
             "steps": int(last["step"]),
             "cpu_minutes": float(last["train_s"]) / 60,
@@ -335,7 +337,7 @@ class Experiment:
         argv += ["--distractors"] if stage.condition == "distractors" else []
         argv += ["--max-steps", str(c.eval_max_steps)] if c.eval_max_steps else []
         _call(evaluation.main, argv, "eval")
-        return json.loads(target.read_text())
+        return read_json(target)
 
     # ------------------------------------------------------------------------------ results
     def rows(self, tasks: Iterable[str], variants: Iterable[str]) -> list[dict[str, Any]]:
@@ -405,7 +407,7 @@ class Experiment:
         if self.publish is None:
             return None
         path = self.publish / "table3.json"
-        return json.loads(path.read_text()).get("settings") if path.exists() else None
+        return read_json(path).get("settings") if path.exists() else None
 
     def _published_elsewhere(
         self, tasks: Sequence[str], variants: Sequence[str]
@@ -415,7 +417,7 @@ class Experiment:
         path = self.publish / "table3.json"
         if not path.exists():
             return [], list(tasks), list(variants)
-        old = json.loads(path.read_text())
+        old = read_json(path)
         kept = [row for row in old.get("rows", []) if row["task"] not in tasks]
         old_tasks = [task for task in old.get("tasks", []) if task not in tasks]
         extra = [v for v in old.get("variants", []) if v not in variants]
@@ -628,7 +630,7 @@ def _stage_main(argv: list[str]) -> int:
 
     torch.set_num_threads(1)
     out, kind, task, variant, condition = argv
-    stored = json.loads((Path(out) / "experiment.json").read_text())
+    stored = read_json(Path(out) / "experiment.json", "an experiment grid's experiment.json")
     experiment = Experiment(out, ExperimentConfig.from_dict(stored["config"]))
     record = experiment.run_stage(Stage(kind, task, variant, condition))
     print(json.dumps(record), flush=True)

@@ -297,6 +297,12 @@ def _check_arguments(args: argparse.Namespace) -> int:
         raise ValueError(f"--episodes must be >= 0, got {episodes}")
     if args.export_stride < 1:
         raise ValueError(f"--export-stride must be >= 1, got {args.export_stride}")
+    _check_folder(args.out, "--out")
+    index = Path(args.out, "meta.json")
+    if index.exists() and not index.is_file():
+        raise ValueError(f"{index} is not a file (expected the dataset's index, meta.json)")
+    if args.export_frames:
+        _check_folder(args.export_frames, "--export-frames")
     has_dataset = Path(args.out, "meta.json").is_file()
     if args.export_frames:
         if not episodes and not has_dataset:  # export only, from nothing
@@ -315,8 +321,21 @@ def _check_arguments(args: argparse.Namespace) -> int:
     return episodes
 
 
+def _check_folder(path: str, option: str) -> None:
+    """An output folder option names no file (nor a path under one)."""
+    target = Path(path)
+    for folder in (target, *target.parents):
+        if folder.exists():
+            if not folder.is_dir():
+                where = "is a file" if folder == target else f"is inside the file {str(folder)!r}"
+                raise ValueError(f"{option} {path!r} {where}; expected a folder")
+            return
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point; returns the exit status."""
+    from fovit.files import FolderInUseError
+
     args = _parser().parse_args(argv)
     try:
         episodes = _check_arguments(args)
@@ -339,9 +358,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 workers=args.workers,
                 progress=not args.no_progress,
             )
-        except (FileExistsError, TypeError, ValueError) as error:  # bad arguments, or a dataset
-            print(f"error: {error}", file=sys.stderr)  # that is not to be appended to as asked
-            return 2
+        except (FileExistsError, FolderInUseError, TypeError, ValueError) as error:  # bad
+            print(f"error: {error}", file=sys.stderr)  # arguments, or a dataset that is not to
+            return 2  # be appended to as asked (damaged, changed, or another writer's now)
         print(summary.format())
         if summary.total_episodes < episodes:
             print(

@@ -556,7 +556,9 @@ def training_barrier() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
+    from fovit.cli import OneLineArgumentParser
+
+    parser = OneLineArgumentParser(
         prog="python -m fovit_robot.train",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -637,10 +639,30 @@ def main(argv: list[str] | None = None) -> int:
     return run_command("python -m fovit_robot.train", lambda: _run(args))
 
 
+# PolicyTrainConfig fields whose option has another name (the rest are --field-name).
+_FLAGS = {
+    "batch_size": "--batch", "ema_decay": "--ema", "num_workers": "--workers",
+    "time_limit_min": "--time-limit", "overrides": "--set", "amp": "--no-amp",
+    "gaze_cache": "--no-gaze-cache",
+}  # fmt: skip
+
+
 def _run(args: argparse.Namespace) -> int:
+    from fovit.cli import check_input, check_output_folder, checked_config
+
+    config = checked_config(lambda: _config(args), _FLAGS)  # every value, before any work
+    check_output_folder(config.out, "--out")
+    check_input(config.data, "--data", "a dataset folder or a LeRobot root")
+    check_input(config.gaze_model, "--gaze-model", "a gaze run or its gaze.safetensors")
+    check_input(config.vit_weights, "--vit-weights", "a ViT file or a timm checkpoint")
+    train_policy(config)
+    return 0
+
+
+def _config(args: argparse.Namespace) -> PolicyTrainConfig:
     from fovit_robot.data.lerobot import keys_from_args
 
-    config = PolicyTrainConfig(
+    return PolicyTrainConfig(
         data=args.data, out=args.out, steps=args.steps, data_keys=keys_from_args(args),
         policy=args.policy, preset=args.preset, vit_weights=args.vit_weights,
         overrides=_parse_overrides(args.set), gaze_model=args.gaze_model, batch_size=args.batch,
@@ -653,8 +675,6 @@ def _run(args: argparse.Namespace) -> int:
         resume=args.resume, time_limit_min=args.time_limit, time_clock=args.time_clock,
         schedule=args.schedule,
     )  # fmt: skip
-    train_policy(config)
-    return 0
 
 
 if __name__ == "__main__":

@@ -17,7 +17,9 @@ __all__ = ["main"]
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    from fovit.cli import OneLineArgumentParser
+
+    parser = OneLineArgumentParser(
         prog="python -m fovit.mae",
         description="MAE pretraining of foveated ViTs: train, export the encoder, show "
         "reconstructions.",
@@ -121,15 +123,32 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from fovit.cli import (
+        UsageError,
+        check_input,
+        check_output_file,
+        check_output_folder,
+        checked_config,
+    )
+
     if args.command == "train":
         options = {k: v for k, v in vars(args).items() if k != "command"}
-        result = train(TrainConfig(**options))
+        config = checked_config(lambda: TrainConfig(**options))  # every value, before any work
+        check_output_folder(config.out, "--out")
+        check_input(config.init, "--init", "an MAE run, a ViT file or a timm checkpoint")
+        if config.data != "synthetic":
+            check_input(config.data, "--data", "an image folder or 'synthetic'")
+        result = train(config)
         if training.is_main_process():
             print(
                 f"done: {result['step']} steps, loss {result['loss']:.4f}; checkpoint "
                 f"{result['checkpoint']}"
             )
         return 0
+    if getattr(args, "images", 1) < 1:
+        raise UsageError(f"--images must be an int >= 1, got {args.images}")
+    check_input(args.run, "run", "an MAE run folder or checkpoint file")
+    check_output_file(getattr(args, "out", None), "--out")
     if args.command == "eval":
         model = load_mae(args.run)
         settings = run_config(args.run)

@@ -6,7 +6,6 @@ See :mod:`fovit.mae` for how it differs from the reference MAE.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 from collections.abc import Mapping
@@ -16,6 +15,7 @@ from typing import Any, NamedTuple
 import torch
 from torch import Tensor, nn
 
+from fovit.files import read_json
 from fovit.foveate import Tokens
 from fovit.layers import Block
 from fovit.patterns import Pattern, get_pattern
@@ -61,7 +61,7 @@ def resolve_pattern(pattern: str | os.PathLike | Pattern | Mapping[str, Any]) ->
         path = Path(text)
         if not path.is_file():
             raise FileNotFoundError(f"pattern file {text!r} does not exist")
-        return Pattern.from_dict(json.loads(path.read_text(encoding="utf-8")))
+        return Pattern.from_dict(read_json(path, "a pattern file (Pattern.to_dict() as JSON)"))
     return get_pattern(text)
 
 

@@ -5,12 +5,13 @@ Each raises ``ValueError`` (``TypeError`` for a pattern of the wrong type) namin
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Sequence
 from typing import Any
 
 import torch
+
+from fovit.files import UntrustedFileError, read_json
 
 __all__ = [
     "DTYPES",
@@ -79,9 +80,8 @@ def resolve_item(item: Any) -> tuple[str, Any]:
         if not os.path.isfile(item):
             raise ValueError(f"pattern file {item!r} does not exist")
         try:
-            with open(item, encoding="utf-8") as stream:
-                pattern = fovit.Pattern.from_dict(json.load(stream))
-        except (json.JSONDecodeError, KeyError, TypeError) as error:
+            pattern = fovit.Pattern.from_dict(read_json(item, "a Pattern.to_dict() JSON file"))
+        except (UntrustedFileError, KeyError, TypeError) as error:
             raise ValueError(
                 f"pattern file {item!r} is not a Pattern.to_dict() JSON: {error}"
             ) from error

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from fovit.files import UntrustedFileError, open_regular, parse_json
 from fovit.training.distributed import is_main_process
 from fovit.utils import atomic_write_bytes
 
@@ -30,17 +31,26 @@ def jsonable(value: Any) -> Any:
 
 
 def read_jsonl(path: str | os.PathLike) -> list[dict[str, Any]]:
-    """All records of a JSONL log (an unfinished last line, from a killed writer, is ignored)."""
+    """All records of a JSONL log (an unfinished last line, from a killed writer, is ignored).
+
+    Each line goes through the bounded reader (:func:`fovit.files.parse_json`): a line that is
+    not a JSON object within its limits is skipped like an unfinished one.
+
+    Raises:
+        fovit.files.UntrustedFileError: the log is not a regular file.
+    """
     records = []
-    with open(path, encoding="utf-8") as handle:
-        for line in handle:
-            line = line.strip()
+    with open_regular(path, "a JSONL log") as handle:
+        for raw in handle:
+            line = raw.strip()
             if not line:
                 continue
             try:
-                records.append(json.loads(line))
-            except json.JSONDecodeError:
+                record = parse_json(line, path)
+            except UntrustedFileError:
                 continue
+            if isinstance(record, dict):
+                records.append(record)
     return records
 
 

@@ -54,8 +54,8 @@ def exported_file(path: str | os.PathLike, names: tuple[str, ...], missing: str)
         if not os.path.exists(path):
             raise FileNotFoundError(f"no file or run folder {path!r} ({missing})")
         return path
-    for name in names:
-        if os.path.isfile(os.path.join(path, name)):
+    for name in names:  # anything by that name: the loader refuses what is no regular file
+        if os.path.lexists(os.path.join(path, name)):
             return os.path.join(path, name)
     raise FileNotFoundError(f"{path!r} holds no {names[0]} ({missing})")
 

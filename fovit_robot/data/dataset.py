@@ -115,7 +115,7 @@ def read_dataset_meta(root: str | os.PathLike, keys: Any = None) -> fmt.DatasetM
         raise ValueError(
             f"LeRobot keys were given, but {root} is a fovit dataset, not a LeRobot one"
         )
-    if not (Path(root) / fmt.META_FILE).is_file():
+    if not (Path(root) / fmt.META_FILE).exists():  # anything else there: read_meta names it
         raise FileNotFoundError(
             f"no dataset at {Path(root)}: neither a fovit dataset ({fmt.META_FILE}) nor a LeRobot "
             f"dataset ({lerobot.INFO_PATH})"

@@ -130,8 +130,9 @@ MAX_VECTOR_DIM = 4096
 MAX_EPISODE_BYTES = 1 << 40
 
 
-class CorruptEpisodeError(ValueError):
-    """An episode file is missing, truncated, modified or malformed.
+class CorruptEpisodeError(UntrustedFileError):
+    """An episode file is missing, truncated, modified or malformed (a ValueError; the command
+    lines print it as one line, exit status 2).
 
     Attributes:
         path: the episode file.
@@ -139,9 +140,8 @@ class CorruptEpisodeError(ValueError):
     """
 
     def __init__(self, path: str | os.PathLike, reason: str) -> None:
-        self.path = Path(path)
         self.reason = reason
-        super().__init__(f"corrupt episode {self.path}: {reason}")
+        super().__init__(path, f"corrupt episode {Path(path)}: {reason}")
 
 
 def sha256_bytes(data: bytes | memoryview) -> str:

@@ -18,7 +18,9 @@ def _channels(text: str) -> tuple[int, ...]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m fovit_robot.gaze", description=__doc__)
+    from fovit.cli import OneLineArgumentParser
+
+    parser = OneLineArgumentParser(prog="python -m fovit_robot.gaze", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     train = sub.add_parser("train", help="train a GazeUNet on a recorded dataset")
     train.add_argument(
@@ -81,15 +83,23 @@ def _run(args: argparse.Namespace) -> int:
     from fovit_robot.gaze.train import GazeTrainConfig, evaluate_gaze_run, train_gaze
 
     if args.command == "train":
-        config = GazeTrainConfig(
-            data=args.data, out=args.out, steps=args.steps, data_keys=keys_from_args(args),
-            batch_size=args.batch, lr=args.lr, heatmap_loss=args.heatmap_loss,
-            heatmap_sigma=args.heatmap_sigma, pretrained=args.pretrained,
-            decoder_channels=args.decoder_channels, input_size=tuple(args.input_size),
-            seed=args.seed, val_fraction=args.val_fraction,
-            checkpoint_every=args.checkpoint_every, num_workers=args.workers,
-            device=args.device, resume=args.resume,
+        from fovit.cli import check_input, check_output_folder, checked_config
+
+        config = checked_config(  # every value, before any work
+            lambda: GazeTrainConfig(
+                data=args.data, out=args.out, steps=args.steps, data_keys=keys_from_args(args),
+                batch_size=args.batch, lr=args.lr, heatmap_loss=args.heatmap_loss,
+                heatmap_sigma=args.heatmap_sigma, pretrained=args.pretrained,
+                decoder_channels=args.decoder_channels, input_size=tuple(args.input_size),
+                seed=args.seed, val_fraction=args.val_fraction,
+                checkpoint_every=args.checkpoint_every, num_workers=args.workers,
+                device=args.device, resume=args.resume,
+            ),
+            {"batch_size": "--batch", "num_workers": "--workers"},
         )  # fmt: skip
+        check_output_folder(config.out, "--out")
+        check_input(config.data, "--data", "a dataset folder or a LeRobot root")
+        check_input(config.pretrained, "--pretrained", "a ResNet18 state dict file")
         train_gaze(config)
         return 0
     result = evaluate_gaze_run(

@@ -8,7 +8,6 @@ alone, what policies load). Files are in fovit's checkpoint format (:mod:`fovit.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import math
 import os
@@ -19,6 +18,7 @@ import torch
 import torch.nn.functional as F
 
 from fovit import training
+from fovit.files import read_json
 from fovit_robot.gaze.unet import (
     DEFAULT_DECODER_CHANNELS,
     DEFAULT_INPUT_SIZE,
@@ -318,8 +318,10 @@ def evaluate_gaze_run(
         raise FileNotFoundError(
             f"evaluate_gaze_run: {run_file} not found (not a gaze training run)"
         )
-    meta = json.loads(run_file.read_text())
+    meta = read_json(run_file, "a gaze run's run.json")
     model = load_gaze_model(run)
+    if not isinstance(meta, dict) or not isinstance(meta.get("data"), str):
+        raise training.RunError(f"{str(run_file)!r} does not record the run's data")
     same_data = data is None or Path(data).resolve() == Path(meta["data"])
     if same_data:
         episodes = meta["val_episodes"]

@@ -254,8 +254,9 @@ def test_bad_data_folders(tmp_path, capsys, tiny_mae_flags):
     missing = _train_args(
         tiny_mae_flags, tmp_path / "a", "--data", str(tmp_path / "missing"), "--steps", "1"
     )
-    assert mae.main(missing) == 2  # one line, no traceback
-    assert "error: data folder" in capsys.readouterr().err and not (tmp_path / "a").exists()
+    assert mae.main(missing) == 2  # one line, no traceback, before the run folder is made
+    err = capsys.readouterr().err
+    assert "error: --data" in err and "does not exist" in err and not (tmp_path / "a").exists()
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="holds no images"):
         mae.main(
@@ -263,5 +264,6 @@ def test_bad_data_folders(tmp_path, capsys, tiny_mae_flags):
                 tiny_mae_flags, tmp_path / "b", "--data", str(tmp_path / "empty"), "--steps", "1"
             )
         )
-    with pytest.raises(ValueError, match=r"mask_ratio must be a number > 0.0 and < 1.0"):
-        mae.main(_train_args(tiny_mae_flags, tmp_path / "c", "--mask-ratio", "1.0", "--steps", "1"))
+    bad_ratio = _train_args(tiny_mae_flags, tmp_path / "c", "--mask-ratio", "1.0", "--steps", "1")
+    assert mae.main(bad_ratio) == 2  # one line naming the option
+    assert "error: --mask-ratio must be a number > 0.0 and < 1.0" in capsys.readouterr().err

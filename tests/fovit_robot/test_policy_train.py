@@ -66,15 +66,15 @@ def test_train_resumes_exactly_and_exports_ema(data, tmp_path):
         train_policy(PolicyTrainConfig(data=data, out=out, steps=4, policy="fov-act"))
 
 
-def test_fov_unet_training_needs_a_gaze_model_and_others_refuse_one(data, tmp_path):
+def test_fov_unet_training_needs_a_gaze_model_and_others_refuse_one(data, tmp_path, capsys):
     from fovit_robot.gaze.__main__ import main as gaze_main
     from fovit_robot.policy import GazePolicy
     from fovit_robot.train import main
 
-    with pytest.raises(ValueError, match="needs --gaze-model"):
-        main(train_args(data, tmp_path / "a", variant="fov-unet"))
-    with pytest.raises(ValueError, match="only for fov-unet"):
-        main(train_args(data, tmp_path / "b", extra=("--gaze-model", str(tmp_path))))
+    assert main(train_args(data, tmp_path / "a", variant="fov-unet")) == 2  # one line each
+    assert "needs --gaze-model" in capsys.readouterr().err
+    assert main(train_args(data, tmp_path / "b", extra=("--gaze-model", str(tmp_path)))) == 2
+    assert "only for fov-unet" in capsys.readouterr().err
 
     gaze_run = tmp_path / "gaze"
     gaze_args = [

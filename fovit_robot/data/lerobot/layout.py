@@ -10,6 +10,8 @@ import string
 from pathlib import Path
 from typing import Any
 
+from fovit.files import UntrustedFileError
+
 __all__ = ["CODEBASE_VERSION", "READABLE_VERSIONS", "LeRobotFormatError", "is_lerobot_dataset"]
 
 
@@ -42,8 +44,9 @@ INDEX_FEATURES = {
 }
 
 
-class LeRobotFormatError(ValueError):
-    """A LeRobot dataset (or a file in it) is missing, malformed or inconsistent.
+class LeRobotFormatError(UntrustedFileError):
+    """A LeRobot dataset (or a file in it) is missing, malformed or inconsistent (a ValueError;
+    the command lines print it as one line, exit status 2).
 
     Attributes:
         path: the offending file or folder.
@@ -51,9 +54,8 @@ class LeRobotFormatError(ValueError):
     """
 
     def __init__(self, path: str | os.PathLike, reason: str) -> None:
-        self.path = Path(path)
         self.reason = reason
-        super().__init__(f"{self.path}: {reason}")
+        super().__init__(path, f"{Path(path)}: {reason}")
 
 
 def is_lerobot_dataset(root: str | os.PathLike) -> bool:
