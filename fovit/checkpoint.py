@@ -186,6 +186,8 @@ def unflatten(tree: Any, tensors: Mapping[str, Tensor]) -> Any:
 
     Raises:
         KeyError: a tensor named in the tree is missing.
+        ValueError: a marker (``__tensor__``, ``__tuple__``, ``__items__``) that :func:`flatten`
+            cannot have written (a tree from another writer).
     """
 
     def build(node: Any) -> Any:
@@ -193,11 +195,24 @@ def unflatten(tree: Any, tensors: Mapping[str, Tensor]) -> Any:
             return [build(v) for v in node]
         if isinstance(node, dict):
             if len(node) == 1 and _TENSOR in node:
+                if not isinstance(node[_TENSOR], str):
+                    raise ValueError(f"a tensor is named by {node[_TENSOR]!r}, not a string")
                 return tensors[node[_TENSOR]]
             if len(node) == 1 and _TUPLE in node:
+                if not isinstance(node[_TUPLE], list):
+                    raise ValueError(f"a tuple is stored as {node[_TUPLE]!r}, not a list")
                 return tuple(build(v) for v in node[_TUPLE])
             if len(node) == 1 and _ITEMS in node:
-                return {_hashable(build(k)): build(v) for k, v in node[_ITEMS]}
+                items = node[_ITEMS]
+                if not isinstance(items, list) or not all(
+                    isinstance(pair, list) and len(pair) == 2 for pair in items
+                ):
+                    raise ValueError(f"dict items are stored as {items!r}, not [key, value] pairs")
+                built = [(build(k), build(v)) for k, v in items]
+                try:
+                    return {_hashable(k): v for k, v in built}
+                except TypeError as error:
+                    raise ValueError(f"a dict key cannot be rebuilt ({error})") from None
             return {k: build(v) for k, v in node.items()}
         return node
 
@@ -478,7 +493,7 @@ def load(
             f"expected {expected}"
         )
     version_text = metadata.get("version", "")
-    if not version_text.isdigit():
+    if not isinstance(version_text, str) or not version_text.isdigit() or len(version_text) > 9:
         raise CorruptCheckpointError(
             f"{str(path)!r} is damaged: its format version {version_text!r} is not a number"
         )

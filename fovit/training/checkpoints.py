@@ -87,12 +87,50 @@ def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict[
         raise checkpoint_format.CorruptCheckpointError(
             f"{os.fspath(path)!r} is damaged: tensor {error} named in its metadata is missing"
         ) from None
+    except ValueError as error:
+        raise checkpoint_format.CorruptCheckpointError(
+            f"{os.fspath(path)!r} is damaged: its metadata cannot be rebuilt ({error})"
+        ) from None
     missing = [key for key in _CHECKPOINT_PARTS if key not in content]
     if missing:
         raise checkpoint_format.CheckpointError(
             f"{os.fspath(path)!r} is a fovit training checkpoint without {missing}"
         )
+    _check_parts(content, os.fspath(path))
     return {"format": CHECKPOINT_FORMAT, **{key: content[key] for key in _CHECKPOINT_PARTS}}
+
+
+def _first_line(text: str) -> str:
+    lines = [line for line in text.strip().splitlines() if line.strip()]
+    return lines[0][:200] if lines else "no details"
+
+
+def _check_parts(content: Mapping[str, Any], path: str) -> None:
+    """The types of a training checkpoint's parts, before a resume relies on them."""
+    expected = {
+        "step": "an int >= 0",
+        "state": "a dict of state dicts",
+        "rng": "a non-empty list of RNG states",
+        "world_size": "an int >= 1",
+        "extra": "a dict",
+    }
+
+    def is_int(value: Any, low: int) -> bool:
+        return isinstance(value, int) and not isinstance(value, bool) and value >= low
+
+    valid = {
+        "step": is_int(content["step"], 0),
+        "state": isinstance(content["state"], dict)
+        and all(isinstance(v, dict) for v in content["state"].values()),
+        "rng": isinstance(content["rng"], list)
+        and bool(content["rng"])
+        and all(isinstance(v, dict) for v in content["rng"]),
+        "world_size": is_int(content["world_size"], 1),
+        "extra": isinstance(content["extra"], dict),
+    }
+    bad = [f"{name} is not {expected[name]}" for name, ok in valid.items() if not ok]
+    if bad:
+        raise checkpoint_format.CorruptCheckpointError(f"{path!r} is damaged: its {', '.join(bad)}")
 
 
 def _check_module_state(
@@ -288,17 +326,25 @@ class CheckpointManager:
         for name, obj in self.tracked.items():
             if isinstance(obj, nn.Module):
                 _check_module_state(name, unwrap_model(obj), checkpoint["state"][name], source)
-        for name, obj in self.tracked.items():
-            target = unwrap_model(obj) if isinstance(obj, nn.Module) else obj
-            target.load_state_dict(checkpoint["state"][name])
         rank, world_size = get_rank(), get_world_size()
+        part = ""
+        try:  # a state that parses but does not fit what it is loaded into: an error naming it
+            for part, obj in self.tracked.items():
+                target = unwrap_model(obj) if isinstance(obj, nn.Module) else obj
+                target.load_state_dict(checkpoint["state"][part])
+            part = "random generators"
+            set_rng_state(checkpoint["rng"][rank % len(checkpoint["rng"])])
+        except (TypeError, ValueError, LookupError, ArithmeticError, RuntimeError) as error:
+            raise checkpoint_format.CheckpointError(
+                f"{source} cannot be restored: its state of the {part} does not fit "
+                f"({type(error).__name__}: {_first_line(str(error))})"
+            ) from None
         if checkpoint["world_size"] != world_size:
             warnings.warn(
                 f"checkpoint was written by {checkpoint['world_size']} processes, resuming with "
                 f"{world_size}: random streams and data order are not continued exactly",
                 stacklevel=2,
             )
-        set_rng_state(checkpoint["rng"][rank % len(checkpoint["rng"])])
         return {
             "step": checkpoint["step"],
             "extra": checkpoint["extra"],

@@ -41,6 +41,14 @@ __all__ = ["LeRobotReader"]
 MAX_IMAGE_FILE_BYTES = 256 * 2**20  # an image file of an "image" feature, encoded
 
 
+def _number(value: Any, name: str, path: Path) -> float:
+    """A finite number from the dataset's metadata (a LeRobotFormatError naming it otherwise)."""
+    try:
+        return fmt.finite_float(value, name)
+    except (TypeError, ValueError) as error:
+        raise LeRobotFormatError(path, str(error)) from None
+
+
 def _shape(feature: Any, key: str, info_path: Path, high: int) -> list[int]:
     """A feature's shape: a list of ints in [1, ``high``] (a LeRobotFormatError otherwise)."""
     shape = feature.get("shape") if isinstance(feature, dict) else None
@@ -121,7 +129,7 @@ class LeRobotReader:
         for name in ("fps", "features", "data_path"):
             if name not in self.info:
                 raise LeRobotFormatError(info_path, f"has no {name!r}")
-        self.fps = fmt.finite_float(self.info["fps"], f"{info_path} fps")
+        self.fps = _number(self.info["fps"], "fps", info_path)
         if not 0 < self.fps <= fmt.MAX_FPS:
             raise LeRobotFormatError(
                 info_path, f"fps is {self.info['fps']!r}; expected a rate in (0, {fmt.MAX_FPS:g}]"
@@ -371,7 +379,8 @@ class LeRobotReader:
             chunk_index=int(episode.row[prefix + "chunk_index"]),
             file_index=int(episode.row[prefix + "file_index"]),
         )
-        start = fmt.finite_float(episode.row[prefix + "from_timestamp"], prefix + "from_timestamp")
+        name = prefix + "from_timestamp"
+        start = _number(episode.row[name], name, self.root / "meta" / "episodes")
         return self._inside(relative, f"episode {episode.index}'s video"), start
 
     def _episode_rows(self, episode: _Episode, columns: list[str]) -> tuple[Any, Path]:
