@@ -38,6 +38,7 @@ from fovit.training.amp import autocast, grad_scaler, optimizer_step
 from fovit.training.checkpoints import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_KIND,
+    TRAINING_CHECKPOINT,
     CheckpointManager,
     load_checkpoint,
 )
@@ -68,6 +69,7 @@ from fovit.training.schedules import BudgetCosine, WarmupCosine, cosine_schedule
 __all__ = [
     "CHECKPOINT_FORMAT",
     "CHECKPOINT_KIND",
+    "TRAINING_CHECKPOINT",
     "EMA",
     "BudgetCosine",
     "CheckpointManager",

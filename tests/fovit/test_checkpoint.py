@@ -11,6 +11,7 @@ import math
 import os
 import pickle
 import random
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -470,3 +471,60 @@ def test_damaged_real_files_give_a_checkpoint_error(real_files, tmp_path_factory
         return
     with pytest.raises(CheckpointError, match="file.safetensors"):
         load(path)
+
+
+# --------------------------------------------------------------------------------------------------
+# One checkpoint-kind helper for every saved object
+# --------------------------------------------------------------------------------------------------
+
+
+def test_every_saved_object_is_one_file_kind(real_files, tmp_path):
+    """ViT, gaze UNet, policy and training checkpoints are each one ``FileKind``, and no module
+    saves or loads fovit files around it (its kind, words and legacy reader live in one place)."""
+    from fovit.vit import VIT_CHECKPOINT
+    from fovit_robot.gaze.unet import GAZE_UNET_CHECKPOINT
+    from fovit_robot.policy.modeling import POLICY_CHECKPOINT
+
+    kinds = {
+        "vit": VIT_CHECKPOINT,
+        "gaze": GAZE_UNET_CHECKPOINT,
+        "policy": POLICY_CHECKPOINT,
+        "training": training.TRAINING_CHECKPOINT,
+    }
+    for name, kind in kinds.items():
+        assert isinstance(kind, checkpoint.FileKind) and kind.legacy is not None
+        stored = kind.load(real_files[name])
+        assert stored.kind == kind.kind == checkpoint.file_kind(real_files[name])
+        copy = kind.save(tmp_path / f"{name}.safetensors", stored.tensors, stored.meta)
+        again = kind.load(copy)
+        assert again.meta == stored.meta and again.tensors.keys() == stored.tensors.keys()
+        for other in kinds.values():
+            if other is not kind:
+                with pytest.raises(CheckpointError, match=f"is a fovit {kind.kind!r} checkpoint"):
+                    other.load(real_files[name])
+        with pytest.raises(CheckpointError, match=f"fovit {kind.name} file without its 'nope'"):
+            kind.meta_dict(stored, "nope")
+    pattern = r"\bcheckpoint(_format)?\.(save|load)\("
+    offenders = [
+        str(path.relative_to(ROOT))
+        for package in ("fovit", "fovit_robot")
+        for path in (ROOT / package).rglob("*.py")
+        if path.name != "checkpoint.py" and re.search(pattern, path.read_text())
+    ]
+    assert offenders == [], f"fovit files saved or loaded around a FileKind in {offenders}"
+
+
+def test_a_file_kind_builds_only_what_its_tensors_account_for(real_files):
+    from fovit.vit import VIT_CHECKPOINT, FoveatedViT, ViTConfig
+
+    stored = VIT_CHECKPOINT.load(real_files["vit"])
+    pattern = fovit.patterns.Pattern.from_dict(stored.meta["pattern"])
+    built = VIT_CHECKPOINT.build(
+        stored, lambda: FoveatedViT(pattern, ViTConfig.from_dict(stored.meta["config"]))
+    )
+    assert all(torch.equal(built.state_dict()[k], v) for k, v in stored.tensors.items())
+    huge = {**stored.meta["config"], "embed_dim": 4096, "num_heads": 16}
+    with pytest.raises(CheckpointError, match="describes a ViT larger than its tensors"):
+        VIT_CHECKPOINT.build(stored, lambda: FoveatedViT(pattern, ViTConfig.from_dict(huge)))
+    with pytest.raises(CheckpointError, match="holds an invalid ViT config: unknown ViT config"):
+        VIT_CHECKPOINT.check(stored, lambda: FoveatedViT(pattern, ViTConfig.from_dict({"x": 1})))

@@ -51,11 +51,14 @@ __all__ = ["main"]
 def _describe(root: str | os.PathLike) -> str:
     """A short listing of a LeRobot dataset's features (for ``keys``)."""
     info = read_json(Path(root) / INFO_PATH)
+    features = info.get("features") if isinstance(info, dict) else None
+    if not isinstance(features, dict) or not all(isinstance(f, dict) for f in features.values()):
+        raise LeRobotFormatError(Path(root) / INFO_PATH, "has no object of feature objects")
     lines = [
         f"{root}: LeRobot {info.get('codebase_version')}, {info.get('total_episodes')} episodes, "
         f"{info.get('total_frames')} frames at {info.get('fps')} fps"
     ]
-    for key, feature in info.get("features", {}).items():
+    for key, feature in features.items():
         lines.append(f"  {key}: {feature.get('dtype')} {feature.get('shape')}")
     return "\n".join(lines)
 
