@@ -356,7 +356,7 @@ def _read_header(path: Path, expected: str) -> tuple[dict[str, Any], int]:
     except UntrustedFileError as error:
         if looks_like_header:
             raise CorruptCheckpointError(
-                f"{str(path)!r} is damaged: its safetensors header cannot be read ({error})"
+                f"{str(path)!r} is damaged: its safetensors header {error.reason}"
             ) from None
         raise _not_a_checkpoint(path, expected, _describe_start(start)) from None
     if not isinstance(header, dict):
@@ -532,9 +532,8 @@ def load(
     try:  # bounded: a checksum is no signature, anyone can re-save a file with hostile metadata
         meta = parse_json(metadata["meta"], path, max_bytes=_MAX_HEADER_BYTES)
     except UntrustedFileError as error:
-        raise CorruptCheckpointError(
-            f"{str(path)!r} is damaged: its metadata cannot be read ({error})"
-        ) from None
+        damaged = f"{str(path)!r} is damaged: its metadata {error.reason}"
+        raise CorruptCheckpointError(damaged) from None
     if not isinstance(meta, dict):
         raise CorruptCheckpointError(f"{str(path)!r} is damaged: its metadata is not an object")
     return Checkpoint(path, file_kind, meta, _to_device(tensors, map_location), version)

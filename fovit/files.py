@@ -66,10 +66,15 @@ class UntrustedFileError(ValueError):
 
     Attributes:
         path: the file (or the path read from one).
+        reason: what is wrong, without the file's name (for a message that names it itself).
     """
 
-    def __init__(self, path: str | os.PathLike, message: str) -> None:
+    def __init__(self, path: str | os.PathLike, message: str, reason: str | None = None) -> None:
         self.path = Path(path)
+        quoted = repr(str(self.path))
+        if reason is None:  # the message without the file's quoted name in front
+            reason = message[len(quoted) :].strip(" :") if message.startswith(quoted) else message
+        self.reason = reason
         super().__init__(message)
 
 
@@ -415,7 +420,13 @@ class FolderLock:
                 except OSError as error:
                     if error.errno not in (errno.EACCES, errno.EAGAIN):
                         raise
-                    raise self._in_use(_read_holder(handle)) from None
+                    holder = _read_holder(handle)
+                    for _ in range(20):  # the holder writes its record just after locking
+                        if holder:
+                            break
+                        time.sleep(0.05)
+                        holder = _read_holder(handle)
+                    raise self._in_use(holder) from None
                 try:  # the holder before us removes the file when it releases: lock the new one
                     current = os.stat(self.path, follow_symlinks=False)
                 except FileNotFoundError:

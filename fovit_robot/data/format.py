@@ -140,8 +140,7 @@ class CorruptEpisodeError(UntrustedFileError):
     """
 
     def __init__(self, path: str | os.PathLike, reason: str) -> None:
-        self.reason = reason
-        super().__init__(path, f"corrupt episode {Path(path)}: {reason}")
+        super().__init__(path, f"corrupt episode {Path(path)}: {reason}", reason)
 
 
 def sha256_bytes(data: bytes | memoryview) -> str:

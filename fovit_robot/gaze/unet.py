@@ -38,13 +38,13 @@ MAX_DECODER_CHANNELS = 1 << 16
 def _ints(value: Any, name: str, length: int, low: int, high: int, shape: str) -> tuple[int, ...]:
     """``value`` as ``length`` ints in [low, high] (numpy ints too; bools and floats refused)."""
     if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
-        raise TypeError(f"GazeUNet: {name} must be {shape}, got {value!r}")
+        raise TypeError(f"GazeUNet: {name} must be {length} ints ({shape}), got {value!r}")
     items = tuple(value)
     if any(isinstance(v, bool) or not isinstance(v, numbers.Integral) for v in items):
         raise TypeError(f"GazeUNet: {name} must be {length} ints ({shape}), got {value!r}")
     if len(items) != length or not all(low <= v <= high for v in items):
         raise ValueError(
-            f"GazeUNet: {name} must be {shape}: {length} ints in [{low}, {high}], got {value!r}"
+            f"GazeUNet: {name} must be {length} ints in [{low}, {high}] ({shape}), got {value!r}"
         )
     return tuple(int(v) for v in items)
 
@@ -215,9 +215,9 @@ class GazeUNet(nn.Module):
         pretrained: str | os.PathLike | None = None,
     ) -> None:
         super().__init__()
-        input_size = _ints(input_size, "input_size", 2, 32, MAX_INPUT_SIDE, "(H, W)")
+        input_size = _ints(input_size, "input_size", 2, 32, MAX_INPUT_SIDE, "H, W")
         decoder_channels = _ints(
-            decoder_channels, "decoder_channels", 5, 1, MAX_DECODER_CHANNELS, "5 positive ints"
+            decoder_channels, "decoder_channels", 5, 1, MAX_DECODER_CHANNELS, "coarse to fine"
         )
         self.input_size = input_size
         self.decoder_channels = decoder_channels

@@ -54,8 +54,7 @@ class LeRobotFormatError(UntrustedFileError):
     """
 
     def __init__(self, path: str | os.PathLike, reason: str) -> None:
-        self.reason = reason
-        super().__init__(path, f"{Path(path)}: {reason}")
+        super().__init__(path, f"{Path(path)}: {reason}", reason)
 
 
 def is_lerobot_dataset(root: str | os.PathLike) -> bool:

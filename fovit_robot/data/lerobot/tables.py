@@ -59,12 +59,9 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
     return rows
 
 
-def _reason(error: Exception, path: Path) -> str:
-    """The message of a fovit.files error without its leading quoted path (the LeRobot error
-    names the file itself)."""
-    text = str(error)
-    quoted = repr(str(path))
-    return text[len(quoted) :].strip() if text.startswith(quoted) else text
+def _reason(error: files.UntrustedFileError, path: Path) -> str:
+    """The message of a fovit.files error without the file's name (the LeRobot error names it)."""
+    return error.reason
 
 
 def read_parquet(path: Path, columns: Sequence[str] | None = None) -> Any:
