@@ -334,7 +334,14 @@ class CheckpointManager:
                 target.load_state_dict(checkpoint["state"][part])
             part = "random generators"
             set_rng_state(checkpoint["rng"][rank % len(checkpoint["rng"])])
-        except (TypeError, ValueError, LookupError, ArithmeticError, RuntimeError) as error:
+        except (
+            TypeError,
+            ValueError,
+            LookupError,
+            ArithmeticError,
+            AttributeError,
+            RuntimeError,
+        ) as error:
             raise checkpoint_format.CheckpointError(
                 f"{source} cannot be restored: its state of the {part} does not fit "
                 f"({type(error).__name__}: {_first_line(str(error))})"

@@ -138,6 +138,16 @@ class RunFolder:
                 self.lock.acquire()
             except (NotADirectoryError, FileExistsError, PermissionError) as error:
                 raise RunError(f"cannot create the run folder {where!r}: {error}") from None
+        try:  # a refused folder is let go at once, not when this object is collected
+            self._locate(where)
+        except BaseException:
+            self.lock.release()
+            raise
+        barrier()
+
+    def _locate(self, where: str) -> None:
+        """Decide the mode (new, resume, restart) from what the folder holds; refuse what cannot
+        be continued as asked."""
         found = self.artefacts()
         if found and not self.resume:
             raise RunError(
@@ -167,7 +177,6 @@ class RunFolder:
             else:
                 self.mode = "resume"
                 self.checkpoint_path, self.checkpoint = located
-        barrier()
 
     # -- what is there -----------------------------------------------------------------------------
     def artefacts(self) -> list[str]:
