@@ -231,7 +231,7 @@ def test_eval_names_a_policy_whose_config_was_inflated(files, tmp_path, capsys, 
 
     hostile = resaved(
         files["policy"], tmp_path / "policy.safetensors", lambda m: m["config"].update(width=10**7)
-    )  # noqa: E501
+    )
     with bounded_memory(GIB):
         assert eval_main([str(hostile), "--task", "cube_transfer"]) == 2
     line = one_line_error(capsys)
@@ -292,7 +292,7 @@ def test_episode_files_are_plain_names_inside_episodes(dataset, tmp_path, no_han
     ("change", "reason"),
     [
         (lambda d: d["episodes"][0].update(num_frames=10**12), "num_frames \\(<= its bytes\\)"),
-        (lambda d: d["features"]["observation.images.left_eye"].update(shape=[100000, 100000, 3]), "must be an int in \\[1, 8192\\]"),  # noqa: E501
+        (lambda d: d["features"][fmt.IMAGE_KEY].update(shape=[10**5] * 2 + [3]), r"in \[1, 8192\]"),
         (lambda d: d.update(fps=1e308), "fps must be a number in \\(0, 1000\\]"),
         (lambda d: d.update(fps="fast"), "fps must be a number"),
         (lambda d: d.update(surprise=1), "unknown fields \\['surprise'\\]"),
@@ -391,23 +391,24 @@ def lerobot_root(tmp_path_factory) -> Path:
     )
 
 
-LEROBOT_ATTACKS = {
-    "absolute video_path": (lambda i: i.update(video_path="/etc/{video_key}.mp4"), "leads outside|absolute path"),  # noqa: E501
-    "../.. video_path": (lambda i: i.update(video_path="../../{video_key}/c{chunk_index}/f{file_index}.mp4"), "leads outside"),  # noqa: E501
-    "absolute data_path": (lambda i: i.update(data_path="/tmp/{chunk_index}{file_index}.parquet"), "absolute path"),  # noqa: E501
-    "huge width": (lambda i: i.update(data_path="data/{chunk_index:>200000000}/{file_index}.parquet"), "format '>200000000'"),  # noqa: E501
-    "attribute access": (lambda i: i.update(data_path="{chunk_index.__class__}/{file_index}"), "uses \\{chunk_index.__class__\\}"),  # noqa: E501
-    "conversion": (lambda i: i.update(data_path="{chunk_index!r}/{file_index}"), "format"),
-    "image 100000x100000": (lambda i: i["features"]["observation.images.left_eye"].update(shape=[100000, 100000, 3]), "expected ints in \\[1, 8192\\]"),  # noqa: E501
-    "fps 1e308": (lambda i: i.update(fps=1e308), "fps is 1e\\+308"),
-    "deep": (lambda i: i.update(deep=json.loads("[" * 200 + "]" * 200)), "deeper than 64"),
-}  # fmt: skip
+IMAGE_SHAPE = ("features", "observation.images.left_eye", "shape")
+LEROBOT_ATTACKS = {  # name: (where in info.json, the value, what the error says)
+    "absolute video_path": (("video_path",), "/etc/{video_key}.mp4", "absolute path"),
+    "../.. video_path": (("video_path",), "../../{video_key}/{chunk_index}{file_index}", "outside"),
+    "absolute data_path": (("data_path",), "/tmp/{chunk_index}{file_index}.parquet", "absolute"),
+    "huge width": (("data_path",), "{chunk_index:>200000000}{file_index}", "'>200000000'"),
+    "attribute": (("data_path",), "{chunk_index.__class__}{file_index}", "uses {chunk_index._"),
+    "conversion": (("data_path",), "{chunk_index!r}/{file_index}", "only a zero-padded width"),
+    "image 100000x100000": (IMAGE_SHAPE, [100000, 100000, 3], "expected ints in [1, 8192]"),
+    "fps 1e308": (("fps",), 1e308, "fps is 1e+308; expected a rate in (0, 1000]"),
+    "deep": (("deep",), json.loads("[" * 200 + "]" * 200), "deeper than 64 levels"),
+}
 
 
 @pytest.mark.parametrize("attack", list(LEROBOT_ATTACKS))
 def test_lerobot_info_json_is_bounded_and_confined(
     lerobot_root, tmp_path, attack, capsys, bounded_memory
-):  # noqa: E501
+):
     import shutil
 
     from fovit_robot.data.lerobot import LeRobotFormatError, LeRobotReader
@@ -416,13 +417,16 @@ def test_lerobot_info_json_is_bounded_and_confined(
     root = Path(shutil.copytree(lerobot_root, tmp_path / "copy"))
     info = root / "meta" / "info.json"
     data = json.loads(info.read_text())
-    change, reason = LEROBOT_ATTACKS[attack]
-    change(data)
+    where, value, reason = LEROBOT_ATTACKS[attack]
+    parent = data
+    for key in where[:-1]:
+        parent = parent[key]
+    parent[where[-1]] = value
     info.write_text(json.dumps(data))
-    with bounded_memory(GIB), pytest.raises(LeRobotFormatError, match=reason) as caught:
+    with bounded_memory(GIB), pytest.raises(LeRobotFormatError) as caught:
         reader = LeRobotReader(root)
         reader.read_episode(0)
-    assert str(root) in str(caught.value)
+    assert reason in str(caught.value) and str(info) in str(caught.value)
     assert lerobot_main(["import", str(root), str(tmp_path / "out"), "--no-progress"]) == 2
     assert not (tmp_path / "out").exists()
     capsys.readouterr()
@@ -453,7 +457,7 @@ def hold(folder: Path) -> subprocess.Popen:
 @pytest.mark.parametrize("writer", ["train", "gaze", "mae", "record", "DatasetWriter"])
 def test_a_folder_another_process_writes_is_refused(
     writer, dataset, tmp_path, capsys, tiny_mae_flags
-):  # noqa: E501
+):
     from fovit_robot.gaze.__main__ import main as gaze_main
     from fovit_robot.record import main as record_main
     from fovit_robot.train import main as train_main
@@ -466,12 +470,15 @@ def test_a_folder_another_process_writes_is_refused(
             with pytest.raises(FolderInUseError, match=f"pid {holder.pid} on host"):
                 DatasetWriter(folder, task="synthetic", fps=25 / 3, resume=True)
         else:
+            data, out = ["--data", str(dataset)], ["--out", str(folder), "--steps", "1"]
             status = {
-                "train": lambda: train_main(["--data", str(dataset), "--policy", "fine", "--steps", "1", "--out", str(folder)]),  # noqa: E501
-                "gaze": lambda: gaze_main(["train", "--data", str(dataset), "--steps", "1", "--out", str(folder)]),  # noqa: E501
-                "mae": lambda: mae.main(["train", "--out", str(folder), *tiny_mae_flags, "--steps", "1"]),  # noqa: E501
-                "record": lambda: record_main(["--out", str(folder), "--episodes", "3", "--resume"]),  # noqa: E501
-            }[writer]()  # fmt: skip
+                "train": lambda: train_main([*data, "--policy", "fine", *out]),
+                "gaze": lambda: gaze_main(["train", *data, *out]),
+                "mae": lambda: mae.main(["train", *out, *tiny_mae_flags]),
+                "record": lambda: record_main(
+                    ["--out", str(folder), "--episodes", "3", "--resume"]
+                ),
+            }[writer]()
             line = one_line_error(capsys)
             assert status == 2 and f"pid {holder.pid} on host {os.uname().nodename}" in line
             assert "the other run" in line and "one writer at a time" in line
@@ -547,29 +554,72 @@ def test_two_dataset_writers_never_drop_each_others_episodes(dataset):
 
 # (command, argv, the line's expected words); DATA is a dataset, FILE a file, DIR a folder,
 # POLICY a file that must never be read; RUN and NEW must not be created.
+TRAIN = ["--data", "DATA", "--policy", "fine"]
+GAZE = ["train", "--data", "DATA"]
+A_FILE, A_FOLDER = "is a file; expected a folder", "is a folder; expected a file name"
 CLI_CASES = {
-    "train --steps 0": ("train", ["--data", "DATA", "--policy", "fine", "--out", "RUN", "--steps", "0"], "--steps must be an int >= 1, got 0"),  # noqa: E501
-    "train --batch 0": ("train", ["--data", "DATA", "--policy", "fine", "--out", "RUN", "--steps", "1", "--batch", "0"], "--batch must be an int >= 1, got 0"),  # noqa: E501
-    "train --lr nan": ("train", ["--data", "DATA", "--policy", "fine", "--out", "RUN", "--steps", "1", "--lr", "nan"], "--lr must be a number > 0.0, got nan"),  # noqa: E501
-    "train --out FILE": ("train", ["--data", "DATA", "--policy", "fine", "--out", "FILE", "--steps", "1"], "--out 'FILE' is a file; expected a folder"),  # noqa: E501
-    "gaze --steps 0": ("gaze", ["train", "--data", "DATA", "--out", "RUN", "--steps", "0"], "--steps must be an int >= 1, got 0"),  # noqa: E501
-    "gaze --out FILE": ("gaze", ["train", "--data", "DATA", "--out", "FILE", "--steps", "1"], "--out 'FILE' is a file; expected a folder"),  # noqa: E501
-    "mae --batch 0": ("mae", ["train", "--out", "RUN", "--batch", "0"], "--batch must be an int >= 1, got 0"),  # noqa: E501
-    "mae --out FILE": ("mae", ["train", "--out", "FILE", "--steps", "1"], "--out 'FILE' is a file; expected a folder"),  # noqa: E501
-    "mae export --out DIR": ("mae", ["export", "POLICY", "--out", "DIR"], "--out 'DIR' is a folder; expected a file name"),  # noqa: E501
-    "eval --episodes 0": ("eval", ["POLICY", "--episodes", "0"], "--episodes must be an int >= 1, got 0"),  # noqa: E501
+    "train --steps 0": (
+        "train",
+        [*TRAIN, "--out", "RUN", "--steps", "0"],
+        "--steps must be an int >= 1, got 0",
+    ),
+    "train --batch 0": (
+        "train",
+        [*TRAIN, "--out", "RUN", "--steps", "1", "--batch", "0"],
+        "--batch must be an int >= 1, got 0",
+    ),
+    "train --lr nan": (
+        "train",
+        [*TRAIN, "--out", "RUN", "--steps", "1", "--lr", "nan"],
+        "--lr must be a number > 0.0, got nan",
+    ),
+    "train --out FILE": (
+        "train",
+        [*TRAIN, "--out", "FILE", "--steps", "1"],
+        f"--out 'FILE' {A_FILE}",
+    ),
+    "gaze --steps 0": (
+        "gaze",
+        [*GAZE, "--out", "RUN", "--steps", "0"],
+        "--steps must be an int >= 1, got 0",
+    ),
+    "gaze --out FILE": ("gaze", [*GAZE, "--out", "FILE", "--steps", "1"], f"--out 'FILE' {A_FILE}"),
+    "mae --batch 0": (
+        "mae",
+        ["train", "--out", "RUN", "--batch", "0"],
+        "--batch must be an int >= 1, got 0",
+    ),
+    "mae --out FILE": ("mae", ["train", "--out", "FILE", "--steps", "1"], f"--out 'FILE' {A_FILE}"),
+    "mae export --out DIR": (
+        "mae",
+        ["export", "POLICY", "--out", "DIR"],
+        f"--out 'DIR' {A_FOLDER}",
+    ),
+    "eval --episodes 0": (
+        "eval",
+        ["POLICY", "--episodes", "0"],
+        "--episodes must be an int >= 1, got 0",
+    ),
     "eval --task nope": ("eval", ["POLICY", "--task", "nope"], "--task: unknown task 'nope'"),
-    "eval --max-steps -1": ("eval", ["POLICY", "--max-steps", "-1"], "--max-steps must be an int >= 1, got -1"),  # noqa: E501
-    "eval --json DIR": ("eval", ["POLICY", "--json", "DIR"], "--json 'DIR' is a folder; expected a file name"),  # noqa: E501
-    "record --out FILE": ("record", ["--out", "FILE", "--episodes", "1"], "--out 'FILE' is a file; expected a folder"),  # noqa: E501
-    "record --export-frames FILE": ("record", ["--out", "NEW", "--episodes", "1", "--export-frames", "FILE"], "--export-frames 'FILE' is a file; expected a folder"),  # noqa: E501
-}  # fmt: skip
+    "eval --max-steps -1": (
+        "eval",
+        ["POLICY", "--max-steps", "-1"],
+        "--max-steps must be an int >= 1, got -1",
+    ),
+    "eval --json DIR": ("eval", ["POLICY", "--json", "DIR"], f"--json 'DIR' {A_FOLDER}"),
+    "record --out FILE": ("record", ["--out", "FILE", "--episodes", "1"], f"--out 'FILE' {A_FILE}"),
+    "record --export-frames FILE": (
+        "record",
+        ["--out", "NEW", "--episodes", "1", "--export-frames", "FILE"],
+        f"--export-frames 'FILE' {A_FILE}",
+    ),
+}
 
 
 @pytest.mark.parametrize("case", list(CLI_CASES))
 def test_bad_command_line_values_are_one_line_before_any_work(
     case, dataset, tmp_path, capsys, monkeypatch
-):  # noqa: E501
+):
     from fovit_robot.eval import main as eval_main
     from fovit_robot.gaze.__main__ import main as gaze_main
     from fovit_robot.record import main as record_main
@@ -594,7 +644,7 @@ def test_the_foveator_bounds_its_resized_image(bounded_memory):
     with (
         bounded_memory(GIB // 2),
         pytest.raises(ValueError, match="resizes 200x200 images to 12800x12800"),
-    ):  # noqa: E501
+    ):
         foveator(torch.rand(1, 3, 200, 200))
     tokens = fovit.Foveator("foveated", scale=2)(torch.rand(1, 3, 120, 160))  # within the bound
     assert tokens.patches.shape[:2] == (1, fovit.get_pattern("foveated").num_tokens)

@@ -100,11 +100,6 @@ def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict[
     return {"format": CHECKPOINT_FORMAT, **{key: content[key] for key in _CHECKPOINT_PARTS}}
 
 
-def _first_line(text: str) -> str:
-    lines = [line for line in text.strip().splitlines() if line.strip()]
-    return lines[0][:200] if lines else "no details"
-
-
 def _check_parts(content: Mapping[str, Any], path: str) -> None:
     """The types of a training checkpoint's parts, before a resume relies on them."""
     expected = {
@@ -344,7 +339,7 @@ class CheckpointManager:
         ) as error:
             raise checkpoint_format.CheckpointError(
                 f"{source} cannot be restored: its state of the {part} does not fit "
-                f"({type(error).__name__}: {_first_line(str(error))})"
+                f"({type(error).__name__}: {checkpoint_format._first_line(str(error))})"
             ) from None
         if checkpoint["world_size"] != world_size:
             warnings.warn(
