@@ -11,6 +11,8 @@ it through these helpers, never through a bare ``open`` / ``json.loads``:
 - :func:`regular_file` / :func:`open_regular`: only regular files are read (a symbolic link is
   followed and its target checked like any path); a FIFO, a device or a socket named like a
   checkpoint, an episode or a video would block a reader forever or feed it without end.
+- :func:`image_header_size`: the size a PNG or JPEG declares, read from its header, so a frame
+  claiming 100000 x 100000 pixels is refused before a decoder allocates them.
 - :func:`inside_root`: a path read from a file (an episode's ``file``, LeRobot's ``data_path`` /
   ``video_path``) stays inside the folder it belongs to, symlinks resolved.
 - :class:`FolderLock`: one writer per folder (a training run, a dataset), an OS lock held for the
@@ -42,6 +44,7 @@ __all__ = [
     "FolderInUseError",
     "FolderLock",
     "UntrustedFileError",
+    "image_header_size",
     "inside_root",
     "open_regular",
     "parse_json",
@@ -278,6 +281,44 @@ def open_regular(path: str | os.PathLike, what: str = "a file") -> BinaryIO:
     except BaseException:
         os.close(handle)
         raise
+
+
+# --------------------------------------------------------------------------------------------------
+# Image headers
+# --------------------------------------------------------------------------------------------------
+
+_JPEG_FRAMES = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # start-of-frame markers
+
+
+def image_header_size(data: Any) -> tuple[int, int] | None:
+    """(H, W) that a PNG or JPEG declares in its header (read without decoding), or None.
+
+    Lets a reader refuse an image that claims 100000 x 100000 pixels before the decoder
+    allocates them.
+
+    Args:
+        data: the encoded image (bytes, or a uint8 numpy array of them).
+    """
+    head = bytes(data[:65536])
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR" and len(head) >= 24:
+        return int.from_bytes(head[20:24], "big"), int.from_bytes(head[16:20], "big")
+    if head[:2] != b"\xff\xd8":
+        return None
+    position = 2
+    while position + 9 <= len(head) and head[position] == 0xFF:
+        marker = head[position + 1]
+        if marker == 0xFF:  # fill byte
+            position += 1
+            continue
+        if marker in (0x01, 0xD8) or 0xD0 <= marker <= 0xD7:
+            position += 2
+            continue
+        if marker in _JPEG_FRAMES:
+            height = int.from_bytes(head[position + 5 : position + 7], "big")
+            width = int.from_bytes(head[position + 7 : position + 9], "big")
+            return height, width
+        position += 2 + int.from_bytes(head[position + 2 : position + 4], "big")
+    return None
 
 
 # --------------------------------------------------------------------------------------------------

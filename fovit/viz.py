@@ -355,17 +355,30 @@ def demo_image(height: int = 240, width: int = 320, seed: int = 0) -> np.ndarray
     return picture
 
 
+MAX_IMAGE_SIDE = 16384
+"""Largest side of an image file read (its header is checked before it is decoded)."""
+
+
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """Read an image file as (H, W, 3) uint8 RGB.
 
     Raises:
-        FileNotFoundError: if the file is missing; ValueError if opencv cannot decode it.
+        FileNotFoundError: if the file is missing; ValueError if opencv cannot decode it, or its
+            header declares a side above :data:`MAX_IMAGE_SIDE`.
     """
+    from fovit.files import image_header_size
+
     cv2 = _cv2()
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no image file at {os.fspath(path)!r}")
     data = np.frombuffer(path.read_bytes(), np.uint8)
+    declared = image_header_size(data)
+    if declared is not None and max(declared) > MAX_IMAGE_SIDE:  # before opencv allocates it
+        raise ValueError(
+            f"{os.fspath(path)!r} declares a {declared[0]}x{declared[1]} image; at most "
+            f"{MAX_IMAGE_SIDE} pixels a side are read"
+        )
     picture = cv2.imdecode(data, cv2.IMREAD_COLOR)
     if picture is None:
         raise ValueError(f"cannot decode {os.fspath(path)!r} as an image")

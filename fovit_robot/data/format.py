@@ -55,7 +55,14 @@ from typing import Any
 
 import numpy as np
 
-from fovit.files import MAX_JSON_BYTES, UntrustedFileError, inside_root, open_regular, parse_json
+from fovit.files import (
+    MAX_JSON_BYTES,
+    UntrustedFileError,
+    image_header_size,
+    inside_root,
+    open_regular,
+    parse_json,
+)
 from fovit_robot.vocab import (
     ACTION_KEY,
     FRAME_INDEX_KEY,
@@ -571,37 +578,6 @@ def _check_offsets(path: Path, encoded: np.ndarray, offsets: np.ndarray, count: 
         raise CorruptEpisodeError(path, "image offsets are not increasing")
 
 
-_JPEG_FRAMES = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # start-of-frame markers
-
-
-def encoded_image_size(data: bytes | np.ndarray) -> tuple[int, int] | None:
-    """(H, W) that a PNG or JPEG declares in its header (read without decoding), or None.
-
-    Lets a reader refuse an image that claims 100000 x 100000 pixels before the decoder
-    allocates them.
-    """
-    head = bytes(data[:65536])
-    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR" and len(head) >= 24:
-        return int.from_bytes(head[20:24], "big"), int.from_bytes(head[16:20], "big")
-    if head[:2] != b"\xff\xd8":
-        return None
-    position = 2
-    while position + 9 <= len(head) and head[position] == 0xFF:
-        marker = head[position + 1]
-        if marker == 0xFF:  # fill byte
-            position += 1
-            continue
-        if marker in (0x01, 0xD8) or 0xD0 <= marker <= 0xD7:
-            position += 2
-            continue
-        if marker in _JPEG_FRAMES:
-            height = int.from_bytes(head[position + 5 : position + 7], "big")
-            width = int.from_bytes(head[position + 7 : position + 9], "big")
-            return height, width
-        position += 2 + int.from_bytes(head[position + 2 : position + 4], "big")
-    return None
-
-
 def _decode_images(
     path: Path, encoded: np.ndarray, offsets: np.ndarray, count: int, shape: tuple[int, ...] | None
 ) -> np.ndarray:
@@ -610,7 +586,7 @@ def _decode_images(
     images = None
     for i in range(count):
         data = encoded[offsets[i] : offsets[i + 1]]
-        declared = encoded_image_size(data)
+        declared = image_header_size(data)
         wanted = tuple(shape[:2]) if shape is not None else None
         if declared is not None and (
             (wanted is not None and declared != wanted) or max(declared) > MAX_IMAGE_SIDE

@@ -19,6 +19,7 @@ from fovit.files import (
     FolderInUseError,
     FolderLock,
     UntrustedFileError,
+    image_header_size,
     inside_root,
     open_regular,
     parse_json,
@@ -93,6 +94,26 @@ def test_special_files_are_refused_without_blocking(tmp_path):
     assert read_json(tmp_path / "good.json") == {"ok": 1}
     with pytest.raises(FileNotFoundError, match="does not exist"):
         read_json(tmp_path / "missing.json")
+
+
+# -- image headers ---------------------------------------------------------------------------
+
+
+def test_image_headers_are_read_without_decoding(tmp_path, bounded_memory):
+    import cv2
+    import numpy as np
+
+    from fovit.images import read_image
+
+    image = np.zeros((37, 53, 3), np.uint8)
+    for suffix in (".png", ".jpg"):
+        assert image_header_size(cv2.imencode(suffix, image)[1]) == (37, 53)
+    assert image_header_size(b"not an image") is None
+    png = bytearray(cv2.imencode(".png", image)[1].tobytes())
+    png[16:24] = (100_000).to_bytes(4, "big") * 2  # IHDR now claims 100000 x 100000
+    (tmp_path / "huge.png").write_bytes(bytes(png))
+    with bounded_memory(2**28), pytest.raises(ValueError, match="declares a 100000x100000 image"):
+        read_image(tmp_path / "huge.png")
 
 
 # -- paths inside their root ---------------------------------------------------------------------

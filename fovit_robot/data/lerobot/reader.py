@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from fovit.files import UntrustedFileError, inside_root, open_regular
+from fovit.files import UntrustedFileError, image_header_size, inside_root, open_regular
 from fovit_robot import vocab
 from fovit_robot.data import format as fmt
 from fovit_robot.data.lerobot.keys import KeyMap
@@ -493,7 +493,7 @@ class LeRobotReader:
                     raise LeRobotFormatError(image_path, str(error)) from None
             if not isinstance(data, (bytes, bytearray)):
                 raise LeRobotFormatError(path, f"{key!r} row {i} holds no image bytes")
-            declared = fmt.encoded_image_size(data)
+            declared = image_header_size(data)
             if declared is not None and declared != (height, width):
                 raise LeRobotFormatError(
                     path,
