@@ -519,7 +519,8 @@ def test_a_killed_run_does_not_block_its_resume(tmp_path, tiny_mae_flags):
         victim.send_signal(signal.SIGKILL)
         victim.wait()
     assert (out / ".writer.lock").exists()  # left behind by the kill, and harmless
-    done = max(training.CheckpointManager.step_of(p) for p in (out / "checkpoints").iterdir())
+    written = training.CheckpointManager(out / "checkpoints").checkpoints()  # not a .tmp left
+    done = max(training.CheckpointManager.step_of(path) for path in written)
     argv = ["train", "--out", str(out), *flags, "--steps", str(done + 1), "--resume"]
     assert mae.main(argv) == 0
     assert max(r["step"] for r in training.read_jsonl(out / "log.jsonl") if "step" in r) == done + 1
