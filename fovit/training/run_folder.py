@@ -95,8 +95,8 @@ class RunFolder:
       and host. Rank 0 holds the folder's lock from here until this object is dropped (or
       :meth:`release`); a killed run's lock goes with its process.
 
-    Construct it on every rank after :func:`init_distributed` (it ends with a barrier); only rank
-    0 writes.
+    Construct it on every rank after :func:`~fovit.training.distributed.init_distributed` (it ends
+    with a barrier); only rank 0 writes.
 
     Args:
         directory: the run folder.
