@@ -43,6 +43,7 @@ from fovit.training.amp import autocast, grad_scaler, optimizer_step
 from fovit.training.checkpoints import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_KIND,
+    TRAINING_CHECKPOINT,
     CheckpointManager,
     load_checkpoint,
 )
@@ -83,6 +84,7 @@ __all__ = [
     "ALLOCATOR_TUNABLES",
     "CHECKPOINT_FORMAT",
     "CHECKPOINT_KIND",
+    "TRAINING_CHECKPOINT",
     "EMA",
     "PRECISIONS",
     "BudgetCosine",

@@ -29,27 +29,38 @@ from fovit.training.distributed import (
 )
 from fovit.training.rng import get_rng_state, set_rng_state
 
-__all__ = ["CHECKPOINT_FORMAT", "CHECKPOINT_KIND", "CheckpointManager", "load_checkpoint"]
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "CHECKPOINT_KIND",
+    "TRAINING_CHECKPOINT",
+    "CheckpointManager",
+    "load_checkpoint",
+]
 
 CHECKPOINT_FORMAT = "fovit.training/1"  # the "format" of old step_*.pt files and of loaded dicts
 
 
-CHECKPOINT_KIND = "training"  # the kind of a training checkpoint in fovit's format
-_CHECKPOINT_EXPECTED = "a training checkpoint written by fovit.training.CheckpointManager"
-_CHECKPOINT_RECREATE = (
-    "Re-create it with this fovit: resume the run from an older intact checkpoint (--resume takes "
-    "the newest intact one) or start the run again."
-)
 _CHECKPOINT_PARTS = ("step", "state", "rng", "world_size", "extra")
 
 
-def _checkpoint_from_legacy(content: Any) -> tuple[str, dict[str, Any], dict[str, torch.Tensor]]:
-    """An old ``step_*.pt`` (read with weights_only=True) as (kind, meta tree, tensors)."""
+def _checkpoint_from_legacy(content: Any) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+    """An old ``step_*.pt`` (read with weights_only=True) as (meta tree, tensors)."""
     if not isinstance(content, dict) or content.get("format") != CHECKPOINT_FORMAT:
         found = content.get("format") if isinstance(content, dict) else type(content).__name__
         raise ValueError(f"its format is {found!r}, not {CHECKPOINT_FORMAT!r}")
-    tree, tensors = checkpoint_format.flatten({key: content[key] for key in _CHECKPOINT_PARTS})
-    return CHECKPOINT_KIND, tree, tensors
+    return checkpoint_format.flatten({key: content[key] for key in _CHECKPOINT_PARTS})
+
+
+#: Training checkpoints in fovit's checkpoint format (:mod:`fovit.checkpoint`).
+TRAINING_CHECKPOINT = checkpoint_format.FileKind(
+    kind="training",
+    expected="a training checkpoint written by fovit.training.CheckpointManager",
+    recreate="Re-create it with this fovit: resume the run from an older intact checkpoint "
+    "(--resume takes the newest intact one) or start the run again.",
+    legacy=_checkpoint_from_legacy,
+    what="training checkpoint",
+)
+CHECKPOINT_KIND = TRAINING_CHECKPOINT.kind  # the kind of a training checkpoint
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict[str, Any]:
@@ -69,26 +80,52 @@ def load_checkpoint(path: str | os.PathLike, map_location: Any = "cpu") -> dict[
         fovit.checkpoint.CheckpointError: not a readable, intact training checkpoint (its
             subclass CorruptCheckpointError for a truncated file or a checksum mismatch).
     """
-    stored = checkpoint_format.load(
-        path,
-        CHECKPOINT_KIND,
-        expected=_CHECKPOINT_EXPECTED,
-        legacy=_checkpoint_from_legacy,
-        recreate=_CHECKPOINT_RECREATE,
-        map_location=map_location,
-    )
+    stored = TRAINING_CHECKPOINT.load(path, map_location=map_location)
     try:
         content = checkpoint_format.unflatten(stored.meta, stored.tensors)
     except KeyError as error:
         raise checkpoint_format.CorruptCheckpointError(
             f"{os.fspath(path)!r} is damaged: tensor {error} named in its metadata is missing"
         ) from None
+    except ValueError as error:
+        raise checkpoint_format.CorruptCheckpointError(
+            f"{os.fspath(path)!r} is damaged: its metadata cannot be rebuilt ({error})"
+        ) from None
     missing = [key for key in _CHECKPOINT_PARTS if key not in content]
     if missing:
         raise checkpoint_format.CheckpointError(
             f"{os.fspath(path)!r} is a fovit training checkpoint without {missing}"
         )
+    _check_parts(content, os.fspath(path))
     return {"format": CHECKPOINT_FORMAT, **{key: content[key] for key in _CHECKPOINT_PARTS}}
+
+
+def _check_parts(content: Mapping[str, Any], path: str) -> None:
+    """The types of a training checkpoint's parts, before a resume relies on them."""
+    expected = {
+        "step": "an int >= 0",
+        "state": "a dict of state dicts",
+        "rng": "a non-empty list of RNG states",
+        "world_size": "an int >= 1",
+        "extra": "a dict",
+    }
+
+    def is_int(value: Any, low: int) -> bool:
+        return isinstance(value, int) and not isinstance(value, bool) and value >= low
+
+    valid = {
+        "step": is_int(content["step"], 0),
+        "state": isinstance(content["state"], dict)
+        and all(isinstance(v, dict) for v in content["state"].values()),
+        "rng": isinstance(content["rng"], list)
+        and bool(content["rng"])
+        and all(isinstance(v, dict) for v in content["rng"]),
+        "world_size": is_int(content["world_size"], 1),
+        "extra": isinstance(content["extra"], dict),
+    }
+    bad = [f"{name} is not {expected[name]}" for name, ok in valid.items() if not ok]
+    if bad:
+        raise checkpoint_format.CorruptCheckpointError(f"{path!r} is damaged: its {', '.join(bad)}")
 
 
 # How an optimizer computes, not what it computes: these stay as the optimizer was built when a
@@ -115,27 +152,12 @@ def _check_module_state(
     name: str, module: nn.Module, saved: Mapping[str, Any], source: str
 ) -> None:
     """Refuse, in words, a state dict of another architecture (before load_state_dict does)."""
-    current = module.state_dict()
-    missing = sorted(set(current) - set(saved))
-    unexpected = sorted(set(saved) - set(current))
-    reshaped = [
-        f"{key} {tuple(saved[key].shape)} saved vs {tuple(value.shape)} here"
-        for key, value in current.items()
-        if key in saved and isinstance(saved[key], torch.Tensor) and saved[key].shape != value.shape
-    ]
-    if not (missing or unexpected or reshaped):
-        return
-    details = []
-    if reshaped:
-        details.append(f"{len(reshaped)} tensors of another shape ({'; '.join(reshaped[:3])})")
-    if missing:
-        details.append(f"{len(missing)} tensors missing ({', '.join(missing[:3])})")
-    if unexpected:
-        details.append(f"{len(unexpected)} unknown tensors ({', '.join(unexpected[:3])})")
-    raise checkpoint_format.CheckpointError(
-        f"{source} holds a {name} of another architecture than the one built now: "
-        f"{', '.join(details)}"
-    )
+    details = checkpoint_format.state_differences(module.state_dict(), saved)
+    if details:
+        raise checkpoint_format.CheckpointError(
+            f"{source} holds a {name} of another architecture than the one built now: "
+            f"{', '.join(details)}"
+        )
 
 
 class CheckpointManager:
@@ -264,7 +286,7 @@ class CheckpointManager:
         }
         tree, tensors = checkpoint_format.flatten(content)
         path = self.path_for(step)
-        checkpoint_format.save(path, CHECKPOINT_KIND, tensors, tree)
+        TRAINING_CHECKPOINT.save(path, tensors, tree)
         for other in self.checkpoints():
             if other != path and self.step_of(other) >= step:  # an abandoned future, or an old .pt
                 with contextlib.suppress(FileNotFoundError):
@@ -319,20 +341,35 @@ class CheckpointManager:
         for name, obj in self.tracked.items():
             if isinstance(obj, nn.Module):
                 _check_module_state(name, unwrap_model(obj), checkpoint["state"][name], source)
-        for name, obj in self.tracked.items():
-            target = unwrap_model(obj) if isinstance(obj, nn.Module) else obj
-            if isinstance(target, torch.optim.Optimizer):
-                _load_optimizer_state(target, checkpoint["state"][name])
-            else:
-                target.load_state_dict(checkpoint["state"][name])
         rank, world_size = get_rank(), get_world_size()
+        part = ""
+        try:  # a state that parses but does not fit what it is loaded into: an error naming it
+            for part, obj in self.tracked.items():
+                target = unwrap_model(obj) if isinstance(obj, nn.Module) else obj
+                if isinstance(target, torch.optim.Optimizer):
+                    _load_optimizer_state(target, checkpoint["state"][part])
+                else:
+                    target.load_state_dict(checkpoint["state"][part])
+            part = "random generators"
+            set_rng_state(checkpoint["rng"][rank % len(checkpoint["rng"])])
+        except (
+            TypeError,
+            ValueError,
+            LookupError,
+            ArithmeticError,
+            AttributeError,
+            RuntimeError,
+        ) as error:
+            raise checkpoint_format.CheckpointError(
+                f"{source} cannot be restored: its state of the {part} does not fit "
+                f"({type(error).__name__}: {checkpoint_format._first_line(str(error))})"
+            ) from None
         if checkpoint["world_size"] != world_size:
             warnings.warn(
                 f"checkpoint was written by {checkpoint['world_size']} processes, resuming with "
                 f"{world_size}: random streams and data order are not continued exactly",
                 stacklevel=2,
             )
-        set_rng_state(checkpoint["rng"][rank % len(checkpoint["rng"])])
         return {
             "step": checkpoint["step"],
             "extra": checkpoint["extra"],

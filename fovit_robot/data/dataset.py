@@ -115,7 +115,7 @@ def read_dataset_meta(root: str | os.PathLike, keys: Any = None) -> fmt.DatasetM
         raise ValueError(
             f"LeRobot keys were given, but {root} is a fovit dataset, not a LeRobot one"
         )
-    if not (Path(root) / fmt.META_FILE).is_file():
+    if not (Path(root) / fmt.META_FILE).exists():  # anything else there: read_meta names it
         raise FileNotFoundError(
             f"no dataset at {Path(root)}: neither a fovit dataset ({fmt.META_FILE}) nor a LeRobot "
             f"dataset ({lerobot.INFO_PATH})"
@@ -150,6 +150,43 @@ def split_episodes(
         num_held = min(max(num_held, 1), count - 1)
     order = np.random.default_rng(seed).permutation(count)
     return sorted(order[num_held:].tolist()), sorted(order[:num_held].tolist())
+
+
+def _check_episode_file(root: Path, entry: dict[str, Any]) -> None:
+    """Before allocating for an episode: its file is a regular file inside ``episodes/`` of the
+    size the index gives (so the frame count, <= that size, is backed by real bytes)."""
+    from fovit.files import UntrustedFileError, regular_file
+
+    path = root / str(entry.get("file"))
+    try:
+        path = fmt.episode_path(root, entry)
+        size = regular_file(path, "an episode file (.npz)").stat().st_size
+    except FileNotFoundError as error:
+        raise fmt.CorruptEpisodeError(path, "file is missing") from error
+    except UntrustedFileError as error:
+        raise fmt.CorruptEpisodeError(path, str(error)) from error
+    if size != entry["bytes"]:
+        raise fmt.CorruptEpisodeError(
+            path, f"{size} bytes, the index says {entry['bytes']} (truncated or replaced?)"
+        )
+
+
+def _physical_memory() -> int | None:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, OSError, ValueError):  # not POSIX
+        return None
+
+
+def _check_memory(nbytes: int, what: str, frames: int) -> None:
+    """Refuse, in words, a cache larger than this machine's memory (before allocating it)."""
+    memory = _physical_memory()
+    if memory is not None and nbytes > memory:
+        raise ValueError(
+            f"{what} need {nbytes / 2**30:.1f} GiB ({frames} frames), more than this machine's "
+            f"{memory / 2**30:.1f} GiB of memory: select fewer episodes (episodes=...) or a "
+            "smaller image_size"
+        )
 
 
 class EpisodeDataset(Dataset):
@@ -231,6 +268,10 @@ class EpisodeDataset(Dataset):
         lengths = [int(self.meta.episodes[e]["num_frames"]) for e in self.episodes]
         total = sum(lengths)
         height, width = self.image_size
+        if self._reader is None:  # frame counts are bounded by files that exist, as indexed
+            for episode in self.episodes:
+                _check_episode_file(self.root, self.meta.episodes[episode])
+        _check_memory(total * 3 * height * width, f"the images of {self.root}", total)
         self._images = torch.empty((total, 3, height, width), dtype=torch.uint8)
         columns: dict[str, list[np.ndarray]] = {
             k: [] for k in (*STATS_KEYS, STAGE_KEY, TIMESTAMP_KEY)

@@ -12,7 +12,6 @@ import threading
 import time
 from pathlib import Path
 
-import pytest
 import torch
 
 from fovit import mae, training
@@ -126,8 +125,9 @@ def test_a_time_budget_ends_the_run_and_its_schedule(tmp_path, tiny_mae_flags):
     rows = [r for r in training.read_jsonl(run / "log.jsonl") if "loss" in r]
     steps = rows[-1]["step"]
     assert 1 <= steps < 100000
-    assert rows[-1]["train_s"] >= 0.02 * 60 and rows[-1]["lr"] == pytest.approx(0.0, abs=1e-9)
-    assert max(r["lr"] for r in rows) > 0
+    # The last lr is set by the schedule just before that step's time is counted: ~0, not 0.
+    peak = max(r["lr"] for r in rows)
+    assert rows[-1]["train_s"] >= 0.02 * 60 and peak > 0 and rows[-1]["lr"] <= 1e-3 * peak
     assert mae.main(_command(tiny_mae_flags, run, *args, "--resume")) == 0
     again = [r for r in training.read_jsonl(run / "log.jsonl") if "loss" in r]
     assert again[-1]["step"] == steps
