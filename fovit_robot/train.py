@@ -32,7 +32,7 @@ from typing import Any
 
 import torch
 
-from fovit import training
+from fovit import checkpoint, training
 from fovit_robot.policy.config import POLICY_VARIANTS, SIZE_PRESETS
 from fovit_robot.policy.modeling import LEGACY_POLICY_FILE, POLICY_FILE
 from fovit_robot.vocab import ACTION_KEY, UNET_GAZE_KEY, resolve_task_name
@@ -145,7 +145,12 @@ def compute_unet_gaze(
     return torch.cat(out)
 
 
-GAZE_CACHE_KIND = "unet_gaze_cache"
+GAZE_CACHE = checkpoint.FileKind(
+    "unet_gaze_cache",
+    "a UNet gaze cache written by `python -m fovit_robot.train` (gaze_cache/ of a gaze run)",
+    recreate="Delete it: the next fov-unet training on that data computes it again.",
+    what="UNet gaze cache",
+)
 
 
 def _gaze_cache_file(gaze_model: str | os.PathLike, dataset: Any, image_key: str) -> Path:
@@ -186,12 +191,10 @@ def cached_unet_gaze(
     beside the gaze model (``gaze_cache/``), so the runs that share a UNet and a dataset (seeds,
     pretraining arms, the Table III grid) do not each run it over every frame again. Where that
     folder cannot be written, the gaze is computed and not kept."""
-    from fovit import checkpoint
-
     path = _gaze_cache_file(gaze_model_path, dataset, image_key)
     if path.is_file():
         try:
-            stored = checkpoint.load(path, GAZE_CACHE_KIND, expected="a UNet gaze cache")
+            stored = GAZE_CACHE.load(path)
             gaze = stored.tensors["gaze"]
             if gaze.shape == (len(dataset), 2):
                 logger.info("train: UNet gaze of %d frames from %s", len(dataset), path)
@@ -200,7 +203,7 @@ def cached_unet_gaze(
             logger.warning("train: recomputing the UNet gaze (%s)", error)
     gaze = compute_unet_gaze(gaze_model, dataset, image_key, device)
     try:
-        checkpoint.save(path, GAZE_CACHE_KIND, {"gaze": gaze}, {"samples": len(dataset)})
+        GAZE_CACHE.save(path, {"gaze": gaze}, {"samples": len(dataset)})
     except OSError as error:
         logger.warning("train: could not keep the UNet gaze in %s (%s)", path, error)
     return gaze
