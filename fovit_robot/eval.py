@@ -115,23 +115,34 @@ def draw_overlay(image: np.ndarray, pattern: Any, gaze: np.ndarray | None) -> np
 
 
 def run_episode(
-    policy: Any,
+    rollout: Any,
     env: Any,
     seed: int,
     distractors: bool = False,
     record: bool = False,
 ) -> tuple[EpisodeResult, list[np.ndarray]]:
-    """Roll one seeded episode out; returns its result and (if ``record``) the annotated frames."""
-    camera = policy.config.image_key.rsplit(".", 1)[-1]
+    """Roll one seeded episode out; returns its result and (if ``record``) the annotated frames.
+
+    Args:
+        rollout: a :class:`fovit_robot.policy.PolicyRollout` of the policy (one environment).
+        env: the task's environment.
+    """
+    from fovit_robot.policy import observation_to_batch
+
+    policy = rollout.policy
+    config = policy.config
+    device = next(policy.parameters()).device
+    camera = config.image_key.rsplit(".", 1)[-1]
     observation, info = env.reset(seed=int(seed), options={"distractors": distractors})
-    policy.reset(seed=int(seed))
+    rollout.reset(seed=int(seed))
     frames: list[np.ndarray] = []
     gaze = None
     max_stage, steps, success = int(info.get("stage", 0)), 0, bool(info.get("is_success", False))
     while not success:
-        action = policy.select_action(observation)
+        batch = observation_to_batch(observation, config.image_key, device, config.state_key)
+        action = rollout.select_action(batch)[0].cpu().numpy().astype(np.float32)
         if record:
-            gaze = None if policy.last_gaze is None else policy.last_gaze[0].cpu().numpy()
+            gaze = None if rollout.last_gaze is None else rollout.last_gaze[0].cpu().numpy()
             frames.append(draw_overlay(observation[PIXELS_KEY][camera], policy.vit.pattern, gaze))
         observation, reward, terminated, truncated, info = env.step(action)
         steps += 1
@@ -153,15 +164,15 @@ def _worker_init(policy_path: str, task: str, env_kwargs: dict[str, Any], thread
     import torch
 
     from fovit_robot import make
-    from fovit_robot.policy import GazePolicy
+    from fovit_robot.policy import GazePolicy, PolicyRollout
 
     torch.set_num_threads(threads)
-    _WORKER["policy"] = GazePolicy.load(policy_path).eval()
+    _WORKER["rollout"] = PolicyRollout(GazePolicy.load(policy_path).eval())
     _WORKER["env"] = make(task, **env_kwargs)
 
 
 def _worker_episode(seed: int, distractors: bool, record: bool) -> tuple[EpisodeResult, list]:
-    return run_episode(_WORKER["policy"], _WORKER["env"], seed, distractors, record)
+    return run_episode(_WORKER["rollout"], _WORKER["env"], seed, distractors, record)
 
 
 def evaluate_policy(
@@ -234,10 +245,12 @@ def evaluate_policy(
 
         env = make(task, **env_kwargs)
         result = EvalResult(task, distractors, int(env.task.max_reward))
-        probe.eval()
+        from fovit_robot.policy import PolicyRollout
+
+        rollout = PolicyRollout(probe.eval())
         with torch.no_grad():
             for seed in seeds:
-                collect(*run_episode(probe, env, seed, distractors, seed in record))
+                collect(*run_episode(rollout, env, seed, distractors, seed in record))
         env.close()
     else:
         import multiprocessing

@@ -178,6 +178,19 @@ def check_policy_inputs(config: Any, dataset: Any) -> None:
             )
 
 
+def sized_to_dataset(config: Any, dataset: Any, given: Mapping[str, Any] = ()) -> Any:
+    """``config`` with ``state_dim`` / ``action_dim`` read from ``dataset``'s samples (the sizes
+    of its ``config.state_key`` and ``action`` vectors), except those in ``given`` (fields the
+    user set, e.g. by ``--set``; :func:`check_policy_inputs` then checks them). ``config`` itself
+    is left unchanged."""
+    sample = dataset[0]
+    sizes = {}
+    for field, key in (("state_dim", config.state_key), ("action_dim", ACTION_KEY)):
+        if field not in given and key in sample:
+            sizes[field] = int(sample[key].shape[-1])
+    return dataclasses.replace(config, **sizes) if sizes else config
+
+
 def _to_device(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]:
     return {
         k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()
@@ -369,6 +382,7 @@ def train_policy(cfg: PolicyTrainConfig) -> Path:
 
         unet = load_gaze_model(cfg.gaze_model)
     dataset = _make_dataset(cfg.data, None, policy_config.chunk_size, cfg.data_keys)
+    policy_config = sized_to_dataset(policy_config, dataset, cfg.overrides)
     check_policy_inputs(policy_config, dataset)
     data_task = dataset.task
     eval_task = cfg.eval_task or data_task
@@ -377,7 +391,7 @@ def train_policy(cfg: PolicyTrainConfig) -> Path:
         data=str(Path(cfg.data).resolve()),
         task=data_task,
         samples=len(dataset),
-        config=policy_config.to_dict(),
+        config=policy.config.to_dict(),  # what the model resolved (ViT options, UNet)
         gaze_model=None if cfg.gaze_model is None else str(Path(cfg.gaze_model).resolve()),
         batch_size=cfg.batch_size * info.world_size,
         vit_lr=vit_lr,

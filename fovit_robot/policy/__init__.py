@@ -1,10 +1,14 @@
 """The GIAVA flow matching policy in four variants (fine, coarse, fov-unet, fov-act).
 
+The network (:class:`GazePolicy`: encode, sample a chunk) is apart from the episode state
+(:class:`PolicyRollout`: replanning, temporal ensembling, fov-act's gaze), batched over B envs.
+
 Example:
-    >>> from fovit_robot.policy import GazePolicy, make_config
-    >>> policy = GazePolicy(make_config("fov-act", preset="cpu"))  # doctest: +SKIP
-    >>> policy.eval(); policy.reset()                               # doctest: +SKIP
-    >>> action = policy.select_action(observation)                  # doctest: +SKIP  (21,) float32
+    >>> from fovit_robot.policy import GazePolicy, PolicyRollout, make_config, observation_to_batch
+    >>> policy = GazePolicy(make_config("fov-act", preset="cpu")).eval()  # doctest: +SKIP
+    >>> rollout = PolicyRollout(policy); rollout.reset(seed=0)          # doctest: +SKIP
+    >>> batch = observation_to_batch(observation, policy.config.image_key)  # doctest: +SKIP
+    >>> action = rollout.select_action(batch)                  # doctest: +SKIP  (1, 21) tensor
 """
 
 from fovit_robot.policy.config import SIZE_PRESETS, VARIANTS, PolicyConfig, make_config
@@ -19,6 +23,7 @@ from fovit_robot.policy.flow import (
 )
 from fovit_robot.policy.modeling import GazePolicy, MinMaxNormalizer, observation_to_batch
 from fovit_robot.policy.qformer import QFormer
+from fovit_robot.policy.rollout import PolicyRollout
 
 __all__ = [
     "SIZE_PRESETS",
@@ -28,6 +33,7 @@ __all__ = [
     "GazePolicy",
     "MinMaxNormalizer",
     "PolicyConfig",
+    "PolicyRollout",
     "QFormer",
     "TemporalEnsembler",
     "TimestepEmbedding",

@@ -12,7 +12,8 @@ class TemporalEnsembler:
 
     A plan made at step s covers steps s .. s + K - 1. The action for step t is the weighted average
     of every live plan's entry for t, weights exp(-decay * i) with i = 0 for the oldest plan (ACT).
-    With ``enabled=False`` the newest plan's entry is used alone.
+    With ``enabled=False`` the newest plan's entry is used alone. Plans are (K, A), or (B, K, A)
+    for B environments stepped together (every env replans at the same steps).
 
     Args:
         chunk_size: K.
@@ -30,10 +31,11 @@ class TemporalEnsembler:
         self.plans = []
 
     def add(self, step: int, chunk: torch.Tensor) -> None:
-        """Args: step: the step the plan starts at; chunk: (K, A)."""
-        if chunk.dim() != 2 or chunk.shape[0] != self.chunk_size:
+        """Args: step: the step the plan starts at; chunk: (K, A) or (B, K, A)."""
+        if chunk.dim() not in (2, 3) or chunk.shape[-2] != self.chunk_size:
             raise ValueError(
-                f"TemporalEnsembler.add: expected ({self.chunk_size}, A), got {tuple(chunk.shape)}"
+                f"TemporalEnsembler.add: expected ([B,] {self.chunk_size}, A), "
+                f"got {tuple(chunk.shape)}"
             )
         self.plans.append((step, chunk))
 
@@ -45,20 +47,22 @@ class TemporalEnsembler:
         return bool(self._live(step))
 
     def latest(self) -> tuple[int, torch.Tensor] | None:
-        """(start step, (K, A) chunk) of the newest plan, or None."""
+        """(start step, (K, A) or (B, K, A) chunk) of the newest plan, or None."""
         return self.plans[-1] if self.plans else None
 
     def action(self, step: int) -> torch.Tensor:
-        """(A,) blended action for ``step``. Raises RuntimeError if no plan covers it."""
+        """(A,) or (B, A) blended action for ``step``. Raises RuntimeError if no plan covers
+        it."""
         live = self._live(step)
         if not live:
             raise RuntimeError(f"TemporalEnsembler: no plan covers step {step}")
         if not self.enabled:
             start, chunk = live[-1]
-            return chunk[step - start]
-        entries = torch.stack([chunk[step - start] for start, chunk in live])  # oldest first
+            return chunk[..., step - start, :]
+        # oldest first
+        entries = torch.stack([chunk[..., step - start, :] for start, chunk in live])
         weights = torch.tensor(
             [math.exp(-self.decay * i) for i in range(len(live))], dtype=entries.dtype
         )
         weights = (weights / weights.sum()).to(entries.device)
-        return (weights.unsqueeze(-1) * entries).sum(dim=0)
+        return (weights.view(-1, *([1] * (entries.dim() - 1))) * entries).sum(dim=0)

@@ -17,6 +17,7 @@ also ``observation.gaze`` (B, 2), ``action`` (B, K, A), A = ``config.action_dim`
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Mapping
 from typing import Any
@@ -29,7 +30,6 @@ from torch import nn
 import fovit_robot.vocab as vocab
 from fovit import checkpoint
 from fovit_robot.policy.config import VIT_OPTION_FIELDS, PolicyConfig
-from fovit_robot.policy.ensemble import TemporalEnsembler
 from fovit_robot.policy.flow import FlowTransformer, euler_sample, flow_matching_loss
 from fovit_robot.policy.qformer import QFormer
 
@@ -108,7 +108,6 @@ class GazePolicy(nn.Module):
             )
         import fovit
 
-        self.config = config
         vit_options = {} if config.vit_depth is None else {"depth": config.vit_depth}
         weights = config.vit_weights if load_vit_weights else None
         if weights is None:
@@ -124,8 +123,9 @@ class GazePolicy(nn.Module):
             weights=weights,
             **vit_options,
         )
-        if weights is not None:
-            config.vit_options = {
+        resolved_vit_options = dict(config.vit_options)
+        if weights is not None:  # what the checkpoint filled in, so a saved policy rebuilds it
+            resolved_vit_options = {
                 name: getattr(self.vit.config, name) for name in VIT_OPTION_FIELDS
             }
         num_tokens = self.vit.pattern.num_tokens
@@ -157,6 +157,7 @@ class GazePolicy(nn.Module):
             timestep_scale=config.timestep_scale,
         )
         self.gaze_model: nn.Module | None = None
+        resolved_gaze_unet: dict[str, Any]
         if config.gaze_source == "unet":
             from fovit_robot.gaze import GazeUNet
 
@@ -166,10 +167,18 @@ class GazePolicy(nn.Module):
                 raise TypeError(
                     f"GazePolicy: gaze_model must be a GazeUNet, got {type(gaze_model)}"
                 )
-            config.gaze_unet = gaze_model.config()
+            resolved_gaze_unet = gaze_model.config()
             self.gaze_model = gaze_model.freeze()
         elif gaze_model is not None:
             raise ValueError(f"GazePolicy: variant {config.variant!r} takes no gaze_model")
+        else:
+            resolved_gaze_unet = dict(config.gaze_unet)
+        # The caller's config is left as it was; this one records what was resolved (the ViT
+        # options a checkpoint filled in, the gaze UNet's architecture), so a saved policy
+        # rebuilds the same network.
+        self.config = dataclasses.replace(
+            config, vit_options=resolved_vit_options, gaze_unet=resolved_gaze_unet
+        )
         self.state_norm = MinMaxNormalizer(config.state_dim)
         self.action_norm = MinMaxNormalizer(config.action_dim)
         if stats is not None:
@@ -183,10 +192,6 @@ class GazePolicy(nn.Module):
         self.register_buffer(
             "image_std", torch.tensor(vocab.IMAGENET_STD).view(1, 3, 1, 1), persistent=False
         )
-        self.ensembler = TemporalEnsembler(
-            config.chunk_size, config.ensemble_decay, config.temporal_ensemble
-        )
-        self.reset()
 
     # ---------------------------------------------------------------------------------- setup
     def set_stats(self, stats: Mapping[str, Any]) -> None:
@@ -345,14 +350,14 @@ class GazePolicy(nn.Module):
 
     # --------------------------------------------------------------------------------- inference
     @torch.no_grad()
-    def predict_chunk(
+    def sample_chunk(
         self,
         batch: Mapping[str, torch.Tensor],
         gaze: torch.Tensor | None = None,
         steps: int | None = None,
         generator: torch.Generator | None = None,
-    ) -> torch.Tensor:
-        """Sample an action chunk.
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Sample an action chunk and say where the policy looked.
 
         Args:
             batch: observation batch (image, state).
@@ -361,11 +366,11 @@ class GazePolicy(nn.Module):
             generator: optional RNG for the initial noise.
 
         Returns:
-            (B, K, A) chunk in robot units; for fov-act A = 23 with the gaze (in [-1, 1]) last.
-            The foveation centre used is kept in ``self.last_gaze`` ((B, 2) or None).
+            chunk: (B, K, A) in robot units (normalised units when the stats are the identity
+                [-1, 1] ranges); for fov-act A = action_dim + 2 with the gaze (in [-1, 1]) last.
+            gaze: (B, 2) foveation centre used, or None for the uniform variants.
         """
         proprio_token, image_tokens, used_gaze = self.encode(batch, gaze)
-        self.last_gaze = used_gaze
 
         def velocity(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
             return self.flow(x_t, t, proprio_token, image_tokens)
@@ -379,62 +384,21 @@ class GazePolicy(nn.Module):
             generator=generator,
         ).clamp(-1.0, 1.0)
         actions = self.action_norm.unnormalize(sample[..., : self.config.action_dim])
-        return torch.cat([actions, sample[..., self.config.action_dim :]], dim=-1)
+        return torch.cat([actions, sample[..., self.config.action_dim :]], dim=-1), used_gaze
 
-    def reset(self, seed: int | None = None) -> None:
-        """Start a new episode: forget plans, the step counter and the fov-act gaze.
+    def predict_chunk(
+        self,
+        batch: Mapping[str, torch.Tensor],
+        gaze: torch.Tensor | None = None,
+        steps: int | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """(B, K, A) action chunk of :meth:`sample_chunk` (the gaze it used left out).
 
-        Args:
-            seed: seeds the flow noise of this episode's plans (reproducible rollouts); None uses
-                torch's global generator.
+        Episodes (replanning, temporal ensembling, fov-act's gaze) are run by
+        :class:`fovit_robot.policy.PolicyRollout`.
         """
-        self.generator: torch.Generator | None = None
-        if seed is not None:
-            self.generator = torch.Generator(device=self.image_mean.device).manual_seed(int(seed))
-        self.ensembler.reset()
-        self.step = 0
-        self.last_gaze: torch.Tensor | None = None
-        self.gaze_history: list[np.ndarray] = []
-
-    @torch.no_grad()
-    def select_action(self, observation: Mapping[str, Any]) -> np.ndarray:
-        """One env step: replan every ``config.replan_every`` steps, ensemble, return the action.
-
-        Args:
-            observation: an env observation (``agent_pos`` (S,), ``pixels`` {camera: (H, W, 3)
-                uint8}) or a LeRobot-style dict of one sample (unbatched or batch of 1) with the
-                config's ``image_key`` and ``state_key``.
-
-        Returns:
-            (A,) float32 absolute joint targets, A = ``config.action_dim`` (21).
-        """
-        if self.training:
-            raise RuntimeError("GazePolicy.select_action: call policy.eval() first")
-        cfg = self.config
-        device = self.image_mean.device
-        if self.step % cfg.replan_every == 0 or not self.ensembler.covers(self.step):
-            batch = observation_to_batch(observation, cfg.image_key, device, cfg.state_key)
-            gaze = None
-            if cfg.gaze_source == "policy":
-                gaze = self._planned_gaze(self.step)
-            chunk = self.predict_chunk(batch, gaze=gaze, generator=self.generator)[0]
-            self.ensembler.add(self.step, chunk.cpu())
-        action = self.ensembler.action(self.step)
-        gaze_now = self.last_gaze[0].cpu().numpy() if self.last_gaze is not None else None
-        if gaze_now is not None:
-            self.gaze_history.append(gaze_now)
-        self.step += 1
-        return action[: cfg.action_dim].numpy().astype(np.float32)
-
-    def _planned_gaze(self, step: int) -> torch.Tensor:
-        """fov-act: the newest plan's gaze for ``step``; the image centre before any plan."""
-        device = self.image_mean.device
-        latest = self.ensembler.latest()
-        if latest is None:
-            return torch.zeros(1, 2, device=device)
-        start, chunk = latest
-        index = min(step - start, self.config.chunk_size - 1)
-        return chunk[index, self.config.action_dim :].reshape(1, 2).to(device)
+        return self.sample_chunk(batch, gaze, steps, generator)[0]
 
     # ---------------------------------------------------------------------------- checkpoints
     def save(self, path: str | os.PathLike, extra: Mapping[str, Any] | None = None) -> None:

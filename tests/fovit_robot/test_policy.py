@@ -13,12 +13,14 @@ from fovit_robot.policy import (
     FlowTransformer,
     GazePolicy,
     PolicyConfig,
+    PolicyRollout,
     QFormer,
     TemporalEnsembler,
     TimestepEmbedding,
     euler_sample,
     flow_matching_loss,
     make_config,
+    observation_to_batch,
 )
 
 IMAGE_SIZE = (120, 160)
@@ -46,6 +48,13 @@ def dataset(tmp_path_factory):
 def env_observation(sample: dict) -> dict:
     image = (sample["observation.images.left_eye"] * 255).round().byte().permute(1, 2, 0).numpy()
     return {"agent_pos": sample["observation.state"].numpy(), "pixels": {"left_eye": image}}
+
+
+def act(rollout: PolicyRollout, observation: dict) -> np.ndarray:
+    """One env step of a single-env rollout, as fovit_robot.eval takes it."""
+    config = rollout.policy.config
+    batch = observation_to_batch(observation, config.image_key, state_key=config.state_key)
+    return rollout.select_action(batch)[0].numpy()
 
 
 # ------------------------------------------------------------------------------------- config
@@ -203,15 +212,16 @@ def test_every_variant_learns_and_acts(variant, dataset):
     assert after < 0.8 * before, (before, after)
 
     policy.eval()
-    policy.reset(seed=0)
+    rollout = PolicyRollout(policy)
+    rollout.reset(seed=0)
     low, high = dataset.stats["action"]["min"], dataset.stats["action"]["max"]
     for step in range(3):
-        action = policy.select_action(env_observation(dataset[step]))
+        action = act(rollout, env_observation(dataset[step]))
         assert action.shape == (21,) and action.dtype == np.float32 and np.isfinite(action).all()
         assert np.all(action >= low.numpy() - 1e-4) and np.all(action <= high.numpy() + 1e-4)
+    assert (rollout.last_gaze is None) == (variant in ("fine", "coarse"))
     chunk = policy.predict_chunk(dataset[[0, 1]])
     assert chunk.shape == (2, 16, 23 if variant == "fov-act" else 21)
-    assert (policy.last_gaze is None) == (variant in ("fine", "coarse"))
 
 
 def test_checkpoint_round_trip(dataset, tmp_path):
@@ -240,15 +250,16 @@ def test_fov_act_gaze_feeds_the_next_foveation(dataset):
     hook = policy.vit.foveator.register_forward_pre_hook(
         lambda module, args: seen.append(args[1].clone())
     )
-    policy.reset(seed=0)
+    rollout = PolicyRollout(policy)
+    rollout.reset(seed=0)
     for step in range(4):
-        policy.select_action(env_observation(dataset[step]))
+        act(rollout, env_observation(dataset[step]))
     hook.remove()
     assert len(seen) == 4
     torch.testing.assert_close(seen[0], torch.zeros(1, 2))  # first plan: image centre
     for step in range(1, 4):
-        start, chunk = [p for p in policy.ensembler.plans if p[0] == step - 1][0]
-        torch.testing.assert_close(seen[step], chunk[step - start, 21:].view(1, 2))
+        start, chunk = [p for p in rollout.ensembler.plans if p[0] == step - 1][0]
+        torch.testing.assert_close(seen[step], chunk[:, step - start, 21:].view(1, 2))
     assert not torch.allclose(seen[1], seen[0])
 
 
@@ -282,7 +293,7 @@ def test_bad_inputs_are_named(dataset):
 
         GazePolicy(tiny_config("fine"), gaze_model=GazeUNet())
     with pytest.raises(RuntimeError, match="eval"):
-        policy.train().select_action(env_observation(dataset[0]))
+        act(PolicyRollout(policy.train()), env_observation(dataset[0]))
     with pytest.raises(KeyError, match="stats lack"):
         policy.set_stats({"action": dataset.stats["action"]})
 
@@ -318,7 +329,7 @@ def test_inputs_are_declared_in_the_config(dataset):
     observation = env_observation(dataset[0])
     observation = {"agent_pos": observation["agent_pos"][:14],
                    "pixels": {"wrist": observation["pixels"]["left_eye"]}}  # fmt: skip
-    assert policy.select_action(observation).shape == (21,)
+    assert act(PolicyRollout(policy), observation).shape == (21,)
     with pytest.raises(KeyError, match="lacks the state 'observation.joints'"):
         policy.predict_chunk(
             {**sample, "observation.images.wrist": batch["observation.images.wrist"]}
@@ -354,3 +365,53 @@ def test_policies_saved_before_the_inputs_were_declared_still_load(dataset, tmp_
     first = policy.predict_chunk(batch, generator=torch.Generator().manual_seed(1))
     second = again.predict_chunk(batch, generator=torch.Generator().manual_seed(1))
     torch.testing.assert_close(first, second, rtol=0, atol=0)
+
+
+def test_rollout_is_batched_over_environments(dataset):
+    """B envs in one rollout: the plans are the network's chunks for the whole batch and each
+    step's action is their temporal ensemble, exactly as computed by hand."""
+    torch.manual_seed(0)
+    policy = GazePolicy(tiny_config("fov-unet", replan_every=2), stats=dataset.stats).eval()
+    rollout = PolicyRollout(policy)
+    rollout.reset(seed=7)
+    steps = [dataset[[t, t + 5]] for t in range(4)]
+    observations = [{k: s[k] for k in ("observation.images.left_eye", "observation.state")}
+                    for s in steps]  # fmt: skip
+    actions = torch.stack([rollout.select_action(batch) for batch in observations])
+    assert actions.shape == (4, 2, 21)
+
+    generator = torch.Generator().manual_seed(7)
+    first = policy.predict_chunk(observations[0], generator=generator)  # (2, 16, 21)
+    second = policy.predict_chunk(observations[2], generator=generator)
+    weights = torch.tensor([1.0, math.exp(-policy.config.ensemble_decay)])
+    weights = weights / weights.sum()
+    expected = torch.stack([
+        first[:, 0], first[:, 1],
+        weights[0] * first[:, 2] + weights[1] * second[:, 0],
+        weights[0] * first[:, 3] + weights[1] * second[:, 1],
+    ])  # fmt: skip
+    torch.testing.assert_close(actions, expected)
+    with pytest.raises(ValueError, match="the batch has 1 environments"):
+        rollout.select_action({k: v[:1] for k, v in observations[0].items()})
+
+
+def test_a_config_passed_in_is_left_unchanged(dataset, tmp_path):
+    """GazePolicy records what it resolved (the UNet's architecture, the ViT options a
+    checkpoint filled in) in its own config; the caller's config stays as it was."""
+    import copy
+
+    import fovit
+    from fovit_robot.gaze import GazeUNet
+
+    vit_file = tmp_path / "vit.safetensors"
+    fovit.create_vit("vit_tiny", pattern="foveated", depth=1, final_norm=True).save(vit_file)
+    config = tiny_config("fov-unet", vit_weights=str(vit_file))
+    before = copy.deepcopy(config)
+    unet = GazeUNet(input_size=(64, 80), decoder_channels=(8, 8, 8, 8, 8))
+    policy = GazePolicy(config, stats=dataset.stats, gaze_model=unet)
+    assert config == before and config.gaze_unet != unet.config() and config.vit_options == {}
+    assert policy.config.gaze_unet == {"input_size": [64, 80], "decoder_channels": [8] * 5}
+    assert policy.config.vit_options["final_norm"] is True
+    assert policy.config is not config
+    again = GazePolicy(PolicyConfig.from_dict(policy.config.to_dict()), load_vit_weights=False)
+    assert again.gaze_model.config() == unet.config() and again.vit.config.final_norm

@@ -166,3 +166,22 @@ def test_evaluation_is_seeded_and_writes_video(tmp_path):
     assert abs(low - 0.366) < 2e-3 and abs(high - 0.634) < 2e-3
     with pytest.raises(ValueError, match="unknown task"):
         evaluate_policy(tmp_path, "CubeTransfr", 1)
+
+
+def test_state_and_action_sizes_come_from_the_dataset(tmp_path):
+    """A 14-D dataset trains without ``--set state_dim=14 action_dim=14``; a size given by hand
+    that differs from the data is refused, naming both."""
+    from fovit_robot.data import make_synthetic_dataset
+    from fovit_robot.policy import GazePolicy
+    from fovit_robot.train import main
+
+    data = make_synthetic_dataset(
+        tmp_path / "data14", episodes=2, frames=8, image_size=(120, 160), state_dim=14
+    )
+    out = tmp_path / "run14"
+    assert main(train_args(data, out, variant="fine", steps=1)) == 0
+    config = json.loads((out / "run.json").read_text())["config"]
+    assert (config["state_dim"], config["action_dim"]) == (14, 14)
+    assert GazePolicy.load(out).config.state_dim == 14
+    with pytest.raises(ValueError, match="dataset's 'observation.state' has 14 values.*is 21"):
+        main([*train_args(data, tmp_path / "bad", variant="fine", steps=1), "state_dim=21"])
