@@ -34,6 +34,11 @@ from fovit_robot.policy.flow import FlowTransformer, euler_sample, flow_matching
 from fovit_robot.policy.qformer import QFormer
 
 
+#: The smallest half range MinMaxNormalizer divides by: a dim whose [min, max] is narrower is scaled
+#: as if it spanned its centre +- this (a joint that never moves maps to 0).
+MIN_HALF_RANGE = 1e-4
+
+
 class MinMaxNormalizer(nn.Module):
     """Maps each dim's [min, max] to [-1, 1] (constant dims to 0); the stats are buffers.
 
@@ -60,7 +65,7 @@ class MinMaxNormalizer(nn.Module):
         self.high.copy_(high)
 
     def _centre_half(self) -> tuple[torch.Tensor, torch.Tensor]:
-        return (self.high + self.low) / 2, ((self.high - self.low) / 2).clamp_min(1e-4)
+        return (self.high + self.low) / 2, ((self.high - self.low) / 2).clamp_min(MIN_HALF_RANGE)
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
         centre, half = self._centre_half()

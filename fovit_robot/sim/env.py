@@ -312,6 +312,12 @@ class AlohaEnv(gym.Env):
 
     # ------------------------------------------------------------------------ expert / test API
     @property
+    def _max_episode_steps(self) -> int:
+        """The episode limit under gymnasium's ``TimeLimit`` name, which vector-env runners
+        (LeRobot's among them) look up through the wrappers."""
+        return self.max_episode_steps
+
+    @property
     def step_count(self) -> int:
         """Environment steps taken since the last reset."""
         return self._step_count
