@@ -89,8 +89,9 @@ class FovitPolicy(PreTrainedPolicy):
             {"params": groups["vit"], "lr": self.config.vit_lr()},
         ]
 
-    def network_batch(self, batch: dict[str, Any]) -> dict[str, Tensor]:
-        """LeRobot's (processed) batch under the keys GazePolicy reads.
+    def network_batch(self, batch: dict[str, Any], targets: bool = False) -> dict[str, Tensor]:
+        """LeRobot's (processed) batch under the keys GazePolicy reads; with ``targets`` (training)
+        also the action chunk, its padding mask and, for fov-act, the gaze.
 
         The camera and the state arrive with a time axis of one when fov-act asks for the gaze
         over the chunk (``observation_delta_indices``); that axis is dropped. fov-act's gaze
@@ -103,10 +104,14 @@ class FovitPolicy(PreTrainedPolicy):
             config.image_key: image[:, 0] if image.dim() == 5 else image,
             STATE_KEY: state[:, 0] if state.dim() == 3 else state,
         }
-        for key in (ACTION_KEY, vocab.ACTION_IS_PAD_KEY, vocab.UNET_GAZE_KEY):
-            if key in batch:
+        if vocab.UNET_GAZE_KEY in batch:
+            out[vocab.UNET_GAZE_KEY] = batch[vocab.UNET_GAZE_KEY]
+        if not targets:
+            return out
+        for key in (ACTION_KEY, vocab.ACTION_IS_PAD_KEY):
+            if batch.get(key) is not None:
                 out[key] = batch[key]
-        if config.gaze_source == "policy" and ACTION_KEY in batch:
+        if config.gaze_source == "policy":
             if config.gaze_key not in batch:
                 raise KeyError(
                     f"FovitPolicy: fov-act trains on the gaze {config.gaze_key!r}, which the "
@@ -125,8 +130,9 @@ class FovitPolicy(PreTrainedPolicy):
         return out
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
-        """Flow matching loss on a processed batch: (loss, {"loss", "action_loss"[, "gaze_loss"]})."""
-        return self.model(self.network_batch(batch))
+        """Flow matching loss of a processed batch and its ``loss``, ``action_loss`` (and for
+        fov-act ``gaze_loss``) as floats."""
+        return self.model(self.network_batch(batch, targets=True))
 
     # --------------------------------------------------------------------------- inference
     @torch.no_grad()

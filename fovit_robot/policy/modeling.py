@@ -33,7 +33,6 @@ from fovit_robot.policy.config import VIT_OPTION_FIELDS, PolicyConfig
 from fovit_robot.policy.flow import FlowTransformer, euler_sample, flow_matching_loss
 from fovit_robot.policy.qformer import QFormer
 
-
 #: The smallest half range MinMaxNormalizer divides by: a dim whose [min, max] is narrower is scaled
 #: as if it spanned its centre +- this (a joint that never moves maps to 0).
 MIN_HALF_RANGE = 1e-4

@@ -49,6 +49,34 @@ def _image_hw(feature: dict[str, Any], key: str, info_path: Path) -> tuple[int, 
     return int(shape[0]), int(shape[1])
 
 
+def _task_column(table: Any, path: Any) -> str:
+    """The column of ``meta/tasks.parquet`` holding the task strings.
+
+    LeRobot writes the table with pandas, the strings being the frame's index: a column named
+    ``task`` when the index is named (LeRobot 0.5+), ``__index_level_0__`` when it is not (0.4.x),
+    listed in the pandas metadata's ``index_columns`` either way. A plain ``task`` column works too.
+    """
+    names = table.column_names
+    if "task" in names:
+        return "task"
+    pandas_meta = table.schema.pandas_metadata or {}
+    index_columns = [c for c in pandas_meta.get("index_columns", []) if isinstance(c, str)]
+    text = [c for c in index_columns if c in names and _is_text(table.schema.field(c).type)]
+    if len(text) == 1:
+        return text[0]
+    raise LeRobotFormatError(
+        path,
+        f"has no task strings: expected a 'task' column or a pandas index of strings, has "
+        f"columns {names} (pandas index columns {index_columns})",
+    )
+
+
+def _is_text(arrow_type: Any) -> bool:
+    types = require("pyarrow").types
+    is_view = getattr(types, "is_string_view", lambda _: False)
+    return types.is_string(arrow_type) or types.is_large_string(arrow_type) or is_view(arrow_type)
+
+
 @dataclass
 class _Episode:
     index: int  # LeRobot episode_index
@@ -166,13 +194,15 @@ class LeRobotReader:
                 raise LeRobotFormatError(path, f"a line lacks {error}") from error
         path = self.root / TASKS_PATH
         table = read_parquet(path)
-        # pandas writes the task strings as the frame's index column "task".
         names = table.column_names
-        if "task_index" not in names or "task" not in names:
-            raise LeRobotFormatError(path, f"needs columns 'task' and 'task_index', has {names}")
+        if "task_index" not in names:
+            raise LeRobotFormatError(path, f"needs a 'task_index' column, has {names}")
+        column = _task_column(table, path)
         indices = column_array(table, "task_index", path)
-        strings = table.column("task").to_pylist()
-        return {int(i): str(s) for i, s in zip(indices, strings, strict=True)}
+        strings = table.column(column).to_pylist()
+        if any(not isinstance(task, str) for task in strings):
+            raise LeRobotFormatError(path, f"column {column!r} holds non-text tasks")
+        return {int(i): task for i, task in zip(indices, strings, strict=True)}
 
     def _read_episodes(self) -> list[_Episode]:
         if self.version == "v2.1":

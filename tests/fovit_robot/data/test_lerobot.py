@@ -4,6 +4,7 @@ root directly."""
 
 from __future__ import annotations
 
+import importlib
 import json
 import shutil
 from fractions import Fraction
@@ -403,6 +404,36 @@ def copy(root: Path, tmp_path: Path) -> Path:
     return target
 
 
+def write_pandas_tasks(path: Path, tasks: list[str], index_name: str | None) -> None:
+    """meta/tasks.parquet as pandas' ``DataFrame({"task_index": ...}, index=tasks).to_parquet``
+    writes it: the strings are the index, stored as the column ``index_name`` (LeRobot 0.5+ names
+    it "task") or ``__index_level_0__`` (LeRobot 0.4.x leaves it unnamed), and listed in the
+    pandas metadata's ``index_columns``."""
+    column = index_name or "__index_level_0__"
+    table = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()),
+                      column: pa.array(tasks, pa.large_string())})  # fmt: skip
+    meta = {"index_columns": [column], "column_indexes": [], "columns": [
+        {"name": "task_index", "field_name": "task_index", "pandas_type": "int64",
+         "numpy_type": "int64", "metadata": None},
+        {"name": index_name, "field_name": column, "pandas_type": "unicode",
+         "numpy_type": "object", "metadata": None},
+    ], "pandas_version": "2.2.3"}  # fmt: skip
+    pq.write_table(table.replace_schema_metadata({b"pandas": json.dumps(meta).encode()}), path)
+
+
+@pytest.mark.parametrize("index_name", [None, "task"])
+def test_tasks_tables_written_by_lerobots_pandas_are_read(lossless, tmp_path, index_name):
+    root = copy(lossless, tmp_path)
+    write_pandas_tasks(root / "meta" / "tasks.parquet", ["synthetic"], index_name)
+    reader = LeRobotReader(root)
+    assert reader.tasks == {0: "synthetic"} and reader.task == "synthetic"
+    # no strings anywhere: an error naming what the table has
+    pq.write_table(pa.table({"task_index": pa.array([0], pa.int64())}),
+                   root / "meta" / "tasks.parquet")  # fmt: skip
+    with pytest.raises(LeRobotFormatError, match="no task strings.*'task_index'"):
+        LeRobotReader(root)
+
+
 def test_not_a_lerobot_dataset_and_unsupported_version(source, lossless, tmp_path):
     with pytest.raises(LeRobotFormatError, match="not a LeRobot dataset") as caught:
         LeRobotReader(source)
@@ -558,7 +589,10 @@ def test_train_on_a_lerobot_root_matches_training_on_the_source(tmp_path):
 # -- the reference reader --------------------------------------------------------------------------
 
 
-def _reference_dataset_class():
+def _reference_dataset_class() -> tuple[type, str]:
+    """LeRobot's LeRobotDataset and a video backend it can decode with here: PyAV where this
+    LeRobot's PyAV path works on its own (0.5+), else torchcodec when its FFmpeg libraries load;
+    a skip naming why otherwise."""
     try:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
     except ImportError:
@@ -566,21 +600,29 @@ def _reference_dataset_class():
             from ledataset.datasets.lerobot_dataset import LeRobotDataset
         except ImportError:
             pytest.skip(
-                "neither lerobot nor lerobot-dataset is importable (every lerobot release that "
-                "reads v3.0 pins torch below ours; see docs/lerobot.md for the scratch-venv check)"
+                "neither lerobot nor lerobot-dataset is importable (LeRobot 0.5+ needs Python "
+                ">= 3.12; .ci/run tests it in a venv of its own, see docs/lerobot.md)"
             )
+    video_utils = importlib.import_module(
+        LeRobotDataset.__module__.rsplit(".", 1)[0] + ".video_utils"
+    )
+    if hasattr(video_utils, "decode_video_frames_pyav"):  # its own PyAV decoder (0.5+)
+        return LeRobotDataset, "pyav"
     try:
-        import torchcodec  # noqa: F401
-    except ImportError:
-        pytest.skip("LeRobotDataset decodes video with torchcodec, which is not importable")
-    return LeRobotDataset
+        from torchcodec.decoders import VideoDecoder  # noqa: F401  (loads libtorchcodec)
+    except ImportError as error:
+        pytest.skip(f"LeRobotDataset decodes video here with torchcodec, unusable: {error}")
+    except RuntimeError as error:  # installed, but without the FFmpeg libraries it needs
+        first_line = str(error).strip().splitlines()[0]
+        pytest.skip(f"torchcodec is installed but cannot load FFmpeg: {first_line}")
+    return LeRobotDataset, "torchcodec"
 
 
 @pytest.mark.parametrize("export", ["lossless", "default_export"])
 def test_lerobot_itself_loads_the_export(export, episodes, request):
-    dataset_class = _reference_dataset_class()
+    dataset_class, backend = _reference_dataset_class()
     root = request.getfixturevalue(export)
-    dataset = dataset_class("local/fovit_export", root=root, video_backend="torchcodec")
+    dataset = dataset_class("local/fovit_export", root=root, video_backend=backend)
     assert dataset.num_episodes == 3
     assert len(dataset) == sum(len(e[vocab.STATE_KEY]) for e in episodes)
     position, errors = 0, []
