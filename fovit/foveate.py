@@ -120,9 +120,12 @@ class _Group(NamedTuple):
     cells: bool
     dense: bool = False  # cells, and the boxes are every cell in row-major order
 
-    @property
-    def pooled_hw(self) -> tuple[int, int]:
-        return ((self.y1 - self.y0) // self.factor, (self.x1 - self.x0) // self.factor)
+
+
+def _pooled_hw(group: _Group) -> tuple[int, int]:
+    """(h, w) of a group's pooled map. A function, not a property of the NamedTuple: torch.compile
+    (fullgraph) on torch 2.10 cannot trace a NamedTuple property."""
+    return ((group.y1 - group.y0) // group.factor, (group.x1 - group.x0) // group.factor)
 
 
 def _bin_table(
@@ -484,7 +487,7 @@ class Foveator(nn.Module):
         """
         canvas_length = self.pattern.canvas[axis]
         start = group.y0 if axis == 0 else group.x0
-        num_bins = group.pooled_hw[axis]
+        num_bins = _pooled_hw(group)[axis]
         # canvas positions r + whole (+1) lie in [lowest, lowest + table_length)
         lowest = -image_length - 3
         table_length = 2 * image_length + canvas_length + 8
@@ -604,7 +607,7 @@ class Foveator(nn.Module):
         whole = torch.floor(shift)
         frac = (shift - whole) if self.subpixel else None
         whole = whole.long()
-        pooled_h, pooled_w = group.pooled_hw
+        pooled_h, pooled_w = _pooled_hw(group)
         if window is None:
             first_row = first_col = torch.zeros_like(whole[:, 0])
         else:
