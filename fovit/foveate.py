@@ -121,7 +121,6 @@ class _Group(NamedTuple):
     dense: bool = False  # cells, and the boxes are every cell in row-major order
 
 
-
 def _pooled_hw(group: _Group) -> tuple[int, int]:
     """(h, w) of a group's pooled map. A function, not a property of the NamedTuple: torch.compile
     (fullgraph) on torch 2.10 cannot trace a NamedTuple property."""

@@ -618,6 +618,7 @@ def _reference_dataset_class() -> tuple[type, str]:
     return LeRobotDataset, "torchcodec"
 
 
+@pytest.mark.lerobot
 @pytest.mark.parametrize("export", ["lossless", "default_export"])
 def test_lerobot_itself_loads_the_export(export, episodes, request):
     dataset_class, backend = _reference_dataset_class()

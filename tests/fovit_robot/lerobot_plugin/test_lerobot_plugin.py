@@ -89,7 +89,7 @@ def trained(workdir) -> dict[str, Path]:
         if variant == "fov-unet":
             args.append(f"--policy.gaze_model_path={workdir / 'gaze'}")
         log = run(args, workdir)
-        assert "step:2" in log and ("gaze_loss" in log) == (variant == "fov-act"), log[-2000:]
+        assert "step:2" in log and ("gaze_loss:" in log) == (variant == "fov-act"), log[-2000:]
         folders[variant] = out / "checkpoints" / "last" / "pretrained_model_ema"
     return folders
 
