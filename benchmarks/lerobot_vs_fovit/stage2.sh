@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # i25 measurement, stage 2 (resumable; re-run to continue): fov-unet on CubeTransfer, the same data
 # and steps, trained by python -m fovit_robot.train and by lerobot-train, each evaluated on seeds
-# 100000..100049. One process at a time, one thread each. Phase A runs both trainers to step 200
+# 100000..100049. One process at a time, one thread each. Phase A runs both trainers to step $TIMING (100)
 # (the timing comparison), phase B continues both to the end (exact resume), phase C evaluates.
 set -euo pipefail
 HERE=$(cd "$(dirname "$0")" && pwd)
@@ -9,6 +9,7 @@ export PYTHONPATH="$HERE/../.." OMP_NUM_THREADS=1 MUJOCO_GL=egl
 mkdir -p "${RUNS:-$HOME/i25_runs}" && cd "${RUNS:-$HOME/i25_runs}"
 until grep -q "STAGE1 DONE" stage1.log; do sleep 60; done
 STEPS=2100
+TIMING=${TIMING:-100}  # phase A: both trainers to this step (their timing), then on to STEPS
 LAST=$(printf %06d $STEPS)
 M="$HOME/venv/bin/python $HERE/monitor.py"
 if [ ! -e cube_lerobot/meta/info.json ]; then
@@ -28,15 +29,15 @@ LR_RESUME=("${LR[@]}" --resume=true --config_path=lerobot_fov_unet/checkpoints/l
 fovit_resume() { [ -e fovit_fov_unet/run.json ] && echo --resume || true; }
 lerobot_at() { [ -e lerobot_fov_unet/checkpoints/$(printf %06d "$1")/training_state ]; }
 # phase A
-if [ ! -e fovit_fov_unet/checkpoints/step_00000200.safetensors ] && [ ! -e fovit_fov_unet/policy.safetensors ]; then
-  $M timing_fovit.csv fovit:fovit_fov_unet 200 -- "${FOVIT[@]}" $(fovit_resume)
+if [ ! -e fovit_fov_unet/checkpoints/step_$(printf %08d $TIMING).safetensors ] && [ ! -e fovit_fov_unet/policy.safetensors ]; then
+  $M timing_fovit.csv fovit:fovit_fov_unet $TIMING -- "${FOVIT[@]}" $(fovit_resume)
 fi
-if ! lerobot_at 200; then
+if ! lerobot_at $TIMING; then
   if [ -e lerobot_fov_unet/checkpoints/last/pretrained_model/train_config.json ]; then
-    $M timing_lerobot.csv lerobot:lerobot_train.log 200 -- "${LR_RESUME[@]}"
+    $M timing_lerobot.csv lerobot:lerobot_train.log $TIMING -- "${LR_RESUME[@]}"
   else
     rm -rf lerobot_fov_unet
-    $M timing_lerobot.csv lerobot:lerobot_train.log 200 -- "${LR_NEW[@]}"
+    $M timing_lerobot.csv lerobot:lerobot_train.log $TIMING -- "${LR_NEW[@]}"
   fi
 fi
 echo PHASE A DONE
