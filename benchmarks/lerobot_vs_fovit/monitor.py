@@ -51,7 +51,10 @@ def checkpointed(kind: str, where: str, command: list[str], step: int) -> bool:
     if kind == "fovit":
         return (Path(where) / "checkpoints" / f"step_{step:08d}.safetensors").exists()
     out = re.search(r"--output_dir=(\S+)", " ".join(command))
-    return out is not None and (Path(out.group(1)) / "checkpoints" / f"{step:06d}").exists()
+    if out is None:
+        return False
+    last = Path(out.group(1)) / "checkpoints" / "last"  # re-pointed once a checkpoint is complete
+    return last.resolve().name == f"{step:06d}" and (last / "training_state").is_dir()
 
 
 def main() -> int:
