@@ -20,14 +20,19 @@ WHAT = (
 
 
 def per_step(path: Path) -> dict | None:
-    """CPU and wall ms per step from a monitor CSV: sums over consecutive samples of a segment
-    once past step 10 (start-up, imports and dataset loading excluded)."""
+    """CPU and wall ms per step from a monitor CSV. Each run of a trainer is a segment (its clocks
+    restart); its first 10 steps are left out (start-up: imports, loading the dataset, a resumed
+    run's restore), the rest summed over consecutive samples."""
     if not path.exists():
         return None
     rows = [tuple(map(float, line.split(","))) for line in path.read_text().splitlines()]
     steps = cpu = wall = 0.0
+    first = rows[0][2] if rows else 0.0
     for (w0, c0, s0), (w1, c1, s1) in zip(rows, rows[1:], strict=False):
-        if w1 >= w0 and c1 >= c0 and s1 >= s0 and s0 >= 10:
+        if w1 < w0 or c1 < c0:  # a new segment starts at (w1, c1, s1)
+            first = s1
+            continue
+        if s0 >= first + 10 and s1 >= s0:
             steps, cpu, wall = steps + s1 - s0, cpu + c1 - c0, wall + w1 - w0
     if not steps:
         return None
