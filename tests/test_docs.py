@@ -14,13 +14,21 @@ _LINK = re.compile(r"\]\(([^)\s]+)\)")
 _FENCE = re.compile(r"^```.*?^```", re.M | re.S)
 
 
+# Modules that need a dependency the docs venv cannot have: fovit_robot.lerobot imports LeRobot
+# (Python >= 3.12; the site is built in the README's venv). docs/lerobot.md describes them.
+NOT_IN_API = ("fovit_robot.lerobot",)
+
+
 def _modules() -> list[str]:
-    """Every public module of both packages (no ``__main__``, no ``_private`` module)."""
+    """Every public module of both packages (no ``__main__``, no ``_private`` module, none of
+    :data:`NOT_IN_API`)."""
     names = []
     for package in ("fovit", "fovit_robot"):
         for path in sorted((ROOT / package).rglob("*.py")):
             parts = path.relative_to(ROOT).with_suffix("").parts
             if parts[-1] == "__main__" or (parts[-1].startswith("_") and parts[-1] != "__init__"):
+                continue
+            if ".".join(parts).startswith(NOT_IN_API):
                 continue
             names.append(".".join(parts[:-1] if parts[-1] == "__init__" else parts))
     return names

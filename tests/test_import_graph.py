@@ -16,6 +16,7 @@ one at the top of a file. An edge ``a -> b`` is any of:
 from __future__ import annotations
 
 import ast
+import importlib.util
 import os
 import re
 import subprocess
@@ -210,7 +211,14 @@ def test_fovit_never_imports_fovit_robot() -> None:
 def test_every_module_imports_first() -> None:
     """Each module of both packages imports on its own in a fresh package state: none relies on
     another having been imported before it (``__main__`` modules run their command instead)."""
-    names = [name for name in import_graph() if not name.endswith("__main__")]
+    # fovit_robot.lerobot imports LeRobot (Python >= 3.12), tested where it is installed
+    without_lerobot = importlib.util.find_spec("lerobot") is None
+    names = [
+        name
+        for name in import_graph()
+        if not name.endswith("__main__")
+        and not (without_lerobot and name.startswith("fovit_robot.lerobot"))
+    ]
     code = (
         "import importlib, sys\n"
         f"packages = {PACKAGES!r}\n"

@@ -11,7 +11,7 @@ action = rollout.select_action(batch)          # {image_key: (B,3,H,W), state_ke
 ```
 
 ``fovit_robot.eval`` runs it with B = 1 per environment process; the LeRobot policy type
-(:mod:`fovit_robot.lerobot`) runs it over LeRobot's batch of environments.
+(``fovit_robot.lerobot``) runs it over LeRobot's batch of environments.
 """
 
 from __future__ import annotations
