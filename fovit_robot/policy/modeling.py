@@ -385,9 +385,9 @@ class GazePolicy(nn.Module):
             generator: optional RNG for the initial noise.
 
         Returns:
-            chunk: (B, K, A) in robot units (normalised units when the stats are the identity
-                [-1, 1] ranges); for fov-act A = action_dim + 2 with the gaze (in [-1, 1]) last.
-            gaze: (B, 2) foveation centre used, or None for the uniform variants.
+            (chunk, gaze): the (B, K, A) chunk in robot units (in normalised units when the stats
+            are the identity [-1, 1] ranges), for fov-act A = action_dim + 2 with the gaze (in
+            [-1, 1]) last; the (B, 2) foveation centre used, or None for the uniform variants.
         """
         proprio_token, image_tokens, used_gaze = self.encode(batch, gaze)
         image_kv = self.flow.project_image_tokens(image_tokens)  # the same at every Euler step
