@@ -19,10 +19,10 @@ WHAT = (
 )
 
 
-def per_step(path: Path) -> dict | None:
+def per_step(path: Path, up_to: float = float("inf")) -> dict | None:
     """CPU and wall ms per step from a monitor CSV. Each run of a trainer is a segment (its clocks
     restart); its first 10 steps are left out (start-up: imports, loading the dataset, a resumed
-    run's restore), the rest summed over consecutive samples."""
+    run's restore), the rest up to step ``up_to`` summed over consecutive samples."""
     if not path.exists():
         return None
     rows = [tuple(map(float, line.split(","))) for line in path.read_text().splitlines()]
@@ -32,7 +32,7 @@ def per_step(path: Path) -> dict | None:
         if w1 < w0 or c1 < c0:  # a new segment starts at (w1, c1, s1)
             first = s1
             continue
-        if s0 >= first + 10 and s1 >= s0:
+        if s0 >= first + 10 and s0 <= s1 <= up_to:
             steps, cpu, wall = steps + s1 - s0, cpu + c1 - c0, wall + w1 - w0
     if not steps:
         return None
@@ -66,7 +66,11 @@ def main() -> int:
     result = {
         "what": WHAT,
         "commands": "benchmarks/lerobot_vs_fovit/stage1.sh and stage2.sh",
-        "time_per_step": {
+        "time_per_step": {  # the same window for both: steps 10..100 of the first segment
+            "fovit_robot.train": per_step(runs / "timing_fovit.csv", up_to=100),
+            "lerobot-train": per_step(runs / "timing_lerobot.csv", up_to=100),
+        },
+        "time_per_step_all_so_far": {
             "fovit_robot.train": per_step(runs / "timing_fovit.csv"),
             "lerobot-train": per_step(runs / "timing_lerobot.csv"),
         },
