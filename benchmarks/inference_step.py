@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fovit_robot.policy import GazePolicy, make_config
+from fovit_robot.policy import GazePolicy, PolicyRollout, make_config
 from fovit_robot.policy.modeling import observation_to_batch
 
 VARIANTS = ("fine", "coarse", "fov-act", "fov-unet")
@@ -94,13 +94,19 @@ def chunk_costs(variant: str, batch_sizes: list[int], repeats: int) -> dict[str,
         rows[f"batch {size}"] = _median_ms(timed, repeats)
     steps = {}
     for name, policy in policies.items():
-        policy.reset(seed=0)
-        observation = _observation(rng)
-        policy.select_action(observation)
+        rollout = PolicyRollout(policy)
+        rollout.reset(seed=0)
+        config, observation = policy.config, _observation(rng)
+
+        def control_step(rollout=rollout, config=config, observation=observation) -> None:
+            batch = observation_to_batch(observation, config.image_key, "cpu", config.state_key)
+            rollout.select_action(batch)
+
+        control_step()
         start = CLOCK()
         count = 4 * policy.config.replan_every
         for _ in range(count):
-            policy.select_action(observation)
+            control_step()
         steps[name] = 1e3 * (CLOCK() - start) / count
     rows["select_action"] = steps
     return rows
