@@ -23,8 +23,8 @@ either. Printed per variant and trainer: ms per step (median), samples/s, GFLOP 
 :func:`fovit.profile.count_flops`: matmuls, attention, LayerNorm), GFLOP/s, and the **matmul
 ceiling**: the time the step's own matmuls (every mm/addmm/bmm of one step, recorded with their
 shapes) take alone at the speed this CPU reaches on each shape, fp32 and bf16, and the step's share
-of it. Then a breakdown of the optimised step (data, normalisation, foveation, ViT, Q-Former, flow
-and loss, backward with clipping, optimizer, EMA) from hooks on the real modules.
+of it. Then a breakdown of both steps (data, normalisation, foveation, ViT, Q-Former, flow and
+loss, backward, clipping, optimizer, EMA) from hooks on the real modules.
 """
 
 from __future__ import annotations
@@ -353,7 +353,9 @@ def run_variant(
         result["bf16_ceiling_ms"] = 1e3 * ceilings["bf16_s"]
     if args.compile:
         result["compile_cpu_s"] = compile_s
-    result["breakdown_ms"] = breakdown(optimised, args.breakdown_steps)
+    result["breakdown_ms"] = {
+        name: breakdown(trainers[name], args.breakdown_steps) for name in ("baseline", "optimised")
+    }
     return result
 
 
@@ -375,8 +377,9 @@ def print_variant(result: dict[str, Any]) -> None:
     print(f"  speedup (baseline / optimised): {result['speedup']:.2f}x")
     if "compile_cpu_s" in result:
         print(f"  compile: {result['compile_cpu_s']:.0f} s of CPU for the first compiled step")
-    parts = ", ".join(f"{name} {ms:.0f}" for name, ms in result["breakdown_ms"].items())
-    print(f"  optimised step, ms: {parts}")
+    for name, phases in result["breakdown_ms"].items():
+        parts = ", ".join(f"{phase} {ms:.0f}" for phase, ms in phases.items())
+        print(f"  {name} step, ms: {parts}")
 
 
 def main() -> None:
