@@ -2,6 +2,7 @@
 
     python benchmarks/cube_in_view.py                    # this checkout's workcell
     PYTHONPATH=OLD_CHECKOUT python benchmarks/cube_in_view.py --label v1   # another fovit's
+    python benchmarks/cube_in_view.py --frame view.png    # and the first seed's view, annotated
 
 For the evaluation seeds (100000.. by default) the left eye is rendered at reset (240 x 320, as the
 policies see it) and the red cube is found by colour (red well above green and blue; it is the
@@ -75,12 +76,35 @@ def measure(seeds: list[int]) -> dict[str, float]:
     }
 
 
+def save_frame(seed: int, path: str) -> None:
+    """Write the left eye's view at reset of ``seed`` (240 x 320 PNG), the cube outlined in green
+    and the 32 x 32 px fovea drawn in yellow around the cube's centre, as a gaze on it would see."""
+    import cv2
+
+    from fovit_robot import make
+
+    env = make("CubeTransfer", cameras=("left_eye",), image_size=(240, 320))
+    observation, _ = env.reset(seed=seed)
+    env.close()
+    image = np.ascontiguousarray(observation["pixels"]["left_eye"])
+    rows, cols = np.nonzero(cube_pixels(image))
+    if rows.size:
+        cv2.rectangle(image, (int(cols.min()) - 1, int(rows.min()) - 1),
+                      (int(cols.max()) + 1, int(rows.max()) + 1), (0, 255, 0), 1)  # fmt: skip
+        u, v = int(round(cols.mean())), int(round(rows.mean()))
+        half = FOVEA_PX // 2
+        cv2.rectangle(image, (u - half, v - half), (u + half - 1, v + half - 1), (255, 255, 0), 1)
+    if not cv2.imwrite(path, cv2.cvtColor(image, cv2.COLOR_RGB2BGR)):
+        raise SystemExit(f"--frame: could not write {path!r}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", type=int, default=50)
     parser.add_argument("--seed-base", type=int, default=100_000)
     parser.add_argument("--label", default=None, help="name of this checkout in the output")
     parser.add_argument("--json", default=None, help="append the result to this JSON-lines file")
+    parser.add_argument("--frame", default=None, help="also write the first seed's view (PNG)")
     args = parser.parse_args()
     import fovit_robot
 
@@ -96,6 +120,8 @@ def main() -> None:
         f"{result['px_per_cm_x']:.2f} px across the table (x), {result['px_per_cm_y']:.2f} px "
         "in depth (y)"
     )
+    if args.frame:
+        save_frame(args.seed_base, args.frame)
     if args.json:
         with open(args.json, "a") as stream:
             stream.write(json.dumps({"label": label, **result}) + "\n")
