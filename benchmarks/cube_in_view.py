@@ -3,6 +3,7 @@
     python benchmarks/cube_in_view.py                    # this checkout's workcell
     PYTHONPATH=OLD_CHECKOUT python benchmarks/cube_in_view.py --label v1   # another fovit's
     python benchmarks/cube_in_view.py --frame view.png    # and the first seed's view, annotated
+    python benchmarks/cube_in_view.py --padding-of views.jsonl   # tokens off the image, per line
 
 For the evaluation seeds (100000.. by default) the left eye is rendered at reset (240 x 320, as the
 policies see it) and the red cube is found by colour (red well above green and blue; it is the
@@ -12,6 +13,9 @@ the gaze on it (the fovea's four 16 x 16 tokens span 32 x 32 image pixels at the
 scale, the next ring's 32-px boxes pool 2:1); and how many image pixels one centimetre of the
 cube's position moves it, across the table (x) and in depth (y), fitted over the seeds from the
 cube's true position (``environment_state``): what the policy reads the grasp target from.
+``--padding-of`` reads results written with ``--json`` (by any checkout: they hold each seed's cube
+centre) and says, with this checkout's ``Foveator``, how much of each ring of the foveated pattern
+falls outside the image when the gaze is on the cube: padding, not picture.
 Only the simulator's public API is used, so the same script measures an older fovit checkout
 (put it on ``PYTHONPATH``).
 """
@@ -73,6 +77,40 @@ def measure(seeds: list[int]) -> dict[str, float]:
         # image pixels moved per cm of the cube's position: |d(u, v)/dx| and |d(u, v)/dy|
         "px_per_cm_x": float(np.hypot(*slope[0])),
         "px_per_cm_y": float(np.hypot(*slope[1])),
+        "centres": [[round(u, 2), round(v, 2)] for u, v in centres],
+    }
+
+
+def fovea_padding(centres: list[list[float]], image_hw: tuple[int, int] = (240, 320)) -> dict:
+    """Share of the foveated pattern's token area outside the image, with the gaze on each centre.
+
+    Args:
+        centres: (S, 2) ``(u, v)`` pixel centres of the cube, one per seed.
+        image_hw: the view's ``(H, W)``.
+
+    Returns:
+        ``{"padded_share": mean over tokens and seeds, "tokens_padded": tokens with any padding,
+        "tokens_all_padding": tokens wholly outside, "by_box_size": {side: padded share}}``.
+    """
+    import torch
+
+    import fovit
+
+    height, width = image_hw
+    uv = torch.tensor(centres, dtype=torch.float64)
+    gaze = torch.stack([(uv[:, 0] + 0.5) / width, (uv[:, 1] + 0.5) / height], -1) * 2 - 1
+    boxes = fovit.Foveator(fovit.get_pattern("foveated")).image_boxes(image_hw, gaze.float())
+    y0, x0, y1, x1 = boxes.double().unbind(-1)  # (S, N)
+    inside = (y1.clamp(0, height) - y0.clamp(0, height)).clamp(min=0) * (
+        x1.clamp(0, width) - x0.clamp(0, width)
+    ).clamp(min=0)
+    padded = 1 - inside / ((y1 - y0) * (x1 - x0))
+    sides = (y1 - y0)[0].round()
+    return {
+        "padded_share": float(padded.mean()),
+        "tokens_padded": float((padded > 0).sum(-1).double().mean()),
+        "tokens_all_padding": float((padded >= 1).sum(-1).double().mean()),
+        "by_box_size": {int(s): float(padded[:, sides == s].mean()) for s in sides.unique()},
     }
 
 
@@ -105,7 +143,24 @@ def main() -> None:
     parser.add_argument("--label", default=None, help="name of this checkout in the output")
     parser.add_argument("--json", default=None, help="append the result to this JSON-lines file")
     parser.add_argument("--frame", default=None, help="also write the first seed's view (PNG)")
+    parser.add_argument(
+        "--padding-of", default=None, metavar="JSONL", help="only report the fovea's padding"
+    )
     args = parser.parse_args()
+    if args.padding_of:
+        with open(args.padding_of) as stream:
+            for line in stream:
+                result = json.loads(line)
+                if "centres" not in result:
+                    raise SystemExit(f"{args.padding_of}: {result['label']!r} has no 'centres'")
+                pad = fovea_padding(result["centres"])
+                sizes = ", ".join(f"{s} px {100 * v:.0f}%" for s, v in pad["by_box_size"].items())
+                print(
+                    f"{result['label']}: {100 * pad['padded_share']:.0f}% of the 20 tokens' area "
+                    f"is padding ({sizes}); {pad['tokens_padded']:.1f} tokens hold some, "
+                    f"{pad['tokens_all_padding']:.1f} nothing else"
+                )
+        return
     import fovit_robot
 
     result = measure([args.seed_base + i for i in range(args.seeds)])
