@@ -351,6 +351,11 @@ class FoveatedViT(nn.Module):
         self.norm = nn.LayerNorm(dim, eps=eps) if config.final_norm else nn.Identity()
         self.reset_parameters()
 
+    def no_weight_decay(self) -> set[str]:
+        """Parameters exempt from weight decay (:func:`fovit.training.param_groups`): the
+        positional embedding and the registers."""
+        return {"pos_embed", "registers"} if self.config.pos_embed == "slot" else {"registers"}
+
     def reset_parameters(self) -> None:
         """Trunc-normal(0.02) linears, positional embedding and registers; LayerNorm at 1/0;
         LayerScale at its initial value."""

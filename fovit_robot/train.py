@@ -3,8 +3,9 @@
 ``python -m fovit_robot.train --data data/cube --policy fov-unet --gaze-model runs/gaze --preset cpu
 --steps 3000 --out runs/fov_unet``
 
-AdamW (betas 0.95, 0.999, weight decay 1e-6), lr 1e-4 (the ViT 1e-5 when it starts from
-pretrained weights), linear warm-up then cosine, gradient clipping at 1.0, EMA of the weights (decay
+AdamW (betas 0.95, 0.999, weight decay 1e-6 on every parameter), lr 1e-4 (the ViT 1e-5 when it
+starts from pretrained weights; all of them settings of :class:`PolicyTrainConfig`), linear warm-up
+then cosine, gradient clipping at 1.0, EMA of the weights (decay
 0.99; the EMA weights are what is evaluated and exported), fp16 AMP on CUDA, progress bar, JSONL
 log, atomic checkpoints with exact resume, evaluation in the simulator every M steps, and several
 GPUs / nodes through ``torchrun --nproc-per-node N -m fovit_robot.train ...`` (all from
@@ -25,8 +26,7 @@ import logging
 import math
 import os
 import sys
-import time
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +40,7 @@ from fovit_robot.vocab import ACTION_KEY, UNET_GAZE_KEY, resolve_task_name
 logger = logging.getLogger(__name__)
 
 DEFAULT_WARMUP = 500
-CLOCKS = {"wall": time.monotonic, "cpu": time.process_time}
+WEIGHT_DECAY_RULES = ("all", "standard")
 BEST_FILE = "best.safetensors"  # EMA weights of the best evaluation
 SNAPSHOT_FILE = "eval_snapshot.safetensors"  # what an evaluation during training loads
 
@@ -60,7 +60,7 @@ RESUME_RULES = training.ResumeRules(
 )  # fmt: skip
 
 
-def _parse_overrides(pairs: list[str]) -> dict[str, Any]:
+def parse_overrides(pairs: Iterable[str]) -> dict[str, Any]:
     """``["depth=2", "dropout=0.1"]`` -> ``{"depth": 2, "dropout": 0.1}`` (values read as JSON)."""
     overrides: dict[str, Any] = {}
     for pair in pairs:
@@ -210,21 +210,38 @@ def cached_unet_gaze(
 
 
 def build_optimizer(
-    policy, lr: float, vit_lr: float, weight_decay: float, device: str | torch.device = "cpu"
+    policy,
+    lr: float,
+    vit_lr: float,
+    weight_decay: float,
+    device: str | torch.device = "cpu",
+    *,
+    betas: tuple[float, float] = (0.95, 0.999),
+    weight_decay_rule: str = "all",
 ) -> torch.optim.Optimizer:
-    """AdamW (0.95, 0.999) with the ViT in its own parameter group, fused where the device has
-    the kernel (:func:`fovit.training.make_optimizer`)."""
-    groups = policy.trainable_parameter_groups()
+    """AdamW with the ViT's parameters in their own group ("vit", at ``vit_lr``) before the rest
+    ("head", at ``lr``), fused where the device has the kernel (:func:`fovit.training
+    .make_optimizer`). ``weight_decay_rule`` "all" decays every parameter (this trainer's rule
+    from the start); "standard" exempts biases, norms and the embeddings and queries the policy's
+    modules declare (:func:`fovit.training.param_groups`; each part then has a ``.no_decay``
+    group)."""
+    if weight_decay_rule not in WEIGHT_DECAY_RULES:
+        raise ValueError(
+            f"weight_decay_rule must be one of {list(WEIGHT_DECAY_RULES)}, got "
+            f"{weight_decay_rule!r}"
+        )
+    groups = training.param_groups(
+        policy, weight_decay, parts={"vit": {"lr": vit_lr}}, rest="head",
+        exempt=weight_decay_rule == "standard",
+    )  # fmt: skip
     return training.make_optimizer(
-        torch.optim.AdamW,
-        [
-            {"params": groups["vit"], "lr": vit_lr, "name": "vit"},
-            {"params": groups["head"], "lr": lr, "name": "head"},
-        ],
-        device,
-        betas=(0.95, 0.999),
-        weight_decay=weight_decay,
+        torch.optim.AdamW, groups, device, lr=lr, betas=betas, weight_decay=weight_decay
     )
+
+
+def _group_lr(optimizer: torch.optim.Optimizer, name: str) -> float:
+    """The learning rate of the parameter group ``name`` ("vit", "head")."""
+    return next(group["lr"] for group in optimizer.param_groups if group.get("name") == name)
 
 
 def _make_dataset(
@@ -345,10 +362,11 @@ def _to_device(batch: Mapping[str, Any], device: torch.device) -> dict[str, Any]
 class PolicyTrainConfig(training.RunConfig):
     """Settings of a policy training run (the options of ``python -m fovit_robot.train``).
 
-    The run records every field but ``out``, ``resume``, ``vit_weights`` and ``overrides``
-    (:meth:`settings`; the last two shape the model, recorded as ``config``, the PolicyConfig
-    built from them) in ``run.json``, with the defaults it resolved, and checks them on resume by
-    :data:`RESUME_RULES`.
+    The run records every field but ``out``, ``resume``, ``vit_weights``, ``overrides`` and
+    ``vit_lr_pretrained`` (:meth:`settings`; ``vit_weights`` and ``overrides`` shape the model,
+    recorded as ``config``, the PolicyConfig built from them; ``vit_lr_pretrained`` as the
+    ``vit_lr`` it gives) in ``run.json``, with the defaults it resolved, and checks them on resume
+    by :data:`RESUME_RULES`.
 
     Attributes:
         data: dataset folder: a fovit dataset, or a LeRobot root (v3.0 or v2.1, read directly).
@@ -366,8 +384,15 @@ class PolicyTrainConfig(training.RunConfig):
             refused elsewhere.
         batch_size: samples per step and process (``run.json`` records the global batch).
         lr: learning rate of everything but the ViT.
-        vit_lr: learning rate of the ViT; default 1e-5 with ``vit_weights``, else ``lr``.
+        vit_lr: learning rate of the ViT; default ``vit_lr_pretrained`` with ``vit_weights``, else
+            ``lr`` (:meth:`resolved_vit_lr`; ``run.json`` records the value in force).
+        vit_lr_pretrained: the ViT's default learning rate when it starts from ``vit_weights``
+            (the paper's 1e-5).
+        betas: AdamW's betas.
         weight_decay: AdamW weight decay.
+        weight_decay_rule: ``all`` (every parameter decays, this trainer's rule from the start) or
+            ``standard`` (biases, norms, positional embeddings, registers and the Q-Former's
+            queries do not: :func:`fovit.training.param_groups`).
         warmup: warm-up steps; default min(500, steps // 10) (a resumed run keeps its own).
         grad_clip: max total gradient norm.
         ema_decay: decay of the EMA of the weights (what is evaluated and exported).
@@ -399,7 +424,7 @@ class PolicyTrainConfig(training.RunConfig):
             their schedule at the same budget).
     """
 
-    NOT_SETTINGS = ("out", "resume", "vit_weights", "overrides")
+    NOT_SETTINGS = ("out", "resume", "vit_weights", "overrides", "vit_lr_pretrained")
 
     data: str
     out: str
@@ -413,7 +438,10 @@ class PolicyTrainConfig(training.RunConfig):
     batch_size: int = 64
     lr: float = 1e-4
     vit_lr: float | None = None
+    vit_lr_pretrained: float = 1e-5
+    betas: tuple[float, float] = (0.95, 0.999)
     weight_decay: float = 1e-6
+    weight_decay_rule: str = "all"
     warmup: int | None = None
     grad_clip: float = 1.0
     ema_decay: float = 0.99
@@ -464,7 +492,10 @@ class PolicyTrainConfig(training.RunConfig):
         self.check_int("batch_size", minimum=1)
         self.check_number("lr", above=0.0)
         self.check_number("vit_lr", minimum=0.0, optional=True)
+        self.check_number("vit_lr_pretrained", above=0.0)
+        self.check_betas("betas")
         self.check_number("weight_decay", minimum=0.0)
+        self.check_choice("weight_decay_rule", WEIGHT_DECAY_RULES)
         self.check_int("warmup", minimum=0, optional=True)
         self.check_number("grad_clip", above=0.0)
         self.check_number("ema_decay", minimum=0.0, below=1.0)
@@ -485,12 +516,19 @@ class PolicyTrainConfig(training.RunConfig):
         self.check_device("device")
         self.check_bool("resume")
         self.check_number("time_limit_min", minimum=0.0, optional=True)
-        self.check_choice("time_clock", sorted(CLOCKS))
+        self.check_choice("time_clock", sorted(training.CLOCKS))
         self.check_choice("schedule", ("steps", "time"))
         if self.schedule == "time" and not self.time_limit_min:
             raise ValueError(
                 f"{name}: schedule 'time' needs a time limit (time_limit_min, --time-limit MIN)"
             )
+
+    def resolved_vit_lr(self) -> float:
+        """The ViT's learning rate: ``vit_lr``, else ``vit_lr_pretrained`` when it starts from
+        ``vit_weights``, else ``lr``."""
+        if self.vit_lr is not None:
+            return self.vit_lr
+        return self.vit_lr_pretrained if self.vit_weights else self.lr
 
 
 def train_policy(cfg: PolicyTrainConfig) -> Path:
@@ -504,190 +542,113 @@ def train_policy(cfg: PolicyTrainConfig) -> Path:
         ValueError: the model config (``cfg.policy``, ``cfg.preset``, ``cfg.overrides``) is
             invalid.
     """
-    from fovit_robot.policy import GazePolicy, make_config
+    from fovit_robot.data import EpisodeDataset
 
     if not isinstance(cfg, PolicyTrainConfig):
         raise TypeError(f"train_policy: expected a PolicyTrainConfig, got {type(cfg).__name__}")
-    clock = CLOCKS[cfg.time_clock]
-    vit_lr = (1e-5 if cfg.vit_weights else cfg.lr) if cfg.vit_lr is None else cfg.vit_lr
-
     info = training.init_distributed(cfg.device)
     run = training.RunFolder(
-        cfg.out,
-        resume=cfg.resume,
-        logs=("log.jsonl", "evals.jsonl"),
+        cfg.out, resume=cfg.resume, logs=("log.jsonl", "evals.jsonl"),
         exports=(POLICY_FILE, BEST_FILE, LEGACY_POLICY_FILE, "best.pt"),
         scratch=(SNAPSHOT_FILE, "eval_snapshot.pt"),
-    )
-    warmup = cfg.warmup
-    if warmup is None:  # a resumed run keeps its warm-up when extended
-        warmup = run.saved("warmup", min(DEFAULT_WARMUP, cfg.steps // 10))
+    )  # fmt: skip
     training.seed_everything(cfg.seed)  # the same initial weights on every rank
+    policy, dataset, settings = _policy_and_settings(cfg, run, info)
+    run.check_settings(settings, RESUME_RULES)
+    training.seed_everything(cfg.seed + info.rank)
+    if policy.config.gaze_source == "unet" and cfg.gaze_cache:
+        gaze = cached_unet_gaze(
+            cfg.gaze_model, policy.gaze_model, dataset, policy.config.image_key, info.device
+        )
+        dataset = GazeCacheDataset(dataset, gaze)
+    loader = training.ResumableLoader(  # collate: the dataset's batched gather, not re-stacked
+        dataset, cfg.batch_size, seed=cfg.seed, num_workers=cfg.num_workers,
+        collate_fn=EpisodeDataset.collate,
+    )  # fmt: skip
+    optimizer = build_optimizer(
+        policy, cfg.lr, settings["vit_lr"], cfg.weight_decay, info.device, betas=cfg.betas,
+        weight_decay_rule=cfg.weight_decay_rule,
+    )  # fmt: skip
+    budget = training.TimeBudget(cfg.time_clock, cfg.time_limit_min)  # evaluations excluded
+    scheduler = training.lr_schedule(
+        optimizer, cfg.schedule, warmup_steps=settings["warmup"], total_steps=cfg.steps,
+        budget=budget,
+    )  # fmt: skip
+    scaler = training.precision_scaler(info.device, settings["precision"])
+    ema = training.EMA(policy, cfg.ema_decay)
+    model = training.wrap_ddp(policy, info)
+    loop = training.TrainLoop(  # on the time schedule the steps only bound the run
+        run, total_steps=cfg.steps, budget=budget, log_every=cfg.log_every,
+        checkpoint_every=cfg.checkpoint_every, desc=f"train {cfg.policy}", item_unit="sample",
+        show_total=cfg.schedule != "time", policy=policy, optimizer=optimizer,
+        scheduler=scheduler, scaler=scaler, ema=ema, loader=loader,
+    )  # fmt: skip
+    params_m = sum(p.numel() for p in policy.parameters()) / 1e6
+    run.write_settings(settings, info={"kind": "policy_run", "params_m": params_m})
+    evaluations = TrainingEvaluations(policy, ema, cfg, settings["eval_task"], loop, info)
+    step = PolicyStep(model, optimizer, scheduler, scaler, ema, settings["precision"],
+                      cfg.grad_clip)  # fmt: skip
+    model.train()
+    loop.run(
+        lambda batch, n: _step_metrics(*step(_to_device(batch, info.device), n)), loader,
+        items=cfg.batch_size * info.world_size, after_step=evaluations,
+        row=lambda metrics: {**metrics, "lr": _group_lr(optimizer, "head"),
+                             "vit_lr": _group_lr(optimizer, "vit"), "train_s": budget.train_s,
+                             "wall_s": budget.wall_s},
+        extra=lambda: {"best": evaluations.best}, intro=f"precision {settings['precision']}",
+    )  # fmt: skip
+    export = run.directory / POLICY_FILE
+    if info.is_main:
+        with ema.swapped_in(policy):
+            policy.save(export, extra={"step": loop.step, "ema_decay": cfg.ema_decay,
+                                       "best": evaluations.best, "train_seconds": budget.train_s,
+                                       "time_clock": cfg.time_clock,
+                                       "wall_seconds": budget.wall_s})  # fmt: skip
+        loop.bar.write(f"train: wrote {export} (EMA weights, step {loop.step})")
+    evaluations.close()
+    loop.close()
+    training.cleanup_distributed()
+    return export
 
-    policy_config = make_config(
-        cfg.policy, cfg.preset, vit_weights=cfg.vit_weights, **cfg.overrides
-    )
+
+def _policy_and_settings(
+    cfg: PolicyTrainConfig, run: training.RunFolder, info: training.DistInfo
+) -> tuple[Any, Any, dict[str, Any]]:
+    """The policy (its initial weights from the global generators), its dataset and the run's
+    settings (``cfg``'s and what the run resolved from it and from the data)."""
+    from fovit_robot.policy import GazePolicy, make_config
+
+    config = make_config(cfg.policy, cfg.preset, vit_weights=cfg.vit_weights, **cfg.overrides)
     unet = None
     if cfg.gaze_model is not None:
         from fovit_robot.gaze import load_gaze_model
 
         unet = load_gaze_model(cfg.gaze_model)
-    dataset = _make_dataset(cfg.data, None, policy_config.chunk_size, cfg.data_keys)
-    policy_config = sized_to_dataset(policy_config, dataset, cfg.overrides)
-    check_policy_inputs(policy_config, dataset)
-    data_task = dataset.task
-    eval_task = cfg.eval_task or data_task
-    policy = GazePolicy(policy_config, stats=dataset.stats, gaze_model=unet).to(info.device)
-    precision = _resolve_precision(cfg, run, policy, info.device)
+    dataset = _make_dataset(cfg.data, None, config.chunk_size, cfg.data_keys)
+    config = sized_to_dataset(config, dataset, cfg.overrides)
+    check_policy_inputs(config, dataset)
+    policy = GazePolicy(config, stats=dataset.stats, gaze_model=unet).to(info.device)
+    warmup = cfg.warmup  # by default a resumed run keeps its warm-up when extended
+    if warmup is None:
+        warmup = run.saved("warmup", min(DEFAULT_WARMUP, cfg.steps // 10))
     settings = cfg.settings(
         data=str(Path(cfg.data).resolve()),
-        task=data_task,
+        task=dataset.task,
         samples=len(dataset),
         config=policy.config.to_dict(),  # what the model resolved (ViT options, UNet)
         gaze_model=None if cfg.gaze_model is None else str(Path(cfg.gaze_model).resolve()),
         batch_size=cfg.batch_size * info.world_size,
-        vit_lr=vit_lr,
+        vit_lr=cfg.resolved_vit_lr(),
         warmup=warmup,
-        eval_task=eval_task,
-        precision=precision,
+        eval_task=cfg.eval_task or dataset.task,
+        precision=_resolve_precision(cfg, run, policy, info.device),
     )
-    run.check_settings(settings, RESUME_RULES)
-    training.seed_everything(cfg.seed + info.rank)
-    if policy_config.gaze_source == "unet" and cfg.gaze_cache:
-        gaze = cached_unet_gaze(
-            cfg.gaze_model, policy.gaze_model, dataset, policy_config.image_key, info.device
-        )
-        dataset = GazeCacheDataset(dataset, gaze)
-    from fovit_robot.data import EpisodeDataset
+    return policy, dataset, settings
 
-    loader = training.ResumableLoader(  # collate: the dataset's batched gather, not re-stacked
-        dataset, cfg.batch_size, seed=cfg.seed, num_workers=cfg.num_workers,
-        collate_fn=EpisodeDataset.collate,
-    )  # fmt: skip
 
-    optimizer = build_optimizer(policy, cfg.lr, vit_lr, cfg.weight_decay, info.device)
-    time_limit_s = 60.0 * cfg.time_limit_min if cfg.time_limit_min else 0.0
-    elapsed = {"train_s": 0.0}  # read by the time schedule; restored on resume
-    if cfg.schedule == "time":
-        scheduler = training.BudgetCosine(
-            optimizer, warmup, time_limit_s, elapsed=lambda: elapsed["train_s"]
-        )
-    else:
-        scheduler = training.cosine_schedule(optimizer, warmup, cfg.steps)
-    scaler = training.precision_scaler(info.device, precision)
-    ema = training.EMA(policy, cfg.ema_decay)
-    model = training.wrap_ddp(policy, info)
-    manager = training.CheckpointManager(
-        run.checkpoint_dir,
-        every=cfg.checkpoint_every,
-        policy=policy,
-        optimizer=optimizer,
-        scheduler=scheduler,
-        scaler=scaler,
-        ema=ema,
-        loader=loader,
-    )
-    start = run.restore(manager)
-    restored = run.checkpoint["extra"] if run.checkpoint is not None else {}
-    best = restored.get("best", {"success_rate": -1.0, "step": None})
-    train_seconds = float(restored.get("train_seconds", 0.0))  # on cfg.time_clock, evals excluded
-    elapsed["train_s"] = train_seconds
-    wall_seconds = float(restored.get("wall_seconds", 0.0))
-    params_m = sum(p.numel() for p in policy.parameters()) / 1e6
-    run.write_settings(settings, info={"kind": "policy_run", "params_m": params_m})
-    log = training.JsonlLogger(run.directory / "log.jsonl")
-    evals_log = training.JsonlLogger(run.directory / "evals.jsonl")
-
-    # On the time schedule the step count is only a bound: no step total, the budget spent instead.
-    total = None if cfg.schedule == "time" else cfg.steps
-    bar = training.ProgressBar(total, initial=start, desc=f"train {cfg.policy}", unit="step",
-                               item_unit="sample")  # fmt: skip
-    bar.write(f"train: precision {precision}; {training.describe_process()}")
-    train_step = PolicyStep(model, optimizer, scheduler, scaler, ema, precision, cfg.grad_clip)
-    model.train()
-    batches = iter(loader)
-    last = start
-    tic, wall_tic = clock(), time.monotonic()
-    for step in range(start + 1, cfg.steps + 1):
-        if time_limit_s and train_seconds >= time_limit_s:
-            break  # resumed after the budget was spent: export, no further step
-        metrics, grad_norm = train_step(_to_device(next(batches), info.device), step)
-        train_seconds += clock() - tic
-        elapsed["train_s"] = train_seconds
-        wall_seconds += time.monotonic() - wall_tic
-        last = step
-        stop = bool(time_limit_s) and train_seconds >= time_limit_s
-        if time_limit_s and info.is_distributed:
-            stop = training.broadcast_object(stop)
-        final = step == cfg.steps or stop
-        spent = (
-            {"budget": f"{train_seconds / 60:.3g}/{cfg.time_limit_min:g} min"}
-            if time_limit_s
-            else {}
-        )
-        bar.update(1, items=cfg.batch_size * info.world_size, loss=metrics["loss"], **spent)
-        if step % cfg.log_every == 0 or final:
-            log.log(
-                step=step,
-                **metrics,
-                grad_norm=float(grad_norm) if grad_norm is not None else None,
-                lr=optimizer.param_groups[1]["lr"],
-                vit_lr=optimizer.param_groups[0]["lr"],
-                train_s=train_seconds,
-                wall_s=wall_seconds,
-            )
-        if cfg.eval_every and (step % cfg.eval_every == 0 or final):
-            result = _evaluate_during_training(
-                policy,
-                ema,
-                run.directory,
-                step,
-                eval_task,
-                cfg.eval_episodes,
-                cfg.eval_workers,
-                info,
-            )
-            if result is not None:
-                evals_log.log(step=step, train_s=train_seconds, **result)
-                bar.write(
-                    f"eval @ {step}: success {result['success_rate']:.2f} "
-                    f"[{result['ci_low']:.2f}, {result['ci_high']:.2f}] "
-                    f"over {result['episodes']} episodes"
-                )
-                if result["success_rate"] > best["success_rate"]:
-                    best = {"success_rate": result["success_rate"], "step": step}
-                    with ema.swapped_in(policy):
-                        policy.save(run.directory / BEST_FILE, extra={"step": step, "eval": result})
-            best = training.broadcast_object(best)
-        manager.maybe_save(
-            step,
-            final=final,
-            best=best,
-            train_seconds=train_seconds,
-            wall_seconds=wall_seconds,
-            **run.checkpoint_extra(),
-        )
-        if stop:
-            bar.write(
-                f"train: time limit reached after {train_seconds / 60:.1f} min ({cfg.time_clock}) "
-                f"at step {step}"
-            )
-            break
-        tic, wall_tic = clock(), time.monotonic()
-    bar.close()
-
-    export = run.directory / POLICY_FILE
-    if info.is_main:
-        with ema.swapped_in(policy):
-            policy.save(export, extra={"step": last, "ema_decay": cfg.ema_decay, "best": best,
-                                       "train_seconds": train_seconds, "time_clock": cfg.time_clock,
-                                       "wall_seconds": wall_seconds})  # fmt: skip
-        bar.write(f"train: wrote {export} (EMA weights, step {last})")
-    log.close()
-    evals_log.close()
-    training.barrier()
-    training.cleanup_distributed()
-    return export
+def _step_metrics(metrics: Mapping[str, float], grad_norm: torch.Tensor | None) -> dict[str, Any]:
+    """A :class:`PolicyStep`'s result as one row of metrics (the log writes the norm as a float)."""
+    return {**metrics, "grad_norm": grad_norm}
 
 
 def _resolve_precision(cfg: PolicyTrainConfig, run, policy, device: torch.device) -> str:
@@ -704,36 +665,82 @@ def _resolve_precision(cfg: PolicyTrainConfig, run, policy, device: torch.device
     )
 
 
-def _evaluate_during_training(
-    policy, ema, out: Path, step: int, task: str, episodes: int, workers: int, info
-) -> dict[str, Any] | None:
-    """Evaluate the EMA weights on rank 0 (others wait); None when the simulator is unavailable."""
-    result = None
-    if info.is_main:
-        from fovit_robot.eval import evaluate_policy
+class TrainingEvaluations:
+    """The evaluations in the simulator during training: every ``cfg.eval_every`` steps and at the
+    last step (none when it is 0), of the EMA weights, on rank 0 while the others wait; each in
+    ``evals.jsonl``, the EMA weights of the best so far in ``best.safetensors``.
 
-        snapshot = out / SNAPSHOT_FILE
-        with ema.swapped_in(policy):
-            policy.save(snapshot, extra={"step": step})
-        try:
-            # A private RNG stream: evaluating must not shift the training's random draws.
-            with torch.random.fork_rng(devices=[]):
-                result = evaluate_policy(snapshot, task=task, episodes=episodes, workers=workers,
-                                         progress=False).summary()  # fmt: skip
-        except ImportError as error:
-            logger.warning("train: skipping evaluation at step %d: %s", step, error)
-        policy.train()
-    training_barrier()
-    return result
+    Called by :meth:`fovit.training.TrainLoop.run` after each step, before its checkpoint (which
+    keeps :attr:`best`).
+
+    Args:
+        policy: the policy trained.
+        ema: its weights' moving average (what is evaluated).
+        cfg: the run's settings.
+        task: the task evaluated.
+        loop: the run's loop (its folder, progress bar and time budget).
+        info: this process's place in the run.
+
+    Attributes:
+        best: ``{"success_rate", "step"}`` of the best evaluation (-1 and None before the first).
+    """
+
+    def __init__(
+        self, policy, ema: training.EMA, cfg: PolicyTrainConfig, task: str,
+        loop: training.TrainLoop, info: training.DistInfo,
+    ) -> None:  # fmt: skip
+        self.policy, self.ema, self.cfg, self.task = policy, ema, cfg, task
+        self.loop, self.info = loop, info
+        self.out = loop.run_folder.directory
+        self.best = loop.extra.get("best", {"success_rate": -1.0, "step": None})
+        self.log = training.JsonlLogger(self.out / "evals.jsonl")
+
+    def __call__(self, step: int, last: bool) -> None:
+        every = self.cfg.eval_every
+        if not every or not (step % every == 0 or last):
+            return
+        result = self.evaluate(step)
+        if result is not None:
+            self.log.log(step=step, train_s=self.loop.budget.train_s, **result)
+            self.loop.bar.write(
+                f"eval @ {step}: success {result['success_rate']:.2f} "
+                f"[{result['ci_low']:.2f}, {result['ci_high']:.2f}] "
+                f"over {result['episodes']} episodes"
+            )
+            if result["success_rate"] > self.best["success_rate"]:
+                self.best = {"success_rate": result["success_rate"], "step": step}
+                with self.ema.swapped_in(self.policy):
+                    self.policy.save(self.out / BEST_FILE, extra={"step": step, "eval": result})
+        self.best = training.broadcast_object(self.best)
+
+    def evaluate(self, step: int) -> dict[str, Any] | None:
+        """The EMA weights' evaluation summary on rank 0 (others wait and get None); None too
+        when the simulator is unavailable."""
+        result = None
+        if self.info.is_main:
+            from fovit_robot.eval import evaluate_policy
+
+            snapshot = self.out / SNAPSHOT_FILE
+            with self.ema.swapped_in(self.policy):
+                self.policy.save(snapshot, extra={"step": step})
+            try:
+                # A private RNG stream: evaluating must not shift the training's random draws.
+                with torch.random.fork_rng(devices=[]):
+                    result = evaluate_policy(
+                        snapshot, task=self.task, episodes=self.cfg.eval_episodes,
+                        workers=self.cfg.eval_workers, progress=False,
+                    ).summary()  # fmt: skip
+            except ImportError as error:
+                logger.warning("train: skipping evaluation at step %d: %s", step, error)
+            self.policy.train()
+        training.barrier()
+        return result
+
+    def close(self) -> None:
+        self.log.close()
 
 
-def training_barrier() -> None:
-    from fovit import training
-
-    training.barrier()
-
-
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     from fovit.cli import OneLineArgumentParser
 
     parser = OneLineArgumentParser(
@@ -758,8 +765,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", required=True, help="run directory")
     parser.add_argument("--batch", type=int, default=64, help="batch size per process (default 64)")
     parser.add_argument("--lr", type=float, default=1e-4)
-    parser.add_argument("--vit-lr", type=float, default=None, help="default 1e-5 when pretrained")
+    parser.add_argument(
+        "--vit-lr", type=float, default=None, help="default --vit-lr-pretrained when pretrained"
+    )
+    parser.add_argument("--vit-lr-pretrained", type=float, default=1e-5, help="default 1e-5")
+    parser.add_argument(
+        "--betas", type=float, nargs=2, default=(0.95, 0.999), metavar=("B1", "B2"),
+        help="AdamW's betas (default 0.95 0.999)",
+    )  # fmt: skip
     parser.add_argument("--weight-decay", type=float, default=1e-6)
+    parser.add_argument(
+        "--weight-decay-rule",
+        default="all",
+        choices=WEIGHT_DECAY_RULES,
+        help="all (default): every parameter decays; standard: not biases, norms, embeddings",
+    )
     parser.add_argument("--warmup", type=int, default=None, help="default min(500, steps/10)")
     parser.add_argument("--grad-clip", type=float, default=1.0)
     parser.add_argument("--ema", type=float, default=0.99, help="EMA decay")
@@ -817,7 +837,11 @@ def main(argv: list[str] | None = None) -> int:
     from fovit_robot.data.lerobot import add_key_arguments
 
     add_key_arguments(parser)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     from fovit.cli import run_command
 
@@ -825,7 +849,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 # PolicyTrainConfig fields whose option has another name (the rest are --field-name).
-_FLAGS = {
+FLAGS = {
     "batch_size": "--batch", "ema_decay": "--ema", "num_workers": "--workers",
     "time_limit_min": "--time-limit", "overrides": "--set", "amp": "--no-amp",
     "gaze_cache": "--no-gaze-cache",
@@ -835,7 +859,7 @@ _FLAGS = {
 def _run(args: argparse.Namespace) -> int:
     from fovit.cli import check_input, check_output_folder, checked_config
 
-    config = checked_config(lambda: _config(args), _FLAGS)  # every value, before any work
+    config = checked_config(lambda: train_config(args), FLAGS)  # every value, before any work
     check_output_folder(config.out, "--out")
     check_input(config.data, "--data", "a dataset folder or a LeRobot root")
     check_input(config.gaze_model, "--gaze-model", "a gaze run or its gaze.safetensors")
@@ -844,14 +868,17 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _config(args: argparse.Namespace) -> PolicyTrainConfig:
+def train_config(args: argparse.Namespace) -> PolicyTrainConfig:
+    """The PolicyTrainConfig of the parsed options (validated: a bad value raises)."""
     from fovit_robot.data.lerobot import keys_from_args
 
     return PolicyTrainConfig(
         data=args.data, out=args.out, steps=args.steps, data_keys=keys_from_args(args),
         policy=args.policy, preset=args.preset, vit_weights=args.vit_weights,
-        overrides=_parse_overrides(args.set), gaze_model=args.gaze_model, batch_size=args.batch,
-        lr=args.lr, vit_lr=args.vit_lr, weight_decay=args.weight_decay, warmup=args.warmup,
+        overrides=parse_overrides(args.set), gaze_model=args.gaze_model, batch_size=args.batch,
+        lr=args.lr, vit_lr=args.vit_lr, vit_lr_pretrained=args.vit_lr_pretrained,
+        betas=tuple(args.betas), weight_decay=args.weight_decay,
+        weight_decay_rule=args.weight_decay_rule, warmup=args.warmup,
         grad_clip=args.grad_clip, ema_decay=args.ema, amp=not args.no_amp,
         precision=args.precision, seed=args.seed,
         gaze_cache=not args.no_gaze_cache, eval_every=args.eval_every,

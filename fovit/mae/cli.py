@@ -50,6 +50,8 @@ def _parser() -> argparse.ArgumentParser:
         "--warmup-epochs", type=float, default=None, help="default: 5%% of the steps (MAE 40/800)"
     )
     t.add_argument("--weight-decay", type=float, default=defaults.weight_decay)
+    t.add_argument("--betas", type=float, nargs=2, default=defaults.betas, metavar=("B1", "B2"),
+                   help="AdamW's betas (default %(default)s)")  # fmt: skip
     t.add_argument("--clip-grad", type=float, default=None)
     t.add_argument("--mask-ratio", type=float, default=defaults.mask_ratio)
     t.add_argument("--gaze-std", type=float, default=defaults.gaze_std)

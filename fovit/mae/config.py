@@ -16,6 +16,10 @@ class TrainConfig(RunConfig):
     ``batch`` is per process; the effective batch is ``batch * world_size`` and, unless ``lr`` is
     given, the learning rate is ``blr * effective_batch / 256`` (MAE's rule).
 
+    The optimizer is AdamW with ``betas`` and ``weight_decay`` (MAE's 0.9, 0.95 and 0.05); biases,
+    norms, positional embeddings, registers and the mask token take no weight decay (the models
+    declare them, :func:`fovit.training.param_groups`).
+
     ``time_limit_min`` stops the run once that many minutes of optimisation have passed on
     ``time_clock`` (``wall``, or ``cpu``: this process's CPU time); with ``schedule="time"`` the
     warm-up + cosine spans that budget instead of the steps (which then only bound the run), so
@@ -35,6 +39,7 @@ class TrainConfig(RunConfig):
     min_lr_ratio: float = 0.0
     warmup_epochs: float | None = None
     weight_decay: float = 0.05
+    betas: tuple[float, float] = (0.9, 0.95)
     clip_grad: float | None = None
     mask_ratio: float = 0.75
     gaze_std: float = 0.25
@@ -79,6 +84,7 @@ class TrainConfig(RunConfig):
         self.check_number("min_lr_ratio", minimum=0.0)
         self.check_number("warmup_epochs", minimum=0.0, optional=True)
         self.check_number("weight_decay", minimum=0.0)
+        self.check_betas("betas")
         self.check_number("clip_grad", above=0.0, optional=True)
         self.check_number("mask_ratio", above=0.0, below=1.0)
         self.check_number("gaze_std", minimum=0.0)

@@ -3,7 +3,6 @@ torchrun), on the run skeleton of :mod:`fovit.training`."""
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -25,24 +24,6 @@ __all__ = [
     "describe_eval",
     "train",
 ]
-
-
-_NO_WEIGHT_DECAY = {"pos_embed", "registers", "mask_token", "decoder_pos", "decoder_register_pos"}
-
-
-def _param_groups(model: nn.Module, weight_decay: float) -> list[dict[str, Any]]:
-    """AdamW groups: no weight decay for biases, norms, positional embeddings and special tokens."""
-    decay, no_decay = [], []
-    for name, param in model.named_parameters():
-        if not param.requires_grad:
-            continue
-        leaf = name.rsplit(".", 1)[-1]
-        skip = param.ndim <= 1 or leaf in _NO_WEIGHT_DECAY
-        (no_decay if skip else decay).append(param)
-    return [
-        {"params": decay, "weight_decay": weight_decay},
-        {"params": no_decay, "weight_decay": 0.0},
-    ]
 
 
 def _image_size(cfg: TrainConfig, pattern: Pattern) -> tuple[int, int]:
@@ -203,7 +184,8 @@ def train(
 
     Args:
         cfg: the run's settings.
-        callback: called as ``callback(step, output)`` after every optimizer step (all ranks).
+        callback: called as ``callback(step, output)`` after every optimizer step, before its
+            checkpoint (all ranks).
 
     Returns:
         {"step", "loss", "model" (the unwrapped MAE), "checkpoint" (last path or None), "eval"}.
@@ -223,6 +205,79 @@ def _train(
     callback: Callable[[int, MAEOutput], None] | None,
 ) -> dict[str, Any]:
     run = training.RunFolder(cfg.out, resume=cfg.resume, settings_file="config.json")
+    pattern = _pattern_to_resume(cfg, run)
+    training.seed_everything(cfg.seed)  # identical initial weights for any world size
+    mae = initial_mae(cfg, pattern).to(info.device)
+    training.seed_everything(cfg.seed + info.rank)  # but a different random stream per rank
+    dataset = build_dataset(cfg, pattern)
+    loader = training.ResumableLoader(
+        dataset, cfg.batch, seed=cfg.seed, num_workers=cfg.workers,
+        pin_memory=info.device.type == "cuda",
+    )  # fmt: skip
+    settings = _settings(cfg, run, info, mae, loader, len(dataset))
+    run.check_settings(settings, RESUME_RULES)
+    optimizer = training.make_optimizer(
+        torch.optim.AdamW, training.param_groups(mae, cfg.weight_decay), info.device,
+        lr=settings["lr"], betas=cfg.betas,
+    )  # fmt: skip
+    budget = training.TimeBudget(cfg.time_clock, cfg.time_limit_min)
+    scheduler = training.lr_schedule(
+        optimizer, cfg.schedule, warmup_steps=settings["warmup_steps"],
+        total_steps=settings["total_steps"], budget=budget, min_ratio=cfg.min_lr_ratio,
+        # a time budget warms up over its first 5%, unless the warm-up is given in epochs
+        warmup_s=0.05 * budget.limit_s if cfg.warmup_epochs is None else 0.0,
+    )  # fmt: skip
+    scaler = training.grad_scaler(info.device, enabled=cfg.amp)
+    model = training.wrap_ddp(mae, info)
+    loop = training.TrainLoop(
+        run, total_steps=settings["total_steps"], budget=budget, log_every=cfg.log_every,
+        checkpoint_every=cfg.save_every, keep=cfg.keep, name="mae", item_unit="img",
+        desc=f"mae {pattern.name or 'custom'}", show_total=cfg.schedule != "time",
+        model=mae, optimizer=optimizer, scheduler=scheduler, scaler=scaler, loader=loader,
+    )  # fmt: skip
+    run.write_settings(settings)
+    if loop.start == 0:
+        loop.log.log(event="start", **{k: v for k, v in settings.items() if k != "train"})
+    outputs: list[MAEOutput] = []
+
+    def step(images: torch.Tensor, number: int) -> dict[str, float]:
+        images = images.to(info.device, non_blocking=True)
+        with training.autocast(info.device, enabled=cfg.amp):
+            outputs[:] = [model(images)]
+        training.optimizer_step(
+            outputs[0].loss, optimizer, scaler, parameters=mae.parameters(),
+            clip_grad_norm=cfg.clip_grad, scheduler=scheduler,
+        )  # fmt: skip
+        stats = torch.stack([outputs[0].loss.detach(), outputs[0].baseline])
+        loss, baseline = training.all_reduce_mean(stats).tolist()
+        return {"loss": loss, "baseline": baseline}
+
+    def row(metrics: Mapping[str, float]) -> dict[str, Any]:
+        return {"epoch": loader.epoch, **metrics, "lr": optimizer.param_groups[0]["lr"],
+                "images_per_s": loop.items_per_s(), "train_s": budget.train_s}  # fmt: skip
+
+    model.train()
+    loop.run(
+        step, loader, items=cfg.batch * info.world_size, show=("loss", "baseline"), row=row,
+        after_step=None if callback is None else lambda number, _: callback(number, outputs[0]),
+        extra=lambda: {"mae": mae.config(), "train": cfg.to_dict()},
+    )  # fmt: skip
+    result: dict[str, Any] = {"step": loop.step, "train_seconds": budget.train_s,
+                              "loss": loop.metrics.get("loss", float("nan")), "model": mae,
+                              "checkpoint": loop.last_checkpoint}  # fmt: skip
+    if info.is_distributed:
+        result["ranks_agree"] = _check_ranks_agree(mae, loop.log, loop.step)
+    if cfg.eval_images and info.is_main:
+        eval_set = eval_dataset(cfg, pattern, cfg.eval_images)
+        result["eval"] = evaluate_both(mae, eval_set, cfg.seed)
+        loop.log.log(event="eval", step=loop.step, images=len(eval_set), **result["eval"])
+        loop.bar.write(describe_eval(result["eval"], len(eval_set)))
+    loop.close()
+    return result
+
+
+def _pattern_to_resume(cfg: TrainConfig, run: training.RunFolder) -> Pattern:
+    """``cfg.pattern``, checked against the checkpoint a resumed run continues."""
     pattern = resolve_pattern(cfg.pattern)
     if run.checkpoint is not None:
         saved_mae = run.checkpoint["extra"].get("mae")
@@ -234,158 +289,32 @@ def _train(
             check_pattern(saved_mae, pattern, str(run.checkpoint_path))
         except ValueError as error:
             raise training.RunError(f"cannot resume {cfg.out!r}: {error}") from None
-    training.seed_everything(cfg.seed)  # identical initial weights for any world size
-    mae = initial_mae(cfg, pattern).to(info.device)
-    training.seed_everything(cfg.seed + info.rank)  # but a different random stream per rank
+    return pattern
 
-    dataset = build_dataset(cfg, pattern)
-    loader = training.ResumableLoader(
-        dataset,
-        cfg.batch,
-        seed=cfg.seed,
-        num_workers=cfg.workers,
-        pin_memory=info.device.type == "cuda",
-    )
+
+def _settings(
+    cfg: TrainConfig, run: training.RunFolder, info: training.DistInfo, mae: MAE, loader: Any,
+    images: int,
+) -> dict[str, Any]:  # fmt: skip
+    """What config.json records: the options, the MAE's config and what the run derives from them
+    (total steps, warm-up, lr for the effective batch)."""
     total_steps = cfg.steps if cfg.steps is not None else cfg.epochs * loader.steps_per_epoch
     if cfg.warmup_epochs is None:  # MAE: 40 of 800 epochs; a resumed run keeps its warm-up
         warmup_steps = run.saved("warmup_steps", max(1, round(0.05 * total_steps)))
     else:
         warmup_steps = round(cfg.warmup_epochs * loader.steps_per_epoch)
-    warmup_steps = min(warmup_steps, total_steps)
     effective_batch = cfg.batch * info.world_size
-    lr = cfg.lr if cfg.lr is not None else cfg.blr * effective_batch / 256
-    settings = {
+    return {
         "train": cfg.to_dict(),
         "mae": mae.config(),
         "world_size": info.world_size,
         "effective_batch": effective_batch,
-        "lr": lr,
+        "lr": cfg.lr if cfg.lr is not None else cfg.blr * effective_batch / 256,
         "total_steps": total_steps,
-        "warmup_steps": warmup_steps,
+        "warmup_steps": min(warmup_steps, total_steps),
         "steps_per_epoch": loader.steps_per_epoch,
-        "images": len(dataset),
+        "images": images,
     }
-    run.check_settings(settings, RESUME_RULES)
-
-    optimizer = training.make_optimizer(
-        torch.optim.AdamW, _param_groups(mae, cfg.weight_decay), info.device, lr=lr,
-        betas=(0.9, 0.95),
-    )  # fmt: skip
-    clock = {"wall": time.monotonic, "cpu": time.process_time}[cfg.time_clock]
-    time_limit_s = 60.0 * cfg.time_limit_min if cfg.time_limit_min else 0.0
-    elapsed = {"train_s": 0.0}  # optimisation time so far on cfg.time_clock; restored on resume
-    if cfg.schedule == "time":  # warm-up: 5% of the budget, unless given in epochs
-        by_steps = cfg.warmup_epochs is not None
-        scheduler = training.BudgetCosine(
-            optimizer, warmup_steps if by_steps else 0, time_limit_s, lambda: elapsed["train_s"],
-            cfg.min_lr_ratio, warmup_s=0.0 if by_steps else 0.05 * time_limit_s,
-        )  # fmt: skip
-    else:
-        scheduler = training.cosine_schedule(optimizer, warmup_steps, total_steps, cfg.min_lr_ratio)
-    scaler = training.grad_scaler(info.device, enabled=cfg.amp)
-    model = training.wrap_ddp(mae, info)
-    ckpt = training.CheckpointManager(
-        run.checkpoint_dir,
-        every=cfg.save_every,
-        keep=cfg.keep,
-        model=mae,
-        optimizer=optimizer,
-        scheduler=scheduler,
-        scaler=scaler,
-        loader=loader,
-    )
-    step = run.restore(ckpt)
-    if run.checkpoint is not None:
-        elapsed["train_s"] = float(run.checkpoint["extra"].get("train_seconds", 0.0))
-    run.write_settings(settings)
-    logger = training.JsonlLogger(run.directory / "log.jsonl")
-    if step == 0:
-        logger.log(event="start", **{k: v for k, v in settings.items() if k != "train"})
-
-    bar = training.ProgressBar(
-        None if cfg.schedule == "time" else total_steps,  # a time budget: the steps only bound it
-        initial=step,
-        desc=f"mae {pattern.name or 'custom'}",
-        unit="step",
-        item_unit="img",
-    )
-    bar.write(f"mae: {training.describe_process()}")
-    batches = iter(loader)
-    model.train()
-    last_path = None
-    loss_value = float("nan")
-    window_start, window_images = time.monotonic(), 0
-    stop = bool(time_limit_s) and elapsed["train_s"] >= time_limit_s
-    tic = clock()
-    while step < total_steps and not stop:
-        images = next(batches).to(info.device, non_blocking=True)
-        with training.autocast(info.device, enabled=cfg.amp):
-            output = model(images)
-        training.optimizer_step(
-            output.loss,
-            optimizer,
-            scaler,
-            parameters=mae.parameters(),
-            clip_grad_norm=cfg.clip_grad,
-            scheduler=scheduler,
-        )
-        step += 1
-        elapsed["train_s"] += clock() - tic
-        if time_limit_s:
-            stop = elapsed["train_s"] >= time_limit_s
-            if info.is_distributed:
-                stop = training.broadcast_object(stop)
-        final = step == total_steps or stop
-        window_images += images.shape[0] * info.world_size
-        stats = training.all_reduce_mean(torch.stack([output.loss.detach(), output.baseline]))
-        loss_value, baseline_value = stats.tolist()
-        bar.update(1, items=images.shape[0] * info.world_size, loss=loss_value, base=baseline_value)
-        if step % cfg.log_every == 0 or final:
-            now = time.monotonic()
-            logger.log(
-                step=step,
-                epoch=loader.epoch,
-                loss=loss_value,
-                baseline=baseline_value,
-                lr=optimizer.param_groups[0]["lr"],
-                images_per_s=window_images / max(now - window_start, 1e-9),
-                train_s=elapsed["train_s"],
-            )
-            window_start, window_images = now, 0
-        path = ckpt.maybe_save(
-            step,
-            final=final,
-            mae=mae.config(),
-            train=cfg.to_dict(),
-            train_seconds=elapsed["train_s"],
-            **run.checkpoint_extra(),
-        )
-        last_path = path or last_path
-        if callback is not None:
-            callback(step, output)
-        if stop:
-            bar.write(
-                f"mae: time limit reached after {elapsed['train_s'] / 60:.1f} min "
-                f"({cfg.time_clock}) at step {step}"
-            )
-        tic = clock()
-    bar.close()
-    result: dict[str, Any] = {
-        "step": step,
-        "train_seconds": elapsed["train_s"],
-        "loss": loss_value,
-        "model": mae,
-        "checkpoint": last_path,
-    }
-    if info.is_distributed:
-        result["ranks_agree"] = _check_ranks_agree(mae, logger, step)
-    if cfg.eval_images and info.is_main:
-        eval_set = eval_dataset(cfg, pattern, cfg.eval_images)
-        result["eval"] = evaluate_both(mae, eval_set, cfg.seed)
-        logger.log(event="eval", step=step, images=len(eval_set), **result["eval"])
-        bar.write(describe_eval(result["eval"], len(eval_set)))
-    logger.close()
-    return result
 
 
 def _check_ranks_agree(model: nn.Module, logger: training.JsonlLogger, step: int) -> bool:

@@ -206,6 +206,11 @@ class MAE(nn.Module):
             f"{type(encoder_or_config).__name__}"
         )
 
+    def no_weight_decay(self) -> set[str]:
+        """The decoder's parameters exempt from weight decay (the encoder declares its own,
+        :func:`fovit.training.param_groups`): the mask token and the positional embeddings."""
+        return {"mask_token", "decoder_pos", "decoder_register_pos"}
+
     def _init_decoder(self) -> None:
         nn.init.normal_(self.mask_token, std=0.02)
         nn.init.trunc_normal_(self.decoder_pos, std=0.02)

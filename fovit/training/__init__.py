@@ -8,7 +8,8 @@ module each:
 - :mod:`~fovit.training.rng`: ``seed_everything``, ``sample_rng``, ``get_rng_state`` /
   ``set_rng_state`` (python, numpy, torch and CUDA generators).
 - :mod:`~fovit.training.schedules`: ``cosine_schedule`` (linear warm-up then cosine decay, as a
-  ``LambdaLR``) and ``BudgetCosine`` (the same over a budget of seconds).
+  ``LambdaLR``), ``BudgetCosine`` (the same over a budget of seconds) and ``lr_schedule`` (either,
+  as a run's ``schedule`` setting says).
 - :mod:`~fovit.training.loader`: ``ResumableLoader``, epoch-by-epoch batches whose position is
   saved and restored, so a resumed run sees exactly the batches the uninterrupted run would have.
 - :mod:`~fovit.training.checkpoints`: ``CheckpointManager``, atomic, checksummed checkpoints
@@ -21,11 +22,16 @@ module each:
   continues the newest intact checkpoint on ``--resume`` (or restarts a run that stopped before
   its first), applies or refuses settings changed on resume by name (``ResumeRules``,
   ``RunError``) and keeps logs free of repeated steps.
+- :mod:`~fovit.training.loop`: ``TrainLoop``, the step loop of every trainer apart from its
+  setup (resume, steps on a ``TimeBudget``, progress bar, log rows, an evaluation hook,
+  checkpoints).
 - :mod:`~fovit.training.progress`: ``ProgressBar`` (tqdm, full lines when not on a terminal).
 - :mod:`~fovit.training.amp`: ``autocast`` / ``grad_scaler`` (AMP on CUDA only) and
   ``optimizer_step``; :mod:`~fovit.training.precision`: ``resolve_precision`` (fp32, bf16 or fp16,
   decided by measurement on the machine), ``precision_autocast``, ``precision_scaler``;
-  :mod:`~fovit.training.optim`: ``make_optimizer`` (fused kernels where the device has them);
+  :mod:`~fovit.training.optim`: ``make_optimizer`` (fused kernels where the device has them) and
+  ``param_groups`` (weight decay or none, as the models declare with ``no_weight_decay()``;
+  named parts at their own learning rate);
   :mod:`~fovit.training.environment`: the process settings a run benefits from
   (``recommended_environment``, ``describe_process``);
   :mod:`~fovit.training.ema`: ``EMA`` (one fused lerp per update, with a swap-in context manager
@@ -67,7 +73,13 @@ from fovit.training.environment import ALLOCATOR_TUNABLES, recommended_environme
 from fovit.training.environment import describe as describe_process
 from fovit.training.jsonl import JsonlLogger, read_jsonl
 from fovit.training.loader import ResumableLoader, ResumableSampler
-from fovit.training.optim import fused_supported, make_optimizer
+from fovit.training.loop import CLOCKS, TimeBudget, TrainLoop
+from fovit.training.optim import (
+    fused_supported,
+    make_optimizer,
+    no_weight_decay_names,
+    param_groups,
+)
 from fovit.training.precision import (
     PRECISIONS,
     precision_autocast,
@@ -78,11 +90,12 @@ from fovit.training.progress import ProgressBar
 from fovit.training.rng import get_rng_state, sample_rng, seed_everything, set_rng_state
 from fovit.training.rules import ResumeRules, RunError
 from fovit.training.run_folder import RunFolder, exported_file
-from fovit.training.schedules import BudgetCosine, WarmupCosine, cosine_schedule
+from fovit.training.schedules import BudgetCosine, WarmupCosine, cosine_schedule, lr_schedule
 
 __all__ = [
     "ALLOCATOR_TUNABLES",
     "CHECKPOINT_FORMAT",
+    "CLOCKS",
     "CHECKPOINT_KIND",
     "TRAINING_CHECKPOINT",
     "EMA",
@@ -98,6 +111,8 @@ __all__ = [
     "RunConfig",
     "RunError",
     "RunFolder",
+    "TimeBudget",
+    "TrainLoop",
     "WarmupCosine",
     "all_gather_objects",
     "all_reduce_mean",
@@ -116,8 +131,11 @@ __all__ = [
     "init_distributed",
     "is_main_process",
     "load_checkpoint",
+    "lr_schedule",
     "make_optimizer",
+    "no_weight_decay_names",
     "optimizer_step",
+    "param_groups",
     "precision_autocast",
     "precision_scaler",
     "read_jsonl",

@@ -196,6 +196,19 @@ class RunConfig:
             self._fail(name, expected)
         setattr(self, name, items)
 
+    def check_betas(self, name: str) -> None:
+        """Field ``name`` is Adam's two betas, numbers in [0, 1) (stored as a tuple of floats)."""
+        value = getattr(self, name)
+        expected = "two numbers in [0, 1) (Adam's betas)"
+        if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, Iterable):
+            self._fail(name, expected, TypeError)
+        items = tuple(value)
+        if any(isinstance(item, bool) or not isinstance(item, (int, float)) for item in items):
+            self._fail(name, expected, TypeError)
+        if len(items) != 2 or not all(0.0 <= item < 1.0 for item in items):
+            self._fail(name, expected)
+        setattr(self, name, tuple(float(item) for item in items))
+
     def check_instance(self, name: str, kind: type, *, optional: bool = False) -> None:
         """Field ``name`` is a ``kind``, or a mapping of its fields (as ``to_dict`` wrote it,
         then stored as a ``kind``); None too when ``optional``."""

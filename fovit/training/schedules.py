@@ -8,7 +8,7 @@ from typing import Any
 
 import torch
 
-__all__ = ["WarmupCosine", "cosine_schedule", "BudgetCosine"]
+__all__ = ["WarmupCosine", "cosine_schedule", "BudgetCosine", "lr_schedule"]
 
 
 class WarmupCosine:
@@ -152,3 +152,29 @@ class BudgetCosine:
         """Restore the step count; the budget and warm-up are this run's (they may be extended)."""
         self.steps = int(state["steps"])
         self._apply()
+
+
+def lr_schedule(
+    optimizer: torch.optim.Optimizer,
+    schedule: str,
+    *,
+    warmup_steps: int,
+    total_steps: int,
+    budget: Any = None,
+    min_ratio: float = 0.0,
+    warmup_s: float = 0.0,
+) -> torch.optim.lr_scheduler.LambdaLR | BudgetCosine:
+    """A run's warm-up + cosine schedule: over its steps (``"steps"``: :func:`cosine_schedule`)
+    or over its time budget (``"time"``: :class:`BudgetCosine` over ``budget.limit_s`` seconds
+    of ``budget.elapsed()``, a :class:`~fovit.training.TimeBudget`; with ``warmup_s`` the
+    warm-up spans those seconds instead of ``warmup_steps``)."""
+    if schedule == "steps":
+        return cosine_schedule(optimizer, warmup_steps, total_steps, min_ratio)
+    if schedule != "time":
+        raise ValueError(f"schedule must be 'steps' or 'time', got {schedule!r}")
+    if budget is None or not budget.limit_s:
+        raise ValueError("schedule 'time' needs a time budget with a limit")
+    return BudgetCosine(
+        optimizer, 0 if warmup_s else warmup_steps, budget.limit_s, budget.elapsed, min_ratio,
+        warmup_s=warmup_s,
+    )  # fmt: skip

@@ -5,6 +5,10 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from fovit_robot.gaze.train import GazeTrainConfig
 
 
 def _channels(text: str) -> tuple[int, ...]:
@@ -17,7 +21,7 @@ def _channels(text: str) -> tuple[int, ...]:
     return values
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     from fovit.cli import OneLineArgumentParser
 
     parser = OneLineArgumentParser(prog="python -m fovit_robot.gaze", description=__doc__)
@@ -32,6 +36,9 @@ def main(argv: list[str] | None = None) -> int:
     train.add_argument("--out", required=True, help="run directory")
     train.add_argument("--batch", type=int, default=64, help="batch size (default 64)")
     train.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default 1e-4)")
+    train.add_argument("--betas", type=float, nargs=2, default=(0.9, 0.999), metavar=("B1", "B2"),
+                       help="Adam's betas (default 0.9 0.999)")  # fmt: skip
+    train.add_argument("--weight-decay", type=float, default=0.0, help="Adam's (default 0)")
     train.add_argument(
         "--pretrained", default=None, help="torchvision-format ResNet18 state dict file"
     )
@@ -71,32 +78,46 @@ def main(argv: list[str] | None = None) -> int:
 
     add_key_arguments(train)
     add_key_arguments(evaluate)
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     from fovit.cli import run_command
 
     return run_command("python -m fovit_robot.gaze", lambda: _run(args))
 
 
+# GazeTrainConfig fields whose option has another name (the rest are --field-name).
+FLAGS = {"batch_size": "--batch", "num_workers": "--workers"}
+
+
+def train_config(args: argparse.Namespace) -> GazeTrainConfig:
+    """The GazeTrainConfig of ``train``'s parsed options (validated: a bad value raises)."""
+    from fovit_robot.data.lerobot import keys_from_args
+    from fovit_robot.gaze.train import GazeTrainConfig
+
+    return GazeTrainConfig(
+        data=args.data, out=args.out, steps=args.steps, data_keys=keys_from_args(args),
+        batch_size=args.batch, lr=args.lr, betas=tuple(args.betas),
+        weight_decay=args.weight_decay, heatmap_loss=args.heatmap_loss,
+        heatmap_sigma=args.heatmap_sigma, pretrained=args.pretrained,
+        decoder_channels=args.decoder_channels, input_size=tuple(args.input_size),
+        seed=args.seed, val_fraction=args.val_fraction,
+        checkpoint_every=args.checkpoint_every, num_workers=args.workers,
+        device=args.device, resume=args.resume,
+    )  # fmt: skip
+
+
 def _run(args: argparse.Namespace) -> int:
     from fovit_robot.data.lerobot import keys_from_args
-    from fovit_robot.gaze.train import GazeTrainConfig, evaluate_gaze_run, train_gaze
+    from fovit_robot.gaze.train import evaluate_gaze_run, train_gaze
 
     if args.command == "train":
         from fovit.cli import check_input, check_output_folder, checked_config
 
-        config = checked_config(  # every value, before any work
-            lambda: GazeTrainConfig(
-                data=args.data, out=args.out, steps=args.steps, data_keys=keys_from_args(args),
-                batch_size=args.batch, lr=args.lr, heatmap_loss=args.heatmap_loss,
-                heatmap_sigma=args.heatmap_sigma, pretrained=args.pretrained,
-                decoder_channels=args.decoder_channels, input_size=tuple(args.input_size),
-                seed=args.seed, val_fraction=args.val_fraction,
-                checkpoint_every=args.checkpoint_every, num_workers=args.workers,
-                device=args.device, resume=args.resume,
-            ),
-            {"batch_size": "--batch", "num_workers": "--workers"},
-        )  # fmt: skip
+        config = checked_config(lambda: train_config(args), FLAGS)  # every value, before any work
         check_output_folder(config.out, "--out")
         check_input(config.data, "--data", "a dataset folder or a LeRobot root")
         check_input(config.pretrained, "--pretrained", "a ResNet18 state dict file")

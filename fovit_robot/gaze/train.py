@@ -142,6 +142,9 @@ class GazeTrainConfig(training.RunConfig):
             naming its camera and gaze features.
         batch_size: frames per step and process.
         lr: Adam learning rate.
+        betas: Adam's betas.
+        weight_decay: Adam's weight decay (an L2 penalty; none by default), not on biases and
+            norms (:func:`fovit.training.param_groups`).
         heatmap_loss: weight of the heatmap cross-entropy against a Gaussian of ``heatmap_sigma``
             UNet pixels at the gaze, added to the MSE on the gaze (see ``heatmap_cross_entropy``).
         heatmap_sigma: that Gaussian's width.
@@ -163,6 +166,8 @@ class GazeTrainConfig(training.RunConfig):
     data_keys: Any = None
     batch_size: int = 64
     lr: float = 1e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+    weight_decay: float = 0.0
     heatmap_loss: float = 0.0
     heatmap_sigma: float = 2.0
     pretrained: str | None = None
@@ -186,6 +191,8 @@ class GazeTrainConfig(training.RunConfig):
             self.check_instance("data_keys", KeyMap)
         self.check_int("batch_size", minimum=1)
         self.check_number("lr", above=0.0)
+        self.check_betas("betas")
+        self.check_number("weight_decay", minimum=0.0)
         self.check_number("heatmap_loss", minimum=0.0)
         self.check_number("heatmap_sigma", above=0.0)
         self.check_path("pretrained", optional=True)
@@ -219,7 +226,6 @@ def train_gaze(cfg: GazeTrainConfig) -> Path:
     info = training.init_distributed(cfg.device)
     run = training.RunFolder(cfg.out, resume=cfg.resume, exports=(GAZE_FILE, LEGACY_GAZE_FILE))
     training.seed_everything(cfg.seed + info.rank)
-
     count = read_dataset_meta(cfg.data, cfg.data_keys).num_episodes
     train_episodes, val_episodes = split_episodes(count, held_out=cfg.val_fraction, seed=cfg.seed)
     settings = cfg.settings(
@@ -228,74 +234,110 @@ def train_gaze(cfg: GazeTrainConfig) -> Path:
         val_episodes=list(val_episodes),
     )
     run.check_settings(settings, RESUME_RULES)
-
-    model = GazeUNet(cfg.input_size, cfg.decoder_channels, pretrained=cfg.pretrained).to(
-        info.device
-    )
+    model = GazeUNet(cfg.input_size, cfg.decoder_channels, pretrained=cfg.pretrained)
+    model = model.to(info.device)
     ddp_model = training.wrap_ddp(model, info)
     optimizer = training.make_optimizer(
-        torch.optim.Adam, model.parameters(), info.device, lr=cfg.lr
-    )
+        torch.optim.Adam, training.param_groups(model, cfg.weight_decay), info.device,
+        lr=cfg.lr, betas=cfg.betas,
+    )  # fmt: skip
     scaler = training.grad_scaler(info.device)
     train_set = _frame_dataset(cfg.data, list(train_episodes), model.input_size, cfg.data_keys)
-    frame_hw = _frame_hw(train_set)
     loader = training.ResumableLoader(  # collate: the dataset's batched gather, not re-stacked
         train_set, cfg.batch_size, seed=cfg.seed, num_workers=cfg.num_workers,
         collate_fn=type(train_set).collate,
     )  # fmt: skip
-    manager = training.CheckpointManager(
-        run.checkpoint_dir,
-        every=cfg.checkpoint_every,
-        model=model,
-        optimizer=optimizer,
-        scaler=scaler,
+    loop = training.TrainLoop(
+        run, total_steps=cfg.steps, log_every=cfg.log_every, checkpoint_every=cfg.checkpoint_every,
+        name="gaze", item_unit="img", model=model, optimizer=optimizer, scaler=scaler,
         loader=loader,
-    )
-    start = run.restore(manager)
+    )  # fmt: skip
     run.write_settings(settings, info={"kind": "gaze_unet_run"})
-    log = training.JsonlLogger(run.directory / "log.jsonl")
-
-    bar = training.ProgressBar(cfg.steps, initial=start, desc="gaze", unit="step", item_unit="img")
-    bar.write(f"gaze: {training.describe_process()}")
+    step = GazeStep(ddp_model, optimizer, scaler, cfg, _frame_hw(train_set))
     ddp_model.train()
-    batches = iter(loader)
-    for step in range(start + 1, cfg.steps + 1):
-        images, gaze = _batch_to(next(batches), info.device)
-        with training.autocast(info.device):
-            predicted, heatmap = ddp_model(images, return_heatmap=True)
-        loss = F.mse_loss(predicted.float(), gaze)
-        if cfg.heatmap_loss > 0:
-            loss = loss + cfg.heatmap_loss * heatmap_cross_entropy(heatmap, gaze, cfg.heatmap_sigma)
-        if not math.isfinite(loss.item()):
-            raise FloatingPointError(f"gaze training: loss is {loss.item()} at step {step}")
-        training.optimizer_step(loss, optimizer, scaler)
-        half = gaze.new_tensor([frame_hw[1] / 2, frame_hw[0] / 2])
-        px = float(((predicted.detach().float() - gaze) * half).norm(dim=-1).mean())
-        bar.update(1, items=images.shape[0] * info.world_size, loss=loss.item(), px=px)
-        if step % cfg.log_every == 0 or step == cfg.steps:
-            log.log(step=step, loss=loss.item(), train_px=px, lr=optimizer.param_groups[0]["lr"])
-        manager.maybe_save(step, final=step == cfg.steps, **run.checkpoint_extra())
-    bar.close()
-
+    loop.run(
+        step, loader, items=cfg.batch_size * info.world_size, show=("loss", "train_px"),
+        row=lambda metrics: {**metrics, "lr": optimizer.param_groups[0]["lr"]},
+    )  # fmt: skip
     export = run.directory / GAZE_FILE
     if info.is_main:
-        extra: dict[str, Any] = {"steps": cfg.steps, "val_episodes": list(val_episodes)}
-        if val_episodes:
-            val_set = _frame_dataset(cfg.data, list(val_episodes), model.input_size, cfg.data_keys)
-            errors = gaze_errors(model, val_set, frame_hw, device=info.device)
-            extra["val"] = errors
-            log.log(step=cfg.steps, **{f"val_{k}": v for k, v in errors.items() if k != "image_hw"})
-            bar.write(
-                f"gaze: held-out mean error {errors['mean_px']:.2f} px "
-                f"over {errors['frames']} frames "
-                f"(always-centre baseline {errors['centre_mean_px']:.2f} px)"
-            )
-        save_gaze_model(model.cpu(), export, extra=extra)
-        bar.write(f"gaze: wrote {export}")
-    log.close()
-    training.barrier()
+        _export(model, cfg, val_episodes, step.frame_hw, loop, export, info.device)
+    loop.close()
     training.cleanup_distributed()
     return export
+
+
+class GazeStep:
+    """One optimisation step of the gaze UNet: the MSE on the gaze (plus the heatmap
+    cross-entropy), backward and the Adam step.
+
+    Args:
+        model: the UNet (or its DDP wrapper).
+        optimizer: its optimizer.
+        scaler: from :func:`fovit.training.grad_scaler`.
+        cfg: the run's settings (``heatmap_loss``, ``heatmap_sigma``).
+        frame_hw: (H, W) of the recorded frames, for the error in pixels.
+    """
+
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        optimizer: torch.optim.Optimizer,
+        scaler: torch.amp.GradScaler,
+        cfg: GazeTrainConfig,
+        frame_hw: tuple[int, int],
+    ) -> None:
+        self.model, self.optimizer, self.scaler = model, optimizer, scaler
+        self.heatmap_loss, self.heatmap_sigma = cfg.heatmap_loss, cfg.heatmap_sigma
+        self.frame_hw = frame_hw
+        self.device = next(training.unwrap_model(model).parameters()).device
+
+    def __call__(self, batch: dict[str, Any], step: int) -> dict[str, float]:
+        """Train on one batch; returns ``{"loss", "train_px"}`` (the mean error in pixels).
+
+        Raises:
+            FloatingPointError: the loss is not finite.
+        """
+        images, gaze = _batch_to(batch, self.device)
+        with training.autocast(self.device):
+            predicted, heatmap = self.model(images, return_heatmap=True)
+        loss = F.mse_loss(predicted.float(), gaze)
+        if self.heatmap_loss > 0:
+            loss = loss + self.heatmap_loss * heatmap_cross_entropy(
+                heatmap, gaze, self.heatmap_sigma
+            )
+        if not math.isfinite(loss.item()):
+            raise FloatingPointError(f"gaze training: loss is {loss.item()} at step {step}")
+        training.optimizer_step(loss, self.optimizer, self.scaler)
+        half = gaze.new_tensor([self.frame_hw[1] / 2, self.frame_hw[0] / 2])
+        px = float(((predicted.detach().float() - gaze) * half).norm(dim=-1).mean())
+        return {"loss": loss.item(), "train_px": px}
+
+
+def _export(
+    model: GazeUNet,
+    cfg: GazeTrainConfig,
+    val_episodes: list[int],
+    frame_hw: tuple[int, int],
+    loop: training.TrainLoop,
+    export: Path,
+    device: torch.device,
+) -> None:
+    """The held-out error (logged) and ``gaze.safetensors``, on rank 0."""
+    extra: dict[str, Any] = {"steps": cfg.steps, "val_episodes": list(val_episodes)}
+    if val_episodes:
+        val_set = _frame_dataset(cfg.data, list(val_episodes), model.input_size, cfg.data_keys)
+        errors = gaze_errors(model, val_set, frame_hw, device=device)
+        extra["val"] = errors
+        loop.log.log(
+            step=cfg.steps, **{f"val_{k}": v for k, v in errors.items() if k != "image_hw"}
+        )
+        loop.bar.write(
+            f"gaze: held-out mean error {errors['mean_px']:.2f} px over {errors['frames']} "
+            f"frames (always-centre baseline {errors['centre_mean_px']:.2f} px)"
+        )
+    save_gaze_model(model.cpu(), export, extra=extra)
+    loop.bar.write(f"gaze: wrote {export}")
 
 
 def evaluate_gaze_run(

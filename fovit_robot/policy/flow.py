@@ -163,6 +163,11 @@ class FlowTransformer(nn.Module):
         )
         self.final = FinalLayer(dim, action_dim)
 
+    def no_weight_decay(self) -> set[str]:
+        """Exempt from weight decay under the standard rule (:func:`fovit.training.param_groups`):
+        the positional embedding."""
+        return {"pos_embed"}
+
     def forward(
         self,
         x_t: torch.Tensor,

@@ -83,6 +83,11 @@ class QFormer(nn.Module):
         )
         self.norm = nn.LayerNorm(dim)
 
+    def no_weight_decay(self) -> set[str]:
+        """Exempt from weight decay under the standard rule (:func:`fovit.training.param_groups`):
+        the queries and the keys' positional embedding."""
+        return {"queries", "key_pos_embed"}
+
     def forward(self, tokens: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
         """Args:
             tokens: (B, N, in_dim) image features.
