@@ -161,8 +161,8 @@ class TrainLoop:
             run.checkpoint_dir, every=checkpoint_every, keep=keep, **tracked
         )
         self.extra: dict[str, Any] = dict(run.checkpoint["extra"]) if run.checkpoint else {}
+        self.budget.restore(self.extra)  # before the schedule's state: BudgetCosine reads it
         self.start = self.step = run.restore(self.checkpoints)
-        self.budget.restore(self.extra)
         self.metrics: Mapping[str, Any] = {}
         self.last_checkpoint: Path | None = None
         self.log = JsonlLogger(run.directory / "log.jsonl")
