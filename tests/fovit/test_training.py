@@ -562,6 +562,56 @@ def test_an_unfused_optimizer_checkpoint_resumes_into_a_fused_optimizer(tmp_path
     assert float(fused.state[model.weight]["step"]) == 2.0
 
 
+@pytest.mark.parametrize("pos_embed", ["slot", "geometry"])
+def test_mae_weight_decay_groups_are_those_of_its_old_rule(pos_embed):
+    """The MAE's groups from the models' no_weight_decay() are the ones the MAE trainer built
+    from its own list before (no decay for 1-D parameters and these leaf names), in order."""
+    from fovit.mae import MAE
+
+    mae = MAE("vit_tiny", "foveated", decoder_width=32, decoder_depth=1, decoder_heads=2,
+              depth=1, pos_embed=pos_embed)  # fmt: skip
+    leaves = {"pos_embed", "registers", "mask_token", "decoder_pos", "decoder_register_pos"}
+    named = list(mae.named_parameters())
+    old_skip = [p for n, p in named if p.ndim <= 1 or n.rsplit(".", 1)[-1] in leaves]
+    old_decay = [p for n, p in named if not (p.ndim <= 1 or n.rsplit(".", 1)[-1] in leaves)]
+    groups = training.param_groups(mae, 0.05)
+    assert [g["weight_decay"] for g in groups] == [0.05, 0.0]
+    assert all("name" not in g for g in groups)
+    assert [id(p) for p in groups[0]["params"]] == [id(p) for p in old_decay]
+    assert [id(p) for p in groups[1]["params"]] == [id(p) for p in old_skip]
+    declared = training.no_weight_decay_names(mae)
+    expected = {"encoder.registers", "mask_token", "decoder_pos", "decoder_register_pos"}
+    assert declared == expected | ({"encoder.pos_embed"} if pos_embed == "slot" else set())
+    assert declared <= dict(named).keys()  # every declared name is a parameter
+
+
+def test_param_groups_parts_frozen_parameters_and_no_decay():
+    class Net(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.body = nn.Linear(3, 4)
+            self.token = nn.Parameter(torch.zeros(1, 4))
+            self.head = nn.Sequential(nn.Linear(4, 4), nn.LayerNorm(4))
+            self.frozen = nn.Linear(4, 4).requires_grad_(False)
+
+        def no_weight_decay(self) -> set[str]:
+            return {"token"}
+
+    net = Net()
+    parts = training.param_groups(net, 0.1, parts={"body": {"lr": 1e-5}}, rest="rest")
+    assert [(g["name"], g["weight_decay"], g.get("lr")) for g in parts] == [
+        ("body", 0.1, 1e-5), ("body.no_decay", 0.0, 1e-5), ("rest", 0.1, None),
+        ("rest.no_decay", 0.0, None),
+    ]  # fmt: skip
+    assert parts[0]["params"] == [net.body.weight] and parts[1]["params"] == [net.body.bias]
+    assert parts[2]["params"] == [net.head[0].weight]
+    assert parts[3]["params"] == [net.token, net.head[0].bias, *net.head[1].parameters()]
+    # Nothing to exempt (no weight decay, or exempt=False): one group per part, nothing frozen.
+    trainable = [p for p in net.parameters() if p.requires_grad]
+    for groups in (training.param_groups(net, 0.0), training.param_groups(net, 0.1, exempt=False)):
+        assert len(groups) == 1 and groups[0]["params"] == trainable
+
+
 def test_resolve_precision_picks_by_device_and_measurement(monkeypatch):
     from fovit.training import precision
 
