@@ -13,6 +13,8 @@ status 2 instead of showing a usage block or a traceback.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import os
 import re
 import sys
@@ -31,6 +33,8 @@ __all__ = [
     "check_output_file",
     "check_output_folder",
     "checked_config",
+    "command_line",
+    "config_command",
     "one_line",
     "run_command",
 ]
@@ -119,6 +123,146 @@ def checked_config(build: Callable[[], T], flags: Mapping[str, str] | None = Non
             flag = (flags or {}).get(field, "--" + field.replace("_", "-"))
             message = f"{flag} {message[found.start(2) :]}"
         raise UsageError(message) from None
+
+
+def command_line(
+    parser: argparse.ArgumentParser,
+    values: Mapping[str, Any],
+    flags: Mapping[str, str] | None = None,
+    *,
+    prog: str | None = None,
+    command: str | None = None,
+    unsettable: Mapping[str, Any] | None = None,
+) -> list[str]:
+    """The command line that ``parser`` parses into ``values``: what a typed call of a command's
+    function (a config) would be on its command line, e.g. to log it.
+
+    Each name of ``values`` (a config's field, a function's argument) stands for the option
+    ``flags[name]`` (or the argument whose ``dest`` that is), else for the argument whose
+    ``dest`` is ``name``. An option whose value is
+    the parser's default is left out; a store-true ``--no-X`` option stands for a bool that is
+    False when given (``amp`` -> ``--no-amp``); a mapping is written ``KEY=VALUE`` (values as
+    JSON, as ``--set KEY=VALUE`` options read them); a sequence for one
+    argument (a custom ``type``) is joined by commas. A name without an argument is left out when
+    its value is ``unsettable[name]`` (what the command gives it), or None.
+
+    Args:
+        parser: the command's parser.
+        values: name -> value.
+        flags: name -> option string (or ``dest``), where the name is not the argument's
+            ``dest``.
+        prog: the words the line starts with (default ``parser.prog``).
+        command: a subcommand: its parser's arguments, its name after ``prog``.
+        unsettable: name -> value, for names the command line has no argument for.
+
+    Returns:
+        The words of the line (``shlex.join`` them to print).
+
+    Raises:
+        ValueError: a name has no argument (and not its ``unsettable`` value), or a value cannot
+            be written for its argument (None for an option whose default is not None).
+    """
+    words = (prog or parser.prog).split()
+    if command is not None:
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        parser = sub.choices[command]
+        words.append(command)
+    by_option = parser._option_string_actions
+    by_dest = {a.dest: a for a in parser._actions if a.dest != argparse.SUPPRESS}
+    positionals: list[str] = []
+    options: list[str] = []
+    for name, value in values.items():
+        key = flags.get(name, name) if flags else name  # an option string, or a dest
+        action = by_option.get(key) or by_dest.get(key)
+        if action is None:
+            if value is None or (unsettable and name in unsettable and value == unsettable[name]):
+                continue
+            raise ValueError(
+                f"command_line: {parser.prog} has no option for {name!r} (= {value!r})"
+            )
+        if not action.option_strings:
+            positionals.append(_argument_text(value, action))
+            continue
+        option = key if key in by_option else action.option_strings[-1]
+        if isinstance(action, argparse.BooleanOptionalAction):
+            if bool(value) != bool(action.default):
+                options.append(action.option_strings[0 if value else 1])
+        elif isinstance(action, argparse._StoreTrueAction):
+            if bool(value) != option.startswith("--no-"):
+                options.append(option)
+        elif not _same(value, action.default):
+            if value is None:
+                raise ValueError(f"command_line: {option} cannot say None (its default is "
+                                 f"{action.default!r})")  # fmt: skip
+            written = _argument_text(value, action)
+            options += [option, *(written if isinstance(written, list) else [written])]
+    return [*words, *positionals, *options]
+
+
+def config_command(
+    parser: argparse.ArgumentParser,
+    config: Any,
+    flags: Mapping[str, str] | None = None,
+    *,
+    command: str | None = None,
+    expand: Mapping[str, Callable[[Any], Mapping[str, Any]]] | None = None,
+) -> list[str]:
+    """The command line of a trainer's config dataclass: :func:`command_line` of its fields, a
+    field without an option left out at its default.
+
+    Args:
+        parser: the trainer's parser.
+        config: the config (a dataclass instance).
+        flags: field -> option, where the option's ``dest`` is not the field's name.
+        command: the parser's subcommand that takes the config (``"train"``).
+        expand: field -> a function of its value giving several arguments by ``dest`` (e.g.
+            a map of dataset keys as its ``--*-key`` options).
+
+    Raises:
+        ValueError: a field that has no option is not at its default.
+    """
+    values: dict[str, Any] = {}
+    defaults: dict[str, Any] = {}
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if expand and f.name in expand:
+            values.update(expand[f.name](value))
+            continue
+        values[f.name] = value
+        if f.default is not dataclasses.MISSING:
+            defaults[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            defaults[f.name] = f.default_factory()
+    return command_line(parser, values, flags, command=command, unsettable=defaults)
+
+
+def _same(value: Any, default: Any) -> bool:
+    if isinstance(value, (list, tuple)) and isinstance(default, (list, tuple)):
+        return list(value) == list(default)
+    if isinstance(value, Mapping) and isinstance(default, (list, tuple)):
+        return not value and not default
+    return value == default
+
+
+def _argument_text(value: Any, action: argparse.Action) -> Any:
+    """One argument's value as the words that parse into it (a list for several)."""
+    if isinstance(value, Mapping):
+        return [f"{key}={_override_text(item)}" for key, item in value.items()]
+    if isinstance(value, (list, tuple)):
+        if action.nargs is None:  # one word its ``type`` splits
+            return ",".join(str(item) for item in value)
+        return [str(item) for item in value]
+    return os.fspath(value) if isinstance(value, os.PathLike) else str(value)
+
+
+def _override_text(value: Any) -> str:
+    """``value`` as ``KEY=VALUE`` writes it: a string as it is unless it would read as JSON."""
+    if isinstance(value, str):
+        try:
+            json.loads(value)
+        except json.JSONDecodeError:
+            return value
+    return json.dumps(value)
 
 
 def check_output_file(path: str | os.PathLike | None, option: str) -> None:

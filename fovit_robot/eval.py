@@ -356,7 +356,8 @@ def write_video(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: floa
     return path
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``python -m fovit_robot.eval``."""
     from fovit.cli import OneLineArgumentParser
 
     parser = OneLineArgumentParser(
@@ -374,7 +375,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--video-episodes", type=int, default=1)
     parser.add_argument("--max-steps", type=int, default=None, help="default: the task's limit")
     parser.add_argument("--json", default=None, help="also write the summary to this JSON file")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     from fovit.cli import run_command
 
     return run_command("python -m fovit_robot.eval", lambda: _run(args))
@@ -416,11 +421,17 @@ def _run(args: argparse.Namespace) -> int:
     )  # fmt: skip
     print(result.format())
     if args.json:
-        from fovit.utils import atomic_write_text
-
-        payload = {**result.summary(), "per_episode": [asdict(e) for e in result.episodes]}
-        atomic_write_text(json.dumps(payload, indent=2), args.json)
+        write_json(result, args.json)
     return 0
+
+
+def write_json(result: EvalResult, path: str | os.PathLike) -> None:
+    """Write ``result``'s summary and its episodes (``per_episode``) to the JSON file ``path``
+    (what ``--json`` writes)."""
+    from fovit.utils import atomic_write_text
+
+    payload = {**result.summary(), "per_episode": [asdict(e) for e in result.episodes]}
+    atomic_write_text(json.dumps(payload, indent=2), path)
 
 
 def _task_of_run(run: str | os.PathLike) -> str:

@@ -11,9 +11,15 @@ variant ends its schedule however many steps it reaches), and its final EMA poli
 the same seeded episodes, standard and with distractors.
 
 Every piece of work is a *stage* run in its own process with one thread (``--jobs`` of them at a
-time, one per core). A finished stage writes ``stages/<stage>.json`` and is never recomputed; an
-interrupted grid continues where it stopped (recording, gaze and policy training resume from their
-last checkpoint). Layout of ``--out``::
+time, one per core): a process of its own keeps each stage's CPU time (its budget's clock, and
+the ``cpu_s`` of its record) and its thread settings apart from the others'. The process calls
+the stages' functions with their typed configs (:func:`fovit_robot.record.record`,
+:func:`~fovit_robot.gaze.train.train_gaze`, :func:`fovit.mae.train`,
+:func:`~fovit_robot.train.train_policy`, :func:`~fovit_robot.eval.evaluate_policy`); the command
+line equivalent to each call is printed into the stage's log and kept in its record. A finished
+stage writes ``stages/<stage>.json`` and is never recomputed; an interrupted grid continues where
+it stopped (recording, gaze and policy training resume from their last checkpoint). Layout of
+``--out``::
 
     experiment.json               settings; a changed setting is refused on resume
     <Task>/data/                  demonstrations
@@ -22,7 +28,9 @@ last checkpoint). Layout of ``--out``::
     <Task>/<variant>/eval_<condition>.json
     <Task>/<variant>/<arm>/...    the same for another arm of the cell (below)
     pretraining/                  MAE pretraining (frames of all six tasks, one MAE per pattern)
-    stages/<stage>.json           per finished stage: CPU and wall seconds, code revision, result
+    stages/<stage>.json           per finished stage: CPU and wall seconds, code revision, result,
+                                  the equivalent commands
+    logs/<stage>.log              what the stage printed
     results/table3.{json,md,png}  rebuilt whenever a stage finishes
     log.txt
 
@@ -44,6 +52,7 @@ import dataclasses
 import json
 import os
 import resource
+import shlex
 import subprocess
 import sys
 import time
@@ -64,12 +73,13 @@ PRETRAINING = "pretraining"  # the "task" of the grid-wide MAE stages
 PATTERN_OF = {"fine": "fine", "coarse": "coarse", "fov-act": "foveated", "fov-unet": "foveated"}
 ARM_MAE, ARM_MATCHED = "mae", "matched"
 MATCHED_VARIANTS = ("fine", "fov-unet")  # fine trains for the budget; fov-unet for fine's steps
-# MAE pretraining on the grid's frames: vit_tiny with a small decoder (one CPU thread).
-MAE_SETTINGS = [
-    "--size", "vit_tiny", "--decoder-width", "128", "--decoder-depth", "2", "--decoder-heads", "4",
-    "--batch", "16", "--lr", "5e-4", "--workers", "0", "--threads", "1", "--device", "cpu",
-    "--seed", "0", "--save-every", "200", "--keep", "1", "--log-every", "50", "--eval-images", "0",
-]  # fmt: skip
+# MAE pretraining on the grid's frames: vit_tiny with a small decoder (one CPU thread); the
+# fovit.mae.TrainConfig fields besides the run's own (out, pattern, data, budget).
+MAE_SETTINGS: dict[str, Any] = {
+    "size": "vit_tiny", "decoder_width": 128, "decoder_depth": 2, "decoder_heads": 4,
+    "batch": 16, "lr": 5e-4, "workers": 0, "threads": 1, "device": "cpu", "seed": 0,
+    "save_every": 200, "keep": 1, "log_every": 50, "eval_images": 0,
+}  # fmt: skip
 
 # "Look, Focus, Act", Table III, no pretraining: success % (fine, coarse, fov-act, fov-unet).
 PAPER_TABLE3: dict[str, dict[str, tuple[int, int, int, int]]] = {
@@ -313,6 +323,7 @@ class Experiment:
         self.out = Path(out)
         self.config = config
         self.publish = None if publish is None else Path(publish)
+        self._commands: list[str] = []  # the stage's calls as command lines (run_stage)
 
     # ------------------------------------------------------------------------------ layout
     def data_dir(self, task: str) -> Path:
@@ -382,10 +393,15 @@ class Experiment:
 
     # ------------------------------------------------------------------------------ stages
     def run_stage(self, stage: Stage) -> dict[str, Any]:
-        """Run one stage in this process (resuming its own work) and write its record."""
+        """Run one stage in this process (resuming its own work) and write its record.
+
+        The record holds the stage's CPU and wall seconds (this process and its children), its
+        peak memory, the code revision, the result, and the command line equivalent to each call
+        the stage made (``commands``; also printed, into the stage's log)."""
         from fovit.utils import atomic_write_text
 
         wall = time.monotonic()
+        self._commands = []
         result = getattr(self, f"_stage_{stage.kind}")(stage)
         usage = [resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
         record = {
@@ -395,75 +411,113 @@ class Experiment:
             "peak_rss_mib": max(u.ru_maxrss for u in usage) / 1024,
             "code_revision": code_revision(),
             "result": result,
+            "commands": self._commands,
         }
         atomic_write_text(json.dumps(record, indent=2), self.stage_file(stage.id))
         return record
 
-    def _stage_record(self, stage: Stage) -> dict[str, Any]:
+    def _call(self, command: list[str], function: Any, *args: Any, **kwargs: Any) -> Any:
+        """``function(*args, **kwargs)``, its equivalent ``command`` printed and kept first."""
+        line = shlex.join(command)
+        self._commands.append(line)
+        print(f"$ {line}", flush=True)
+        return function(*args, **kwargs)
+
+    def record_arguments(self, task: str, out: Path, **conditions: Any) -> dict[str, Any]:
+        """The :func:`fovit_robot.record.record` arguments of a recording into ``out`` (resumed
+        when it holds a dataset); ``conditions``: its seed, episodes, lighting."""
+        return {
+            "task": task, "out": out, "image_size": tuple(self.config.image_size),
+            "progress": False, "resume": (out / "meta.json").exists(), **conditions,
+        }  # fmt: skip
+
+    def _record(self, arguments: dict[str, Any]) -> None:
+        from fovit.cli import command_line
         from fovit_robot import record
 
-        data = self.data_dir(stage.task)
-        h, w = self.config.image_size
-        argv = ["--task", stage.task, "--episodes", str(self.config.demos_for(stage.task))]
-        argv += ["--out", str(data), "--seed", "0", "--image-size", str(h), str(w)]
-        argv += ["--no-progress"] + (["--resume"] if (data / "meta.json").exists() else [])
-        _call(record.main, argv, "record")
+        flags = {"progress": "--no-progress"}
+        command = command_line(record._parser(), arguments, flags)
+        summary = self._call(command, record.record, **arguments)
+        print(summary.format(), flush=True)
+        if summary.total_episodes < arguments["episodes"]:
+            raise RuntimeError(
+                f"record: only {summary.total_episodes} of {arguments['episodes']} episodes after "
+                f"{summary.attempts} attempts: {shlex.join(command)}"
+            )
+
+    def _stage_record(self, stage: Stage) -> dict[str, Any]:
         from fovit_robot.data import read_meta
 
+        data = self.data_dir(stage.task)
+        episodes = self.config.demos_for(stage.task)
+        self._record(self.record_arguments(stage.task, data, episodes=episodes, seed=0))
         meta = read_meta(data)
         return {"episodes": meta.num_episodes, "frames": meta.num_frames}
 
-    def _stage_gaze(self, stage: Stage) -> dict[str, Any]:
-        from fovit_robot.gaze.__main__ import main as gaze_main
-        from fovit_robot.gaze.train import evaluate_gaze_run
+    def gaze_config(self, task: str) -> Any:
+        """The :class:`~fovit_robot.gaze.GazeTrainConfig` of ``task``'s gaze UNet."""
+        from fovit_robot.gaze.train import GazeTrainConfig
 
-        run = self.gaze_dir(stage.task)
-        c = self.config
-        argv = ["train", "--data", str(self.data_dir(stage.task)), "--out", str(run)]
-        argv += ["--steps", str(c.gaze_steps), "--batch", str(c.gaze_batch), "--lr", str(c.gaze_lr)]
-        argv += ["--decoder-channels", "64,32,16,16,8", "--heatmap-loss", "1e-3"]
-        argv += ["--checkpoint-every", "50"] + (["--resume"] if (run / "run.json").exists() else [])
-        _call(gaze_main, argv, "gaze train")
-        errors = evaluate_gaze_run(run)
+        run, c = self.gaze_dir(task), self.config
+        return GazeTrainConfig(
+            data=str(self.data_dir(task)), out=str(run), steps=c.gaze_steps,
+            batch_size=c.gaze_batch, lr=c.gaze_lr, decoder_channels=(64, 32, 16, 16, 8),
+            heatmap_loss=1e-3, checkpoint_every=50, resume=(run / "run.json").exists(),
+        )  # fmt: skip
+
+    def _stage_gaze(self, stage: Stage) -> dict[str, Any]:
+        from fovit_robot.gaze.__main__ import train_command
+        from fovit_robot.gaze.train import evaluate_gaze_run, train_gaze
+
+        cfg = self.gaze_config(stage.task)
+        self._call(train_command(cfg), train_gaze, cfg)
+        errors = evaluate_gaze_run(cfg.out)
         keep = ("mean_px", "median_px", "centre_mean_px", "frames", "image_hw")
-        return {"steps": c.gaze_steps, **{k: errors[k] for k in keep if k in errors}}
+        return {"steps": cfg.steps, **{k: errors[k] for k in keep if k in errors}}
 
     def _stage_frames(self, stage: Stage) -> dict[str, Any]:
         """Frames for MAE: episodes of every task with random lighting, every n-th frame."""
-        from fovit_robot import list_tasks, record
+        from fovit_robot import list_tasks
         from fovit_robot.data.export import export_frames
 
         c = self.config
-        h, w = c.image_size
         frames = 0
         for task in list_tasks():
             data = self.out / PRETRAINING / "data" / task
-            argv = ["--task", task, "--episodes", str(c.mae_frame_episodes), "--out", str(data)]
-            argv += ["--seed", str(c.mae_seed_base), "--lighting", "random"]
-            argv += ["--image-size", str(h), str(w), "--no-progress"]
-            argv += ["--resume"] if (data / "meta.json").exists() else []
-            _call(record.main, argv, "record (MAE frames)")
+            self._record(self.record_arguments(
+                task, data, episodes=c.mae_frame_episodes, seed=c.mae_seed_base,
+                lighting="random",
+            ))  # fmt: skip
             frames += len(
                 export_frames(data, self.frames_dir(), stride=c.mae_frame_stride, progress=False)
             )
         return {"frames": frames, "tasks": list_tasks(), "episodes_per_task": c.mae_frame_episodes}
 
+    def mae_config(self, pattern: str) -> Any:
+        """The :class:`fovit.mae.TrainConfig` of ``pattern``'s MAE: :data:`MAE_SETTINGS` for
+        ``mae_budget_cpu_min`` of CPU time, its schedule spanning the budget."""
+        from fovit.mae import TrainConfig
+
+        run = self.mae_dir(pattern)
+        return TrainConfig(
+            out=str(run), pattern=pattern, data=str(self.frames_dir()), **MAE_SETTINGS,
+            steps=1_000_000, time_limit_min=self.config.mae_budget_cpu_min, time_clock="cpu",
+            schedule="time", resume=(run / "config.json").exists(),
+        )  # fmt: skip
+
     def _stage_mae(self, stage: Stage) -> dict[str, Any]:
         """One MAE per pattern on the frames, for ``mae_budget_cpu_min``; its encoder exported."""
-        from fovit.mae.cli import main as mae_main
+        from fovit.cli import command_line
+        from fovit.mae import export_encoder, train
+        from fovit.mae.cli import _parser, train_command
         from fovit.training import read_jsonl
 
-        c = self.config
         run, encoder = self.mae_dir(stage.variant), self.encoder_file(stage.variant)
         if not encoder.exists():
-            argv = ["train", "--out", str(run), "--pattern", stage.variant]
-            argv += ["--data", str(self.frames_dir()), *MAE_SETTINGS, "--steps", "1000000"]
-            argv += ["--time-limit", str(c.mae_budget_cpu_min), "--time-clock", "cpu"]
-            argv += ["--schedule", "time"] + (
-                ["--resume"] if (run / "config.json").exists() else []
-            )
-            _call(mae_main, argv, "mae train")
-            _call(mae_main, ["export", str(run), "--out", str(encoder)], "mae export")
+            cfg = self.mae_config(stage.variant)
+            self._call(train_command(cfg), train, cfg)
+            export = command_line(_parser(), {"run": run, "out": encoder}, command="export")
+            self._call(export, export_encoder, run, encoder)
         last = [r for r in read_jsonl(run / "log.jsonl") if "loss" in r][-1]
         return {
             "pattern": stage.variant,
@@ -473,35 +527,41 @@ class Experiment:
             "baseline": float(last["baseline"]),
         }
 
+    def policy_config(self, stage: Stage) -> Any:
+        """The :class:`~fovit_robot.train.PolicyTrainConfig` of a training stage: the grid's CPU
+        budget (the matched arm's for its ``fine``) ends the run and its schedule spans it; the
+        matched arm's ``fov-unet`` trains for the steps its ``fine`` reached instead. It always
+        resumes (or starts) the run in the cell's folder."""
+        from fovit_robot.train import PolicyTrainConfig, parse_overrides
+
+        c = self.config
+        if stage.arm == ARM_MATCHED and stage.variant != "fine":  # fine's steps, no time limit
+            fine = self.stage_record(f"train.{stage.task}.fine.{ARM_MATCHED}")
+            length = {"steps": fine["result"]["steps"], "schedule": "steps"}
+        else:  # the steps only bound the run
+            budget = c.matched_budget_cpu_min if stage.arm == ARM_MATCHED else c.budget_cpu_min
+            length = {"steps": 1_000_000, "time_limit_min": budget, "schedule": "time"}
+        pretrained = {}
+        if stage.arm == ARM_MAE:
+            encoder = self.encoder_file(PATTERN_OF[stage.variant])
+            pretrained = {"vit_weights": str(encoder), "vit_lr": c.vit_lr_pretrained}
+        gaze = str(self.gaze_dir(stage.task)) if stage.variant == "fov-unet" else None
+        return PolicyTrainConfig(
+            data=str(self.data_dir(stage.task)), policy=stage.variant,
+            out=str(self.train_dir(stage.task, stage.variant, stage.arm)), preset=c.preset,
+            batch_size=c.batch, lr=c.lr, warmup=c.warmup, time_clock="cpu",
+            checkpoint_every=c.checkpoint_every, seed=_arm_seed(stage.arm), gaze_model=gaze,
+            overrides=parse_overrides(c.policy_overrides), resume=True, **length, **pretrained,
+        )  # fmt: skip
+
     def _stage_train(self, stage: Stage) -> dict[str, Any]:
         from fovit.training import read_jsonl
         from fovit_robot import train
 
-        c = self.config
-        run = self.train_dir(stage.task, stage.variant, stage.arm)
-        argv = ["--data", str(self.data_dir(stage.task)), "--policy", stage.variant]
-        argv += ["--out", str(run), "--preset", c.preset, "--batch", str(c.batch)]
-        argv += ["--lr", str(c.lr), "--warmup", str(c.warmup), "--time-clock", "cpu"]
-        argv += ["--checkpoint-every", str(c.checkpoint_every)]
-        argv += ["--seed", str(_arm_seed(stage.arm))]
-        budget = c.budget_cpu_min
-        if stage.arm == ARM_MATCHED and stage.variant != "fine":  # fine's steps, no time limit
-            steps = self.stage_record(f"train.{stage.task}.fine.{ARM_MATCHED}")["result"]["steps"]
-            argv += ["--steps", str(steps), "--schedule", "steps"]
-            budget = None
-        else:  # the steps only bound the run: the CPU budget ends it, the schedule spans it
-            if stage.arm == ARM_MATCHED:
-                budget = c.matched_budget_cpu_min
-            argv += ["--steps", "1000000", "--time-limit", str(budget), "--schedule", "time"]
-        if stage.arm == ARM_MAE:
-            argv += ["--vit-weights", str(self.encoder_file(PATTERN_OF[stage.variant]))]
-            argv += ["--vit-lr", str(c.vit_lr_pretrained)]
-        if stage.variant == "fov-unet":
-            argv += ["--gaze-model", str(self.gaze_dir(stage.task))]
-        if c.policy_overrides:
-            argv += ["--set", *c.policy_overrides]
+        cfg = self.policy_config(stage)
+        run = Path(cfg.out)
         if not (run / train.POLICY_FILE).exists():  # the final export: the run is finished
-            _call(train.main, [*argv, "--resume"], "train")  # resumes, or starts a new run
+            self._call(train.train_command(cfg), train.train_policy, cfg)
         rows = [r for r in read_jsonl(run / "log.jsonl") if "train_s" in r]
         last = rows[-1]
         run_info = read_json(run / "run.json")
@@ -512,21 +572,28 @@ class Experiment:
             "final_loss": float(last["loss"]),
             "params_m": run_info.get("params_m"),
             "train_seed": _arm_seed(stage.arm),
-            "budget_cpu_min": budget,
+            "budget_cpu_min": cfg.time_limit_min,
             "precision": run_info.get("precision", "fp32"),
         }
 
     def _stage_eval(self, stage: Stage) -> dict[str, Any]:
+        from fovit.cli import command_line
         from fovit_robot import eval as evaluation
 
         c = self.config
         target = self.eval_file(stage.task, stage.variant, stage.condition, stage.arm)
-        argv = [str(self.train_dir(stage.task, stage.variant, stage.arm)), "--task", stage.task]
-        argv += ["--episodes", str(c.eval_episodes), "--seed-base", str(c.eval_seed_base)]
-        argv += ["--json", str(target)]
-        argv += ["--distractors"] if stage.condition == "distractors" else []
-        argv += ["--max-steps", str(c.eval_max_steps)] if c.eval_max_steps else []
-        _call(evaluation.main, argv, "eval")
+        arguments = {
+            "policy": self.train_dir(stage.task, stage.variant, stage.arm), "task": stage.task,
+            "episodes": c.eval_episodes, "seed_base": c.eval_seed_base,
+            "distractors": stage.condition == "distractors",
+            "max_steps": c.eval_max_steps or None,
+        }  # fmt: skip
+        command = command_line(
+            evaluation.build_parser(), {**arguments, "json": target}, {"policy": "run"}
+        )
+        result = self._call(command, evaluation.evaluate_policy, **arguments)
+        print(result.format(), flush=True)
+        evaluation.write_json(result, target)
         return read_json(target)
 
     # ------------------------------------------------------------------------------ results
@@ -656,12 +723,6 @@ def code_revision() -> str | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return commit + ("+dirty" if changed else "")
-
-
-def _call(main: Any, argv: list[str], what: str) -> None:
-    code = main(argv)
-    if code not in (0, None):
-        raise RuntimeError(f"{what} exited with {code}: {' '.join(argv)}")
 
 
 def format_markdown(
@@ -944,10 +1005,14 @@ def _logger(path: Path, stream: Any) -> Any:
 
 
 def _stage_main(argv: list[str]) -> int:
-    """Child process: ``_stage OUT KIND TASK VARIANT CONDITION [ARM]``."""
+    """Child process: ``_stage OUT KIND TASK VARIANT CONDITION [ARM]``; the grid's settings come
+    from ``OUT/experiment.json``."""
+    import logging
+
     import torch
 
     torch.set_num_threads(1)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")  # as the stages' commands do
     out, kind, task, variant, condition, *arm = argv
     stored = read_json(Path(out) / "experiment.json", "an experiment grid's experiment.json")
     experiment = Experiment(out, ExperimentConfig.from_dict(stored["config"]))

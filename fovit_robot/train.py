@@ -868,6 +868,15 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def train_command(cfg: PolicyTrainConfig) -> list[str]:
+    """The ``python -m fovit_robot.train`` line that trains as ``cfg`` says (what a caller of
+    :func:`train_policy` logs; :func:`train_config` of its parse gives ``cfg`` back)."""
+    from fovit.cli import config_command
+    from fovit_robot.data.lerobot import key_arguments
+
+    return config_command(build_parser(), cfg, FLAGS, expand={"data_keys": key_arguments})
+
+
 def train_config(args: argparse.Namespace) -> PolicyTrainConfig:
     """The PolicyTrainConfig of the parsed options (validated: a bad value raises)."""
     from fovit_robot.data.lerobot import keys_from_args

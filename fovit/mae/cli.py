@@ -13,7 +13,7 @@ from fovit.mae.engine import describe_eval, eval_dataset, evaluate_both, train
 from fovit.mae.figure import reconstruction_figure
 from fovit.mae.io import export_encoder, load_mae, run_config
 
-__all__ = ["main"]
+__all__ = ["main", "train_command"]
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -134,6 +134,14 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--gaze", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"))
     s.add_argument("--seed", type=int, default=0, help="mask seed")
     return parser
+
+
+def train_command(cfg: TrainConfig) -> list[str]:
+    """The ``python -m fovit.mae train`` line that trains as ``cfg`` says (what a caller of
+    :func:`fovit.mae.train` logs; ``TrainConfig(**options)`` of its parse gives ``cfg`` back)."""
+    from fovit.cli import config_command
+
+    return config_command(_parser(), cfg, command="train")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

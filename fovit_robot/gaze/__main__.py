@@ -93,6 +93,18 @@ def main(argv: list[str] | None = None) -> int:
 FLAGS = {"batch_size": "--batch", "num_workers": "--workers"}
 
 
+def train_command(cfg: GazeTrainConfig) -> list[str]:
+    """The ``python -m fovit_robot.gaze train`` line that trains as ``cfg`` says (what a caller
+    of :func:`~fovit_robot.gaze.train.train_gaze` logs; :func:`train_config` of its parse gives
+    ``cfg`` back)."""
+    from fovit.cli import config_command
+    from fovit_robot.data.lerobot import key_arguments
+
+    return config_command(
+        build_parser(), cfg, FLAGS, command="train", expand={"data_keys": key_arguments}
+    )
+
+
 def train_config(args: argparse.Namespace) -> GazeTrainConfig:
     """The GazeTrainConfig of ``train``'s parsed options (validated: a bad value raises)."""
     from fovit_robot.data.lerobot import keys_from_args

@@ -76,6 +76,11 @@ def test_tiny_grid_end_to_end_and_resume(tmp_path: Path) -> None:
 
     stage_files = {p.name: p.stat().st_mtime_ns for p in (out / "stages").iterdir()}
     assert len(stage_files) == 8
+    # Each stage called its function; its log and record hold the equivalent command line.
+    trained = json.loads((out / "stages" / "train.CubeTransfer.coarse.json").read_text())
+    [command] = trained["commands"]
+    assert command.startswith("python -m fovit_robot.train --data ")
+    assert f"$ {command}\n" in (out / "logs" / "train.CubeTransfer.coarse.log").read_text()
     again = _run(out)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "8/8 stages done; 0 to run" in again.stdout
@@ -90,6 +95,10 @@ def test_tiny_grid_end_to_end_and_resume(tmp_path: Path) -> None:
     assert third.returncode == 0, third.stdout[-3000:] + third.stderr[-3000:]
     assert "7/8 stages done; 1 to run" in third.stdout
     assert train_log.read_text() == logged
+    assert (
+        json.loads((out / "stages" / "train.CubeTransfer.coarse.json").read_text())["commands"]
+        == []
+    )  # nothing called: the run's export was there
 
     changed = _run(out, "--lr", "0.001")
     assert changed.returncode == 2

@@ -16,7 +16,12 @@ The package, one idea per module: :mod:`~.layout` (paths, versions, the error),
 
 from fovit_robot.data.lerobot.cli import main
 from fovit_robot.data.lerobot.from_lerobot import import_lerobot
-from fovit_robot.data.lerobot.keys import KeyMap, add_key_arguments, keys_from_args
+from fovit_robot.data.lerobot.keys import (
+    KeyMap,
+    add_key_arguments,
+    key_arguments,
+    keys_from_args,
+)
 from fovit_robot.data.lerobot.layout import (
     CODEBASE_VERSION,
     DATA_PATH,
@@ -67,6 +72,7 @@ __all__ = [
     "export_lerobot",
     "import_lerobot",
     "is_lerobot_dataset",
+    "key_arguments",
     "keys_from_args",
     "main",
 ]

@@ -7,7 +7,7 @@ from dataclasses import dataclass, replace
 
 from fovit_robot import vocab
 
-__all__ = ["KeyMap", "add_key_arguments", "keys_from_args"]
+__all__ = ["KeyMap", "add_key_arguments", "key_arguments", "keys_from_args"]
 
 
 @dataclass(frozen=True)
@@ -69,3 +69,17 @@ def keys_from_args(args: argparse.Namespace) -> KeyMap | None:
             optional = name in ("gaze", "gaze_right", "stage")
             given[name] = None if optional and value.lower() == "none" else value
     return replace(KeyMap(), **given) if given else None
+
+
+def key_arguments(keys: KeyMap | None) -> dict[str, str]:
+    """The options of :func:`add_key_arguments` (by ``dest``: ``image_key`` ...) that give
+    ``keys``: those that differ from the default :class:`KeyMap`, None written ``none``
+    (:func:`keys_from_args` reads them back)."""
+    if keys is None:
+        return {}
+    defaults = KeyMap()
+    return {
+        f"{name}_key": "none" if value is None else value
+        for name, value in keys.to_dict().items()
+        if value != getattr(defaults, name)
+    }
