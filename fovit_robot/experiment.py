@@ -455,7 +455,7 @@ class Experiment:
         return {"episodes": meta.num_episodes, "frames": meta.num_frames}
 
     def gaze_config(self, task: str) -> Any:
-        """The :class:`~fovit_robot.gaze.GazeTrainConfig` of ``task``'s gaze UNet."""
+        """The :class:`~fovit_robot.gaze.train.GazeTrainConfig` of ``task``'s gaze UNet."""
         from fovit_robot.gaze.train import GazeTrainConfig
 
         run, c = self.gaze_dir(task), self.config

@@ -57,6 +57,7 @@ RESUME_RULES = training.ResumeRules(
         "config.vit_weights",  # read only when a run starts; the checkpoint holds the weights
     ),
     model=("config",),
+    added={"betas": [0.95, 0.999], "weight_decay_rule": "all"},  # options since: runs before
 )  # fmt: skip
 
 
@@ -220,11 +221,11 @@ def build_optimizer(
     weight_decay_rule: str = "all",
 ) -> torch.optim.Optimizer:
     """AdamW with the ViT's parameters in their own group ("vit", at ``vit_lr``) before the rest
-    ("head", at ``lr``), fused where the device has the kernel (:func:`fovit.training
-    .make_optimizer`). ``weight_decay_rule`` "all" decays every parameter (this trainer's rule
-    from the start); "standard" exempts biases, norms and the embeddings and queries the policy's
-    modules declare (:func:`fovit.training.param_groups`; each part then has a ``.no_decay``
-    group)."""
+    ("head", at ``lr``), fused where the device has the kernel
+    (:func:`fovit.training.make_optimizer`). ``weight_decay_rule`` "all" decays every parameter
+    (this trainer's rule from the start); "standard" exempts biases, norms and the embeddings and
+    queries the policy's modules declare (:func:`fovit.training.param_groups`; each part then has
+    a ``.no_decay`` group)."""
     if weight_decay_rule not in WEIGHT_DECAY_RULES:
         raise ValueError(
             f"weight_decay_rule must be one of {list(WEIGHT_DECAY_RULES)}, got "
@@ -671,7 +672,7 @@ class TrainingEvaluations:
     ``evals.jsonl``, the EMA weights of the best so far in ``best.safetensors``.
 
     Called by :meth:`fovit.training.TrainLoop.run` after each step, before its checkpoint (which
-    keeps :attr:`best`).
+    keeps ``best``).
 
     Args:
         policy: the policy trained.

@@ -6,7 +6,9 @@ trainers on tiny configs (a few seconds each).
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import warnings
 from pathlib import Path
 
 import pytest
@@ -129,6 +131,30 @@ def test_refused_changes_are_named_with_old_and_new_values(tmp_path):
     with pytest.raises(RunError, match="may change on resume: steps, lr, log_every"):
         _tiny_run(tmp_path, 4, 0.1, resume=True, seed=1)
     assert _tiny_run(tmp_path, 4, 0.1, resume=True, log_every=5) == {}  # free: accepted
+
+
+def test_a_setting_added_since_a_run_started_is_checked_at_its_old_value(tmp_path):
+    """A checkpoint of an older fovit does not record a setting added since: ResumeRules.added
+    gives the value every run had before, so the run resumes at that value without a warning
+    and refuses another; without it the setting goes unchecked, with a warning."""
+    _tiny_run(tmp_path, 4, 0.1, resume=False)  # records no "betas"
+    settings = {"steps": 4, "lr": 0.1, "seed": 0, "log_every": 1, "model": {"width": 4}}
+    rules = dataclasses.replace(RULES, added={"betas": [0.9, 0.999]})
+
+    def check(betas, rules) -> dict:
+        run = RunFolder(tmp_path, resume=True)
+        try:
+            return run.check_settings({**settings, "betas": betas}, rules)
+        finally:
+            run.release()
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert check((0.9, 0.999), rules) == {}
+    with pytest.raises(RunError, match=r"changed \(betas \[0.9, 0.999\] -> \[0.5, 0.999\]\)"):
+        check((0.5, 0.999), rules)
+    with pytest.warns(UserWarning, match="does not record betas"):
+        assert check((0.5, 0.999), RULES) == {}
 
 
 def test_a_damaged_newest_checkpoint_is_skipped_with_a_warning(tmp_path):

@@ -168,6 +168,7 @@ RESUME_RULES = training.ResumeRules(
     ),
     model=("mae.encoder", "mae.decoder_width", "mae.decoder_depth", "mae.decoder_heads",
            "mae.mlp_ratio"),
+    added={"train.betas": [0.9, 0.95]},  # recorded since the betas became an option
 )  # fmt: skip
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from fovit.training.jsonl import jsonable
@@ -44,18 +44,22 @@ class ResumeRules:
       loader workers, device, evaluation settings, ...).
     - ``model``: settings that define the model's architecture; a change is refused as such (the
       checkpoint's weights belong to the model they were trained with).
+    - ``added``: settings a trainer gained later, with the value every run before had (as JSON);
+      a checkpoint that does not record one is checked as if it recorded that value.
 
     Attributes:
         steps: name of the total-steps setting.
         lrs: names of the base learning-rate settings.
         free: names (or prefixes) that may change freely.
         model: names (or prefixes) of the architecture.
+        added: name -> the value runs had before the setting was recorded.
     """
 
     steps: str = "steps"
     lrs: tuple[str, ...] = ("lr",)
     free: tuple[str, ...] = ()
     model: tuple[str, ...] = ()
+    added: Mapping[str, Any] = field(default_factory=dict)
 
     @staticmethod
     def _matches(name: str, names: tuple[str, ...]) -> bool:

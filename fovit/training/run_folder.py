@@ -242,7 +242,7 @@ class RunFolder:
         self.rules = rules
         if self.mode != "resume":
             return {}
-        saved = flat_settings(as_json(self.saved_settings or {}))
+        saved = {**as_json(dict(rules.added)), **flat_settings(as_json(self.saved_settings or {}))}
         current = flat_settings(self.settings)
         changed = {
             name: (saved.get(name, NOT_RECORDED), value)

@@ -124,6 +124,7 @@ RESUME_RULES = training.ResumeRules(
     lrs=("lr",),
     free=("pretrained", "val_fraction", "checkpoint_every", "log_every", "num_workers", "device"),
     model=("decoder_channels", "input_size"),
+    added={"betas": [0.9, 0.999], "weight_decay": 0.0},  # options since; runs before had these
 )
 
 
