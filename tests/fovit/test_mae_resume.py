@@ -4,6 +4,7 @@ torchrun with 2 CPU processes (gloo) keeps the ranks in agreement."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -12,6 +13,7 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
 import torch
 
 from fovit import mae, training
@@ -125,9 +127,19 @@ def test_a_time_budget_ends_the_run_and_its_schedule(tmp_path, tiny_mae_flags):
     rows = [r for r in training.read_jsonl(run / "log.jsonl") if "loss" in r]
     steps = rows[-1]["step"]
     assert 1 <= steps < 100000
-    # The last lr is set by the schedule just before that step's time is counted: ~0, not 0.
-    peak = max(r["lr"] for r in rows)
-    assert rows[-1]["train_s"] >= 0.02 * 60 and peak > 0 and rows[-1]["lr"] <= 1e-3 * peak
+    # The budget ends the run at the first step that crosses it, and the lr follows the cosine
+    # over the budget: a step's lr is set from the seconds spent before it (the previous row's
+    # train_s), so two consecutive steps after the warm-up give the same base lr, and the next
+    # step's factor would be 0. Exact on the logged times, whatever this machine's load.
+    budget_s = 0.02 * 60
+    assert rows[-2]["train_s"] < budget_s <= rows[-1]["train_s"] and len(rows) >= 4
+
+    def factor(seconds: float) -> float:
+        return 0.5 * (1 + math.cos(math.pi * min(1.0, seconds / budget_s)))
+
+    base = rows[-2]["lr"] / factor(rows[-3]["train_s"])
+    assert rows[-1]["lr"] == pytest.approx(base * factor(rows[-2]["train_s"]), rel=1e-6)
+    assert max(r["lr"] for r in rows) <= base * (1 + 1e-6) and factor(rows[-1]["train_s"]) == 0
     assert mae.main(_command(tiny_mae_flags, run, *args, "--resume")) == 0
     again = [r for r in training.read_jsonl(run / "log.jsonl") if "loss" in r]
     assert again[-1]["step"] == steps
