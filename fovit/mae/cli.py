@@ -13,7 +13,7 @@ from fovit.mae.engine import describe_eval, eval_dataset, evaluate_both, train
 from fovit.mae.figure import reconstruction_figure
 from fovit.mae.io import export_encoder, load_mae, run_config
 
-__all__ = ["main"]
+__all__ = ["main", "train_command"]
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -50,6 +50,8 @@ def _parser() -> argparse.ArgumentParser:
         "--warmup-epochs", type=float, default=None, help="default: 5%% of the steps (MAE 40/800)"
     )
     t.add_argument("--weight-decay", type=float, default=defaults.weight_decay)
+    t.add_argument("--betas", type=float, nargs=2, default=defaults.betas, metavar=("B1", "B2"),
+                   help="AdamW's betas (default %(default)s)")  # fmt: skip
     t.add_argument("--clip-grad", type=float, default=None)
     t.add_argument("--mask-ratio", type=float, default=defaults.mask_ratio)
     t.add_argument("--gaze-std", type=float, default=defaults.gaze_std)
@@ -132,6 +134,14 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--gaze", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"))
     s.add_argument("--seed", type=int, default=0, help="mask seed")
     return parser
+
+
+def train_command(cfg: TrainConfig) -> list[str]:
+    """The ``python -m fovit.mae train`` line that trains as ``cfg`` says (what a caller of
+    :func:`fovit.mae.train` logs; ``TrainConfig(**options)`` of its parse gives ``cfg`` back)."""
+    from fovit.cli import config_command
+
+    return config_command(_parser(), cfg, command="train")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
