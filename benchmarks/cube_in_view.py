@@ -132,8 +132,12 @@ def save_frame(seed: int, path: str) -> None:
         u, v = int(round(cols.mean())), int(round(rows.mean()))
         half = FOVEA_PX // 2
         cv2.rectangle(image, (u - half, v - half), (u + half - 1, v + half - 1), (255, 255, 0), 1)
-    if not cv2.imwrite(path, cv2.cvtColor(image, cv2.COLOR_RGB2BGR)):
-        raise SystemExit(f"--frame: could not write {path!r}")
+    from fovit.utils import atomic_write_bytes
+
+    encoded, png = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    if not encoded:
+        raise SystemExit(f"--frame: could not encode the view of seed {seed} as PNG")
+    atomic_write_bytes(png.tobytes(), path)
 
 
 def main() -> None:

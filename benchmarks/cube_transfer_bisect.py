@@ -122,13 +122,15 @@ def main(argv: list[str] | None = None) -> int:
     missing = [str(p) for p in args.points if not p.is_dir()]
     if missing:
         parser.error(f"not a bisect point folder: {', '.join(missing)}")
+    from fovit.utils import atomic_write_text
+
     points = [summarise(p.resolve()) for p in args.points]
     text = markdown(points)
     sys.stdout.write(text)
     if args.json:
-        args.json.write_text(json.dumps(points, indent=2) + "\n")
+        atomic_write_text(json.dumps(points, indent=2) + "\n", args.json)
     if args.markdown:
-        args.markdown.write_text(text)
+        atomic_write_text(text, args.markdown)
     return 0
 
 
