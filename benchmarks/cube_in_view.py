@@ -46,9 +46,11 @@ def measure(seeds: list[int]) -> dict[str, float]:
 
     env = make("CubeTransfer", cameras=("left_eye",), image_size=(240, 320))
     areas, widths, heights, centres, positions = [], [], [], [], []
+    contrasts, textures = [], []
     for seed in seeds:
         observation, _ = env.reset(seed=seed)
-        mask = cube_pixels(observation["pixels"]["left_eye"])
+        image = observation["pixels"]["left_eye"]
+        mask = cube_pixels(image)
         rows, cols = np.nonzero(mask)
         if rows.size == 0:
             continue
@@ -57,6 +59,13 @@ def measure(seeds: list[int]) -> dict[str, float]:
         heights.append(int(rows.max() - rows.min() + 1))
         widths.append(int(cols.max() - cols.min() + 1))
         centres.append((float(cols.mean()), float(rows.mean())))
+        # Within the fovea around the cube: how far the cube's mean colour is from the rest's, and
+        # how much the rest varies (a plain table vs a textured one).
+        v, u, half = int(rows.mean()), int(cols.mean()), FOVEA_PX // 2
+        window = (slice(max(v - half, 0), v + half), slice(max(u - half, 0), u + half))
+        rest = image[window][~mask[window]].astype(np.float64)
+        contrasts.append(float(np.linalg.norm(image[mask].mean(0) - rest.mean(0))))
+        textures.append(float(rest.std(0).mean()))
     env.close()
     side = statistics.mean(np.sqrt(areas))
     xy = np.stack(positions) * 100.0  # cm
@@ -77,6 +86,8 @@ def measure(seeds: list[int]) -> dict[str, float]:
         # image pixels moved per cm of the cube's position: |d(u, v)/dx| and |d(u, v)/dy|
         "px_per_cm_x": float(np.hypot(*slope[0])),
         "px_per_cm_y": float(np.hypot(*slope[1])),
+        "contrast_rgb": statistics.mean(contrasts),  # |mean cube RGB - mean fovea rest RGB|
+        "fovea_rest_std": statistics.mean(textures),  # per-channel std of the rest, 0-255
         "centres": [[round(u, 2), round(v, 2)] for u, v in centres],
     }
 
@@ -177,7 +188,8 @@ def main() -> None:
         f"{100 * result['fovea_share']:.0f}% of the 32 x 32 px fovea, "
         f"{result['fovea_tokens_covered']:.2f} foveal tokens' worth of pixels; 1 cm moves it "
         f"{result['px_per_cm_x']:.2f} px across the table (x), {result['px_per_cm_y']:.2f} px "
-        "in depth (y)"
+        f"in depth (y); in the fovea the cube's colour is {result['contrast_rgb']:.0f} (RGB "
+        f"distance) from the rest's, which varies by {result['fovea_rest_std']:.1f}"
     )
     if args.frame:
         save_frame(args.seed_base, args.frame)
