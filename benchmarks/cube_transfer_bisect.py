@@ -33,21 +33,28 @@ def _rows(path: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def summarise(point: Path) -> dict[str, Any]:
-    """One bisect point's figures (see the module's docstring); missing parts are None."""
+def summarise(point: Path, seed: int = 0) -> dict[str, Any]:
+    """One bisect point's figures (see the module's docstring); missing parts are None.
+
+    Args:
+        point: the point's folder.
+        seed: the policy's training seed (0: ``runs/fov-unet``; N: ``runs/fov-unet-seedN``, which
+            ``SEED=N cube_transfer_bisect.sh`` trains on the same recording and gaze UNet).
+    """
     times = (point / "times.log").read_text() if (point / "times.log").exists() else ""
     commits = re.findall(r"commit ([0-9a-f]{40})", times)
     meta_file = point / "data" / "meta.json"
     info = json.loads(meta_file.read_text()).get("info", {}) if meta_file.exists() else {}
     log_file = point.parent / f"{point.name}.log"
     errors = GAZE_ERROR.findall(log_file.read_text(errors="replace")) if log_file.exists() else []
-    policy = point / "runs" / "fov-unet"
+    policy = point / "runs" / ("fov-unet" if seed == 0 else f"fov-unet-seed{seed}")
     log = [row for row in _rows(policy / "log.jsonl") if "train_s" in row]
     final = (
         json.loads((policy / "eval.json").read_text()) if (policy / "eval.json").exists() else None
     )
     result: dict[str, Any] = {
-        "name": point.name,
+        "name": point.name if seed == 0 else f"{point.name} seed {seed}",
+        "train_seed": seed,
         "commit": commits[-1] if commits else None,
         "workcell_version": info.get("workcell_version", 1) if info else None,
         "gaze_error_px": float(errors[-1]) if errors else None,
@@ -76,14 +83,23 @@ def summarise(point: Path) -> dict[str, Any]:
 def markdown(points: list[dict[str, Any]]) -> str:
     """The bisect table and the failed episodes' last stages, as markdown."""
     lines = [
-        "| point | commit | workcell | gaze UNet error | steps (CPU ms/step) | success @650 / "
-        "@1300 / @1950 (20 ep.) | final success (50 ep.) [95%] | "
+        "# CubeTransfer bisect: fov-unet with the example's recipe at each commit",
+        "",
+        "Written by `python benchmarks/cube_transfer_bisect.py` from the points "
+        "`benchmarks/cube_transfer_bisect.sh COMMIT` ran (one thread, CPU clock; 200 "
+        "demonstrations from seed 0, gaze UNet 500 steps, fov-unet `--preset cpu --batch 32 "
+        "--steps 2100 --lr 3e-4 --warmup 100`, final EMA policy, 50 episodes at seeds 100000..). "
+        "Stage columns: share of the 50 episodes that reached each stage. What it means: "
+        "[the CubeTransfer bisect](../../table3.md#cubetransfer-from-96-to-60-the-bisect).",
+        "",
+        "| point | commit | workcell | gaze UNet error | steps (CPU ms/step) | during training: "
+        "step: successes of 20 | final success (50 episodes) [95%] | "
         + " | ".join(f"{s}" for s in STAGES)
         + " |",
         "|---|---|---|---:|---:|---|---|" + "---:|" * len(STAGES),
     ]
     for p in points:
-        curve = " / ".join(f"{c['successes']}/{c['episodes']}" for c in p["curve"]) or "-"
+        curve = ", ".join(f"{c['step']}: {c['successes']}" for c in p["curve"]) or "-"
         final = p["final"]
         if final:
             rate = (
@@ -124,7 +140,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"not a bisect point folder: {', '.join(missing)}")
     from fovit.utils import atomic_write_text
 
-    points = [summarise(p.resolve()) for p in args.points]
+    points = []
+    for point in (p.resolve() for p in args.points):
+        seeds = sorted(int(d.name.rsplit("seed", 1)[1]) for d in point.glob("runs/fov-unet-seed*"))
+        points += [summarise(point, seed) for seed in [0, *seeds]]
     text = markdown(points)
     sys.stdout.write(text)
     if args.json:
