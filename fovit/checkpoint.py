@@ -55,6 +55,7 @@ __all__ = [
     "CorruptCheckpointError",
     "UnsafeCheckpointError",
     "Checkpoint",
+    "tagged_legacy",
     "save",
     "load",
     "flatten",
@@ -813,6 +814,19 @@ def build_checked(
     model = factory()
     model.load_state_dict(tensors)
     return model
+
+
+def tagged_legacy(kind: str) -> Callable[[Any], tuple[dict[str, Any], dict[str, Tensor]]]:
+    """The ``legacy`` reader of old ``.pt`` files laid out as ``{"kind": kind, "model": tensors,
+    ...}`` (the gaze UNet's and the policy's): the other keys become the metadata."""
+
+    def convert(content: Any) -> tuple[dict[str, Any], dict[str, Tensor]]:
+        if not isinstance(content, dict) or content.get("kind") != kind:
+            raise ValueError(f"it holds no {kind!r} checkpoint")
+        meta = {key: value for key, value in content.items() if key not in ("kind", "model")}
+        return meta, content["model"]
+
+    return convert
 
 
 @dataclass(frozen=True)

@@ -355,20 +355,13 @@ def save_gaze_model(model: GazeUNet, path: str | os.PathLike, extra: dict | None
     GAZE_UNET_CHECKPOINT.save(path, model.state_dict(), {**(extra or {}), "config": model.config()})
 
 
-def _from_legacy(content: object) -> tuple[dict, dict]:
-    if not isinstance(content, dict) or content.get("kind") != "gaze_unet":
-        raise ValueError("it holds no 'gaze_unet' checkpoint")
-    meta = {key: value for key, value in content.items() if key not in ("kind", "model")}
-    return meta, content["model"]
-
-
 #: Gaze UNet files in fovit's checkpoint format (:mod:`fovit.checkpoint`).
 GAZE_UNET_CHECKPOINT = checkpoint.FileKind(
     kind="gaze_unet",
     expected="a GazeUNet written by save_gaze_model() or `python -m fovit_robot.gaze train`",
     recreate="Re-create it with this fovit: `python -m fovit_robot.gaze train ... --resume` on its "
     f"run exports {GAZE_FILE} again from the run's checkpoints.",
-    legacy=_from_legacy,
+    legacy=checkpoint.tagged_legacy("gaze_unet"),
     what="GazeUNet",
 )
 FILE_KIND = GAZE_UNET_CHECKPOINT.kind

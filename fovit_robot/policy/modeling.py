@@ -456,20 +456,13 @@ POLICY_FILE = "policy.safetensors"  # a training run's export (EMA weights)
 LEGACY_POLICY_FILE = "policy.pt"  # what older fovit versions wrote
 
 
-def _from_legacy(content: Any) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
-    if not isinstance(content, dict) or content.get("kind") != "gaze_policy":
-        raise ValueError("it holds no 'gaze_policy' checkpoint")
-    meta = {key: value for key, value in content.items() if key not in ("kind", "model")}
-    return meta, content["model"]
-
-
 #: Policy files in fovit's checkpoint format (:mod:`fovit.checkpoint`).
 POLICY_CHECKPOINT = checkpoint.FileKind(
     kind="gaze_policy",
     expected="a policy written by GazePolicy.save() or `python -m fovit_robot.train`",
     recreate="Re-create it with this fovit: `python -m fovit_robot.train ... --resume` on its run "
     f"exports {POLICY_FILE} again from the run's checkpoints.",
-    legacy=_from_legacy,
+    legacy=checkpoint.tagged_legacy("gaze_policy"),
     what="policy",
 )
 FILE_KIND = POLICY_CHECKPOINT.kind
