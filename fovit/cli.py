@@ -23,9 +23,10 @@ from typing import Any, NoReturn, TypeVar
 
 from fovit.checkpoint import CheckpointError
 from fovit.files import FolderInUseError, UntrustedFileError
-from fovit.training import RunError
+from fovit.training import CLOCKS, RunError
 
 __all__ = [
+    "add_time_budget_arguments",
     "USER_ERRORS",
     "OneLineArgumentParser",
     "UsageError",
@@ -84,6 +85,35 @@ class OneLineArgumentParser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         line = self.error_format.format(prog=self.prog, message=one_line(message))
         self.exit(2, f"{line}\n")
+
+
+def add_time_budget_arguments(
+    parser: argparse.ArgumentParser | Any,
+    *,
+    limit_help: str,
+    schedule_help: str,
+    limit_dest: str = "time_limit",
+) -> None:
+    """Add a trainer's ``--time-limit MIN``, ``--time-clock`` and ``--schedule steps|time``.
+
+    Args:
+        parser: the parser (or argument group) to add them to.
+        limit_help: the help of ``--time-limit``.
+        schedule_help: the help of ``--schedule``.
+        limit_dest: the attribute ``--time-limit`` is stored in.
+    """
+    parser.add_argument(
+        "--time-limit", dest=limit_dest, type=float, default=None, metavar="MIN", help=limit_help
+    )
+    parser.add_argument(
+        "--time-clock",
+        default="wall",
+        choices=tuple(CLOCKS),
+        help="clock of --time-limit: wall time, or this process's CPU time",
+    )
+    parser.add_argument(
+        "--schedule", default="steps", choices=("steps", "time"), help=schedule_help
+    )
 
 
 def run_command(prog: str, command: Callable[[], int]) -> int:

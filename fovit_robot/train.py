@@ -742,7 +742,7 @@ class TrainingEvaluations:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from fovit.cli import OneLineArgumentParser
+    from fovit.cli import OneLineArgumentParser, add_time_budget_arguments
 
     parser = OneLineArgumentParser(
         prog="python -m fovit_robot.train",
@@ -809,24 +809,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
     parser.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out")
-    parser.add_argument(
-        "--time-limit",
-        type=float,
-        default=None,
-        metavar="MIN",
-        help="stop after MIN minutes of optimisation (evaluations excluded)",
-    )
-    parser.add_argument(
-        "--time-clock",
-        default="wall",
-        choices=("wall", "cpu"),
-        help="clock of --time-limit: wall time, or this process's CPU time",
-    )
-    parser.add_argument(
-        "--schedule",
-        default="steps",
-        choices=("steps", "time"),
-        help="cosine over --steps, or over --time-limit on --time-clock (compute-matched runs)",
+    add_time_budget_arguments(
+        parser,
+        limit_help="stop after MIN minutes of optimisation (evaluations excluded)",
+        schedule_help="cosine over --steps, or over --time-limit on --time-clock "
+        "(compute-matched runs)",
     )
     parser.add_argument(
         "--set",

@@ -17,7 +17,7 @@ __all__ = ["main", "train_command"]
 
 
 def _parser() -> argparse.ArgumentParser:
-    from fovit.cli import OneLineArgumentParser
+    from fovit.cli import OneLineArgumentParser, add_time_budget_arguments
 
     parser = OneLineArgumentParser(
         prog="python -m fovit.mae",
@@ -81,25 +81,11 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--threads", type=int, default=None, help="torch CPU threads per process")
     t.add_argument("--amp", action=argparse.BooleanOptionalAction, default=defaults.amp)
     t.add_argument("--resume", action="store_true", help="continue the run's newest checkpoint")
-    t.add_argument(
-        "--time-limit",
-        dest="time_limit_min",
-        type=float,
-        default=None,
-        metavar="MIN",
-        help="stop after MIN minutes of optimisation (on --time-clock)",
-    )
-    t.add_argument(
-        "--time-clock",
-        default="wall",
-        choices=("wall", "cpu"),
-        help="clock of --time-limit: wall time, or this process's CPU time",
-    )
-    t.add_argument(
-        "--schedule",
-        default="steps",
-        choices=("steps", "time"),
-        help="cosine over the steps, or over --time-limit (compute-matched runs)",
+    add_time_budget_arguments(
+        t,
+        limit_dest="time_limit_min",
+        limit_help="stop after MIN minutes of optimisation (on --time-clock)",
+        schedule_help="cosine over the steps, or over --time-limit (compute-matched runs)",
     )
     t.add_argument(
         "--init",
