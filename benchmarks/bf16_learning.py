@@ -4,6 +4,11 @@
     python benchmarks/bf16_learning.py curves --data DATA --out RUNS --steps 200 --seeds 0
     python benchmarks/bf16_learning.py train -- --data DATA --out RUN --precision bf16 ...
     python benchmarks/bf16_learning.py check                            # emulation vs real bf16
+    python benchmarks/bf16_learning.py success --data DATA --gaze-model GAZE --out RUNS
+
+``success`` trains fov-unet for 30 CPU-minutes in fp32 (the Table III grid's cell: cosine over the
+budget), then in bf16 for the same number of steps (cosine over those steps), and evaluates both
+final EMA policies on the same 50 seeded episodes (``python -m fovit_robot.eval``'s defaults).
 
 ``curves`` trains the same policy (``fov-act``, ``cpu`` preset, batch 32, lr 3e-4, warm-up 100) with
 ``--precision fp32`` and ``--precision bf16`` for each seed, then prints and writes
@@ -163,6 +168,48 @@ def curves(args: argparse.Namespace) -> dict[str, Any]:
     return summary
 
 
+def success(args: argparse.Namespace) -> dict[str, Any]:
+    import subprocess
+
+    from fovit.training import read_jsonl
+
+    common = [
+        "--data", str(args.data), "--policy", "fov-unet", "--gaze-model", str(args.gaze_model),
+        "--preset", "cpu", "--batch", "32", "--lr", "3e-4", "--warmup", "100", "--seed", "0",
+        "--checkpoint-every", "100", "--time-clock", "cpu",
+    ]  # fmt: skip
+    summary: dict[str, Any] = {"variant": "fov-unet", "budget_cpu_min": args.budget_cpu_min}
+    steps = None
+    for precision in ("fp32", "bf16"):
+        out = args.out / f"success_{precision}"
+        if precision == "fp32":
+            length = ["--steps", "1000000", "--time-limit", str(args.budget_cpu_min),
+                      "--schedule", "time"]  # fmt: skip
+        else:
+            length = ["--steps", str(steps), "--schedule", "steps"]
+        argv = [*common, *length, "--precision", precision, "--out", str(out)]
+        if (out / "run.json").exists():
+            argv.append("--resume")
+        if not (out / "policy.safetensors").exists() and _train(argv) != 0:
+            raise SystemExit(f"training success_{precision} failed")
+        steps = max(row["step"] for row in read_jsonl(out / "log.jsonl") if "loss" in row)
+        if not (out / "eval.json").exists():
+            command = [
+                sys.executable, "-m", "fovit_robot.eval", str(out), "--workers", "1",
+                "--episodes", str(args.episodes), "--json", str(out / "eval.json"),
+            ]  # fmt: skip
+            subprocess.run(command, check=True)
+        result = json.loads((out / "eval.json").read_text())
+        summary[precision] = {"steps": steps, "eval": result}
+        print(f"{precision}: {steps} steps, {json.dumps(result)[:200]}")
+    if args.results is not None:
+        from fovit.utils import atomic_write_text
+
+        args.results.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(json.dumps(summary, indent=1) + "\n", args.results / "bf16_success.json")
+    return summary
+
+
 def _chart(runs: dict[str, list[tuple[int, float]]], path: Path, title: str) -> None:
     import matplotlib
 
@@ -201,6 +248,13 @@ def main() -> int:
     curve.add_argument("--steps", type=int, default=500)
     curve.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     curve.add_argument("--results", type=Path, default=None, help="write JSON + PNG here")
+    won = sub.add_parser("success", help="30 CPU-min fov-unet, fp32 then bf16, 50 episodes each")
+    won.add_argument("--data", type=Path, required=True)
+    won.add_argument("--gaze-model", type=Path, required=True, help="fov-unet's gaze run")
+    won.add_argument("--out", type=Path, required=True, help="folder for the runs")
+    won.add_argument("--budget-cpu-min", type=float, default=30.0)
+    won.add_argument("--episodes", type=int, default=50)
+    won.add_argument("--results", type=Path, default=None, help="write JSON here")
     train = sub.add_parser("train", help="python -m fovit_robot.train, bf16 emulated if needed")
     train.add_argument("train_args", nargs=argparse.REMAINDER)
     sub.add_parser("check", help="the emulation against real bf16 on a small policy")
@@ -210,6 +264,9 @@ def main() -> int:
         return 0 if check() < 2e-2 else 1
     if args.command == "train":
         return _train([a for a in args.train_args if a != "--"])
+    if args.command == "success":
+        success(args)
+        return 0
     curves(args)
     return 0
 

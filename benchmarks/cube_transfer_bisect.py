@@ -124,7 +124,48 @@ def markdown(points: list[dict[str, Any]]) -> str:
         if p["final"]:
             stopped = p["final"]["failed_stopped_after_stage"][: len(STAGES)]
             lines.append(f"- {p['name']}: " + " / ".join(str(n) for n in stopped))
+    seeded = [s for s in over_seeds(points) if len(s["rates"]) > 1]
+    if seeded:
+        lines += [
+            "",
+            "Over training seeds (the same recording and gaze UNet, `SEED=N "
+            "cube_transfer_bisect.sh`): each seed's success, their mean and range, and all "
+            "episodes pooled with a 95% Wilson interval (which counts episodes, not seeds):",
+            "",
+            "| commit | seeds | success per seed | mean | range | pooled [95%] |",
+            "|---|---:|---|---:|---:|---|",
+        ]
+        for s in seeded:
+            rates = [100 * r for r in s["rates"]]
+            lines.append(
+                f"| {s['name']} | {len(rates)} | {', '.join(f'{r:.0f}%' for r in rates)} | "
+                f"{s['mean'] * 100:.0f}% | {min(rates):.0f}-{max(rates):.0f}% | "
+                f"{s['successes']}/{s['episodes']} = {100 * s['pooled']:.0f}% "
+                f"[{100 * s['ci_low']:.0f}, {100 * s['ci_high']:.0f}] |"
+            )
     return "\n".join(lines) + "\n"
+
+
+def over_seeds(points: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each point's finished training seeds together: success rates, mean, pooled episodes."""
+    from fovit_robot.eval import wilson_interval
+
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for p in points:
+        if p["final"]:
+            groups.setdefault(p["name"].split(" seed ")[0], []).append(p["final"])
+    summary = []
+    for name, finals in groups.items():
+        successes = sum(f["successes"] for f in finals)
+        episodes = sum(f["episodes"] for f in finals)
+        low, high = wilson_interval(successes, episodes)
+        rates = [f["success_rate"] for f in finals]
+        summary.append(
+            {"name": name, "rates": rates, "mean": sum(rates) / len(rates),
+             "successes": successes, "episodes": episodes, "pooled": successes / episodes,
+             "ci_low": low, "ci_high": high}
+        )  # fmt: skip
+    return summary
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -147,7 +188,8 @@ def main(argv: list[str] | None = None) -> int:
     text = markdown(points)
     sys.stdout.write(text)
     if args.json:
-        atomic_write_text(json.dumps(points, indent=2) + "\n", args.json)
+        figures = {"points": points, "over_seeds": over_seeds(points)}
+        atomic_write_text(json.dumps(figures, indent=2) + "\n", args.json)
     if args.markdown:
         atomic_write_text(text, args.markdown)
     return 0
