@@ -186,7 +186,9 @@ def success(args: argparse.Namespace) -> dict[str, Any]:
             length = ["--steps", "1000000", "--time-limit", str(args.budget_cpu_min),
                       "--schedule", "time"]  # fmt: skip
         else:
-            length = ["--steps", str(steps), "--schedule", "steps"]
+            # a budget shorter than the warm-up (a smoke run) warms up over all its steps
+            warmup = str(min(100, steps))
+            length = ["--steps", str(steps), "--schedule", "steps", "--warmup", warmup]
         argv = [*common, *length, "--precision", precision, "--out", str(out)]
         if (out / "run.json").exists():
             argv.append("--resume")
