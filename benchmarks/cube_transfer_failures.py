@@ -5,13 +5,12 @@
         --markdown failures.md --json failures.json
 
 Each argument is a policy run folder with the ``eval.json`` of ``python -m fovit_robot.eval`` (50
-episodes at seeds 100000..). For each episode the cube's start position on the table is re-drawn
-exactly as the environment's reset draws it (the episode seed -> gymnasium's generator -> the
-layout seed -> ``sample_layout``; no simulation needed), and the start states are split into the
-sides of the cube's range (``|x| >= --side-cm`` from the middle, across the table) and the rest. The
-table gives each run's failures in both parts, and the episodes that no run touched or no run
-solved, so a failure that belongs to a start state (the same episode in every run) is told apart
-from one that belongs to a training seed.
+episodes at seeds 100000..). For each episode the cube's start position on the table comes from
+``fovit_robot.sim.env.start_layout`` (what ``reset`` places, without simulating), and the start
+states are split into the sides of the cube's range (``|x| >= --side-cm`` from the middle, across
+the table) and the rest. The table gives each run's failures in both parts, and the episodes that
+no run touched or no run solved, so a failure that belongs to a start state (the same episode in
+every run) is told apart from one that belongs to a training seed.
 """
 
 from __future__ import annotations
@@ -25,19 +24,10 @@ from typing import Any
 
 def cube_starts(seeds: list[int]) -> list[tuple[float, float]]:
     """The cube's (x, y) start on the table, metres, for each episode seed, as reset places it."""
-    import numpy as np
-    from gymnasium.utils import seeding
+    from fovit_robot.sim.env import start_layout
 
-    from fovit_robot.sim.tasks.cube_transfer import CubeTransfer
-
-    task = CubeTransfer()
-    starts = []
-    for seed in seeds:
-        generator, _ = seeding.np_random(seed)
-        layout_seed = int(generator.integers(0, 2**63, size=3)[0])  # as AlohaEnv.reset
-        (position, _), *_ = task.sample_layout(np.random.default_rng(layout_seed)).values()
-        starts.append((float(position[0]), float(position[1])))
-    return starts
+    return [tuple(float(v) for v in start_layout("CubeTransfer", seed)["cube"][0][:2])
+            for seed in seeds]  # fmt: skip
 
 
 def analyse(runs: list[Path], side_m: float) -> dict[str, Any]:

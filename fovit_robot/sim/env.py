@@ -90,6 +90,28 @@ from fovit_robot.vocab import (
 gym = import_gymnasium()
 
 
+def _episode_seeds(generator: np.random.Generator) -> tuple[int, int, int]:
+    """The seeds of an episode's object layout, distractors and lighting, drawn from the env's
+    generator (``np_random``) as ``reset`` draws them."""
+    layout, distractors, light = generator.integers(0, 2**63, size=3)
+    return int(layout), int(distractors), int(light)
+
+
+def start_layout(task: str | Task, seed: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The object poses ``reset(seed=seed)`` places, without building or simulating the env.
+
+    Args:
+        task: a task name (``CubeTransfer`` or ``cube_transfer``) or a :class:`Task`.
+        seed: the episode seed.
+
+    Returns:
+        {object name: (position (3,), quaternion (4,))}, as the task's ``sample_layout``.
+    """
+    generator, _ = gym.utils.seeding.np_random(check_count(seed, "seed", minimum=0))
+    layout_seed, _, _ = _episode_seeds(generator)
+    return resolve_task(task).sample_layout(np.random.default_rng(layout_seed))
+
+
 @dataclass
 class SimState:
     """A complete, restorable snapshot of an episode.
@@ -253,15 +275,15 @@ class AlohaEnv(gym.Env):
         lighting = check_lighting(options.get("lighting", self.lighting))
         super().reset(seed=seed)
         self._needs_reset = False
-        layout_seed, distractor_seed, light_seed = self.np_random.integers(0, 2**63, size=3)
+        layout_seed, distractor_seed, light_seed = _episode_seeds(self.np_random)
 
         self._home_state()
-        layout = self.task.sample_layout(np.random.default_rng(int(layout_seed)))
+        layout = self.task.sample_layout(np.random.default_rng(layout_seed))
         for name, (pos, quat) in layout.items():
             self.set_object_pose(name, pos, quat, forward=False)
         if distractors:
             positions, yaws = sample_distractors(
-                np.random.default_rng(int(distractor_seed)),
+                np.random.default_rng(distractor_seed),
                 self.task.distractor_region,
                 self.task.resting_centers(layout),
                 self.task.footprints(layout),
@@ -269,7 +291,7 @@ class AlohaEnv(gym.Env):
             )
             self._set_distractors(True, positions, yaws)
         if lighting == "random":
-            self._randomize_light(np.random.default_rng(int(light_seed)))
+            self._randomize_light(np.random.default_rng(light_seed))
         self._mj.mj_forward(self.model, self.data)
         return self._observation(), self._info(0)
 
